@@ -1,0 +1,36 @@
+"""The ``iters`` command. Subcommands live next to what they drive and register themselves here."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# module -> it defines ``register(subparsers)``; imported lazily so ``iters --help`` stays fast.
+SUBCOMMAND_MODULES = (
+    "iters.core.reproduce",  # iters reproduce ...   (headless ITERS with simulated users, plots)
+    "iters.client.simulate",  # iters simulate --run ID (scripted feedback over REST)
+    "iters.serve",  # iters serve / iters migrate
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="iters", description="ITERS Studio command line")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name in SUBCOMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:  # a part not installed (e.g. no torch in the API image)
+            if exc.name and name.startswith(exc.name):
+                continue
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

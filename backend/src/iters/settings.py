@@ -1,0 +1,59 @@
+"""Settings shared by the API and the worker, read from ITERS_* environment variables.
+
+Defaults are the embedded single-machine setup used by ``make run``: SQLite, a broker that needs no
+server (kombu's SQLAlchemy transport on a SQLite file) and artifacts in ``./var``. The docker-compose
+deployment sets ``ITERS_DEPLOYMENT=compose``, which refuses to start without its secrets.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+VAR_DIR = Path.cwd() / "var"
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="ITERS_", env_file=None, extra="ignore")
+
+    deployment: Literal["local", "compose"] = "local"
+    database_url: str = Field(default_factory=lambda: f"sqlite:///{VAR_DIR / 'iters.db'}")
+    broker_url: str = Field(default_factory=lambda: f"sqla+sqlite:///{VAR_DIR / 'broker.db'}")
+    result_backend: str | None = None
+    artifacts_dir: Path = Field(default_factory=lambda: VAR_DIR / "artifacts")
+    # Longest chunk we expect (highway, k=10000 at ~20 steps/s is ~10 min); redelivery only after this.
+    visibility_timeout_s: int = 6 * 3600
+    host: str = "127.0.0.1"
+    port: int = 8000
+    # Single-user mode: no token needed (only allowed when bound to loopback).
+    auth_required: bool = False
+    secret_key: str | None = None
+    static_dir: Path | None = None
+    max_body_bytes: int = 1_000_000
+    cors_origins: list[str] = []
+
+    @model_validator(mode="after")
+    def _check_deployment(self) -> "Settings":
+        if self.deployment == "compose":
+            missing = []
+            if not self.secret_key or len(self.secret_key) < 16:
+                missing.append("ITERS_SECRET_KEY (at least 16 characters)")
+            if self.database_url.startswith("sqlite"):
+                missing.append("ITERS_DATABASE_URL (a PostgreSQL URL)")
+            if self.broker_url.startswith("sqla+"):
+                missing.append("ITERS_BROKER_URL (a Redis URL)")
+            if missing:
+                raise ValueError("the compose deployment needs these settings: " + ", ".join(missing))
+            self.auth_required = True
+        if not self.auth_required and self.host not in ("127.0.0.1", "localhost", "::1"):
+            raise ValueError("without ITERS_AUTH_REQUIRED=true the server may only bind to 127.0.0.1")
+        return self
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """The process-wide settings (cached; tests call ``get_settings.cache_clear()``)."""
+    return Settings()
