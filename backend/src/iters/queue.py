@@ -1,0 +1,56 @@
+"""The task queue as the API sees it: a Celery client that enqueues worker tasks by name.
+
+The API never imports the worker (it needs torch); it only sends task names. The worker builds its
+Celery app from :func:`make_celery` too, so both sides share broker settings.
+"""
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+from celery import Celery
+
+from iters.settings import Settings, get_settings
+
+# Task names: the contract between the API and the worker.
+START_RUN = "iters.start_run"
+TRAIN_ITERATION = "iters.train_iteration"
+APPLY_FEEDBACK = "iters.apply_feedback"
+TRAINING_QUEUE = "training"
+
+
+def make_celery(settings: Settings | None = None, name: str = "iters") -> Celery:
+    """A Celery app configured for long, idempotent training tasks."""
+    s = settings or get_settings()
+    if s.broker_url.startswith("sqla+sqlite:///"):
+        from pathlib import Path
+
+        Path(s.broker_url.removeprefix("sqla+sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
+    transport = {"visibility_timeout": s.visibility_timeout_s}
+    app = Celery(name, broker=s.broker_url, backend=s.result_backend)
+    app.conf.update(
+        task_acks_late=True,
+        task_reject_on_worker_lost=True,
+        worker_prefetch_multiplier=1,
+        task_default_queue=TRAINING_QUEUE,
+        broker_transport_options=transport,
+        result_backend_transport_options=transport,
+        broker_connection_retry_on_startup=True,
+        task_ignore_result=True,
+        task_serializer="json",
+        accept_content=["json"],
+    )
+    return app
+
+
+class TaskQueue(Protocol):
+    def enqueue(self, task: str, **kwargs: Any) -> None: ...
+
+
+class CeleryQueue:
+    """Sends tasks to the broker by name."""
+
+    def __init__(self, app: Celery | None = None) -> None:
+        self._app = app or make_celery()
+
+    def enqueue(self, task: str, **kwargs: Any) -> None:
+        self._app.send_task(task, kwargs=kwargs, queue=TRAINING_QUEUE)
