@@ -1,0 +1,142 @@
+"""``iters simulate``: play an environment's built-in simulated user against a run, over REST only.
+
+For every iteration the run reaches: wait until its summary awaits feedback, fetch the trajectories,
+turn them back into :class:`iters.core.spec.Trajectory`, ask the task's simulated user for marks,
+post them with their explanations, submit, and repeat until the run is done (or stopped/failed).
+Restartable: marks already posted by this client for an iteration are not posted again.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from iters.client.rest import ItersClient
+from iters.core.explanations import explanation_to_dict
+from iters.core.spec import MarkSpec, Trajectory
+
+log = logging.getLogger("iters.simulate")
+
+UserFn = Callable[[Sequence[Trajectory], int], list[MarkSpec]]
+
+
+def _feature_vector(features: Any, names: Sequence[str]) -> list[float]:
+    if isinstance(features, dict):
+        return [float(features[n]) for n in names]
+    return [float(v) for v in features]
+
+
+def _num(v: Any) -> float:
+    return float("nan") if v is None else float(v)
+
+
+def trajectory_from_api(t: dict[str, Any], feature_names: Sequence[str]) -> Trajectory:
+    """Rebuild a spec.Trajectory from ``GET .../trajectories`` JSON (steps + final state)."""
+    steps = t.get("steps") or []
+    final = t.get("final") or {}
+    states = [_feature_vector(s["features"], feature_names) for s in steps]
+    states.append(_feature_vector(final.get("features", {}), feature_names) if final
+                  else states[-1] if states else [0.0] * len(feature_names))
+    frames = [s.get("frame") or {} for s in steps] + [final.get("frame") or {}]
+    return Trajectory(
+        states=np.asarray(states, dtype=np.float32).reshape(len(states), len(feature_names)),
+        actions=np.asarray([int(s["action"]) for s in steps], dtype=np.int64),
+        env_rewards=np.asarray([_num(s.get("env_reward")) for s in steps], dtype=np.float64),
+        true_rewards=np.asarray([_num(s.get("true_reward")) for s in steps], dtype=np.float64),
+        train_rewards=np.asarray([_num(s.get("train_reward")) for s in steps], dtype=np.float64),
+        frames=frames,
+        info={"id": t.get("id"), "rank": t.get("rank")},
+    )
+
+
+@dataclass
+class SimulationResult:
+    run_id: int
+    final_status: str
+    iterations: list[int] = field(default_factory=list)
+    marks_posted: dict[int, int] = field(default_factory=dict)
+
+
+def simulate_run(
+    client: ItersClient,
+    run_id: int,
+    *,
+    user: UserFn | None = None,
+    max_iterations: int | None = None,
+    timeout_s: float = 3600.0,
+    poll_s: float = 0.5,
+) -> SimulationResult:
+    """Drive ``run_id`` to its end with ``user`` (default: the run's env's simulated user)."""
+    run = client.run(run_id)
+    env = client.env(run["env"])
+    names = [f["name"] for f in env["features"]]
+    l = int(run.get("l") or run.get("params", {}).get("l"))  # noqa: E741
+    if user is None:
+        from iters.core.envs.registry import get_task
+
+        task = get_task(run["env"])
+        if task.simulated_user is None:
+            raise SystemExit(f"environment {run['env']!r} has no simulated user")
+        user = task.simulated_user
+    result = SimulationResult(run_id=run_id, final_status=str(run.get("status")))
+    done_upto = 0
+    while max_iterations is None or len(result.iterations) < max_iterations:
+        run, it = client.wait_for(run_id, ["awaiting_feedback"], after=done_upto,
+                                  timeout_s=timeout_s, poll_s=poll_s)
+        if it is None:
+            break
+        i = int(it["index"])
+        rows = client.trajectories(run_id, i)
+        trajs = [trajectory_from_api(t, names) for t in rows]
+        posted = 0
+        if not _already_marked(client, run_id, i):
+            for mk in user(trajs, l):
+                client.add_mark(run_id, i, int(rows[mk.trajectory]["id"]), int(mk.start),
+                                int(mk.end), explanation_to_dict(mk.explanation))
+                posted += 1
+        client.submit(run_id, i)
+        log.info("run %s iteration %s: %d marks, submitted", run_id, i, posted)
+        result.iterations.append(i)
+        result.marks_posted[i] = posted
+        done_upto = i
+    result.final_status = str(client.run(run_id).get("status"))
+    return result
+
+
+def _already_marked(client: ItersClient, run_id: int, i: int) -> bool:
+    try:
+        return bool(client.marks(run_id, i))
+    except Exception:  # an API without GET marks: post anyway
+        return False
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    with ItersClient(args.api, token=args.token) as client:
+        res = simulate_run(client, args.run, max_iterations=args.max_iterations,
+                           timeout_s=args.timeout)
+    print(f"run {res.run_id}: {res.final_status}; iterations {res.iterations}; "
+          f"marks {sum(res.marks_posted.values())}")
+    return 0 if res.final_status in ("done", "stopped", "running", "awaiting_feedback") else 1
+
+
+def register(subparsers: Any) -> None:
+    """Add ``iters simulate`` to the CLI."""
+    p = subparsers.add_parser("simulate", help="play the env's simulated user against a run over REST")
+    p.add_argument("--api", default="http://127.0.0.1:8000", help="server URL (default %(default)s)")
+    p.add_argument("--run", type=int, required=True, help="run id")
+    p.add_argument("--token", default=None, help="bearer token (not needed in local mode)")
+    p.add_argument("--max-iterations", type=int, default=None)
+    p.add_argument("--timeout", type=float, default=3600.0, help="seconds to wait per iteration")
+    p.set_defaults(func=_cmd)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    parser = argparse.ArgumentParser(prog="iters")
+    register(parser.add_subparsers(dest="command", required=True))
+    a = parser.parse_args(sys.argv[1:])
+    sys.exit(a.func(a))
