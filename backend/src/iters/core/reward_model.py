@@ -1,0 +1,148 @@
+"""R_s: the reward-shaping model of paper §3.3 (an MLP predicting -M, the user's mark count).
+
+Architecture and training follow the reference: size→128→512→128→1 (ReLU), RMSprop lr 1e-3, MSE,
+20 epochs, batch 512, 80/20 train/validation split. ``fit`` continues from the current weights
+(``R_s = update(R_s, B, M)`` of Algorithm 1).
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+__all__ = ["RewardModel", "configure_torch_threads", "buffer_arrays"]
+
+
+def configure_torch_threads(n: int | None = None) -> int:
+    """Set torch intra-op threads (default: min(2, cpus)); the machine is small and shared."""
+    if n is None:
+        n = max(1, min(2, os.cpu_count() or 1))
+    if torch.get_num_threads() != n:
+        torch.set_num_threads(n)
+    return n
+
+
+def buffer_arrays(buffer: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(windows (N,size) float32, counts M (N,)) of a FeedbackBuffer (or any object with those)."""
+    windows = getattr(buffer, "windows")
+    counts = getattr(buffer, "counts", None)
+    if counts is None:
+        counts = getattr(buffer, "M")
+    return np.asarray(windows, dtype=np.float32), np.asarray(counts, dtype=np.float32)
+
+
+class RewardModel:
+    """Torch MLP R_s with ``fit(buffer)``, ``predict(windows)`` and atomic ``save``/``load``."""
+
+    def __init__(self, input_size: int, seed: int = 0, epochs: int = 20, batch_size: int = 512,
+                 lr: float = 1e-3, val_fraction: float = 0.2) -> None:
+        self.input_size = int(input_size)
+        self.seed = int(seed)
+        self.epochs = epochs
+        self.batch_size = batch_size
+        self.lr = lr
+        self.val_fraction = val_fraction
+        gen_state = torch.random.get_rng_state()
+        torch.manual_seed(self.seed)
+        self.net = nn.Sequential(
+            nn.Linear(self.input_size, 128), nn.ReLU(),
+            nn.Linear(128, 512), nn.ReLU(),
+            nn.Linear(512, 128), nn.ReLU(),
+            nn.Linear(128, 1),
+        )
+        torch.random.set_rng_state(gen_state)  # do not disturb the caller's global torch RNG
+        self.optimizer = torch.optim.RMSprop(self.net.parameters(), lr=self.lr)
+        self.n_fits = 0
+        self.net.eval()
+
+    # ------------------------------------------------------------------ training
+    def fit(self, buffer: Any) -> dict[str, float]:
+        """Train on the buffer (windows -> -M) for ``epochs``; returns train/val MSE and N."""
+        x_np, m_np = buffer_arrays(buffer)
+        return self.fit_arrays(x_np, -m_np)
+
+    def fit_arrays(self, x_np: np.ndarray, y_np: np.ndarray) -> dict[str, float]:
+        """Train on explicit inputs/targets (the shaping targets are ``-M``)."""
+        n = int(x_np.shape[0])
+        if n == 0:
+            return {"train_loss": float("nan"), "val_loss": float("nan"), "n": 0}
+        if x_np.shape[1] != self.input_size:
+            raise ValueError(f"windows have size {x_np.shape[1]}, model expects {self.input_size}")
+        rng = np.random.default_rng(self.seed + 7919 * self.n_fits)
+        perm = rng.permutation(n)
+        n_val = int(round(n * self.val_fraction)) if n >= 5 else 0
+        val_idx, train_idx = perm[:n_val], perm[n_val:]
+        x = torch.from_numpy(np.ascontiguousarray(x_np, dtype=np.float32))
+        y = torch.from_numpy(np.ascontiguousarray(y_np, dtype=np.float32)).reshape(-1, 1)
+        x_tr, y_tr = x[train_idx], y[train_idx]
+        gen = torch.Generator().manual_seed(self.seed + self.n_fits)
+        loss_fn = nn.MSELoss()
+        self.net.train()
+        train_loss = float("nan")
+        for _ in range(self.epochs):
+            order = torch.randperm(x_tr.shape[0], generator=gen)
+            total, count = 0.0, 0
+            for s in range(0, x_tr.shape[0], self.batch_size):
+                b = order[s:s + self.batch_size]
+                xb, yb = x_tr[b], y_tr[b]
+                self.optimizer.zero_grad(set_to_none=True)
+                loss = loss_fn(self.net(xb), yb)
+                loss.backward()
+                self.optimizer.step()
+                total += float(loss.detach()) * len(b)
+                count += len(b)
+            train_loss = total / max(count, 1)
+        self.net.eval()
+        self.n_fits += 1
+        val_loss = float("nan")
+        if n_val:
+            with torch.inference_mode():
+                val_loss = float(loss_fn(self.net(x[val_idx]), y[val_idx]))
+        return {"train_loss": train_loss, "val_loss": val_loss, "n": n}
+
+    # ---------------------------------------------------------------- inference
+    def predict(self, windows: np.ndarray) -> np.ndarray:
+        """R_s of each window: (N, size) -> (N,) float32, no autograd."""
+        x = torch.from_numpy(np.ascontiguousarray(windows, dtype=np.float32))
+        with torch.inference_mode():
+            out = self.net(x.reshape(-1, self.input_size))
+        return out.reshape(-1).numpy()
+
+    def predict_tensor(self, x: torch.Tensor) -> torch.Tensor:
+        """Hot-path variant for callers that keep a preallocated tensor (caller holds inference_mode)."""
+        return self.net(x)
+
+    # ---------------------------------------------------------------- persistence
+    def state(self) -> dict[str, Any]:
+        return {"input_size": self.input_size, "seed": self.seed, "n_fits": self.n_fits,
+                "net": self.net.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "hparams": {"epochs": self.epochs, "batch_size": self.batch_size, "lr": self.lr,
+                            "val_fraction": self.val_fraction}}
+
+    def save(self, path: str | Path) -> None:
+        """Atomic save (tmp file + os.replace)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+        os.close(fd)
+        try:
+            torch.save(self.state(), tmp)
+            os.replace(tmp, path)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "RewardModel":
+        st = torch.load(Path(path), map_location="cpu", weights_only=False)
+        model = cls(st["input_size"], st["seed"], **st.get("hparams", {}))
+        model.net.load_state_dict(st["net"])
+        model.optimizer.load_state_dict(st["optimizer"])
+        model.n_fits = st["n_fits"]
+        model.net.eval()
+        return model

@@ -1,0 +1,200 @@
+"""Reward shaping in the env stack (paper §3.4) and a replay buffer that can relabel stale rewards.
+
+``ShapedReward`` gives r_t = R_env + λ·Σ_{L=1..min(l,t+1)} R_s(window of length L ending at step t).
+The l suffix windows of a step are written into a preallocated (l, size) array by fancy indexing
+into a small rolling history (no per-window Python loop) and scored in one torch forward pass.
+
+Window layout (docs/ARCHITECTURE.md): ``[s_0..s_{L-1}, s_L, pad states ×(l-L) | a_0..a_{L-1},
+pad actions ×(l-L) | L]``. Padding is drawn within the feature bounds from a pre-sampled pool.
+
+``ShapingReplayBuffer`` (SB3 ``replay_buffer_class``) keeps R_env and the windows of each stored
+transition so that ``relabel(reward_model, lmbda)`` recomputes every stored reward in one batched
+pass when R_s changes (otherwise the buffer holds rewards shaped by an outdated R_s).
+"""
+from __future__ import annotations
+
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.buffers import ReplayBuffer
+
+from iters.core.reward_model import RewardModel
+from iters.core.spec import TaskSpec
+
+__all__ = ["SuffixWindows", "ShapedReward", "ShapingReplayBuffer", "shaped_sum", "window_l"]
+
+INFO_WINDOWS = "shaping_windows"
+INFO_N = "shaping_n"
+
+
+def window_l(codec: Any) -> int:
+    """The maximum mark length l of a WindowCodec (or an int)."""
+    if isinstance(codec, (int, np.integer)):
+        return int(codec)
+    return int(getattr(codec, "l"))
+
+
+def random_states(task: TaskSpec, shape: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
+    """States drawn uniformly within the feature bounds (discrete features: integers)."""
+    lows, highs = task.lows, task.highs
+    u = rng.random((*shape, task.n_features))
+    cont = lows + u * (highs - lows)
+    disc = np.floor(lows + u * (highs - lows + 1.0))
+    disc = np.minimum(disc, highs)
+    return np.where(task.discrete_mask, disc, cont).astype(np.float32)
+
+
+class SuffixWindows:
+    """Incremental encoder of the l suffix windows ending at the current step."""
+
+    def __init__(self, task: TaskSpec, l: int, seed: int = 0, pool: int = 2048) -> None:
+        self.l, self.d = int(l), task.n_features
+        self.size = task.window_size(self.l)
+        l, d = self.l, self.d
+        rng = np.random.default_rng(seed)
+        # rolling source arrays: rows 0..l = last l+1 states, rows l+1..2l+1 = padding
+        self.src_s = np.zeros((2 * l + 2, d), dtype=np.float32)
+        self.src_a = np.zeros(2 * l, dtype=np.float32)
+        lengths = np.arange(1, l + 1)[:, None]
+        j = np.arange(l + 1)[None, :]
+        self.idx_s = np.where(j <= lengths, l - lengths + j, l + 1 + j)  # (l, l+1)
+        ja = np.arange(l)[None, :]
+        self.idx_a = np.where(ja < lengths, l - lengths + ja, l + ja)  # (l, l)
+        self.pad_s = random_states(task, (pool, l + 1), rng)
+        self.pad_a = rng.integers(0, task.n_actions, size=(pool, l)).astype(np.float32)
+        self.pool, self.k = pool, 0
+        self.out = np.zeros((l, self.size), dtype=np.float32)
+        self.out[:, -1] = np.arange(1, l + 1)
+        self.s_end = (l + 1) * d
+        self.t = 0
+
+    def reset(self, state: np.ndarray) -> None:
+        self.src_s[: self.l + 1] = 0.0
+        self.src_a[: self.l] = 0.0
+        self.src_s[self.l] = state
+        self.t = 0
+
+    def step(self, action: int, next_state: np.ndarray) -> int:
+        """Record (a_t, s_{t+1}); fill ``self.out`` with the l windows; return how many are valid."""
+        l = self.l
+        s, a = self.src_s, self.src_a
+        s[:l] = s[1 : l + 1]
+        s[l] = next_state
+        a[: l - 1] = a[1:l]
+        a[l - 1] = action
+        self.k = (self.k + 1) % self.pool
+        s[l + 1 :] = self.pad_s[self.k]
+        a[l:] = self.pad_a[self.k]
+        out = self.out
+        out[:, : self.s_end] = s[self.idx_s].reshape(l, -1)
+        out[:, self.s_end : self.s_end + l] = a[self.idx_a]
+        self.t += 1
+        return min(l, self.t)
+
+
+def shaped_sum(reward_model: RewardModel | None, windows: np.ndarray, n_valid: np.ndarray) -> np.ndarray:
+    """Σ_{L ≤ n} R_s over windows (N, l, size) with n_valid (N,) -> (N,), batched."""
+    n, l = windows.shape[0], windows.shape[1]
+    if reward_model is None or n == 0:
+        return np.zeros(n, dtype=np.float32)
+    out = np.empty(n, dtype=np.float32)
+    mask_all = np.arange(l)[None, :] < np.asarray(n_valid).reshape(-1, 1)
+    chunk = max(1, 65536 // l)
+    for s in range(0, n, chunk):
+        w = windows[s : s + chunk]
+        r = reward_model.predict(w.reshape(-1, w.shape[-1])).reshape(w.shape[0], l)
+        out[s : s + chunk] = (r * mask_all[s : s + chunk]).sum(axis=1)
+    return out
+
+
+class ShapedReward(gym.Wrapper):
+    """reward = R_env + λ·Σ R_s(suffix windows); R_s ≡ 0 when ``reward_model`` is None.
+
+    ``info`` gets ``r_env``, ``r_shaping`` (λ·Σ R_s), ``shaping_windows`` (l, size) and ``shaping_n``.
+    """
+
+    def __init__(self, env: gym.Env, task: TaskSpec, codec: Any, reward_model: RewardModel | None = None,
+                 lmbda: float = 0.0, seed: int = 0, store_windows: bool = True) -> None:
+        super().__init__(env)
+        self.task = task
+        self.l = window_l(codec)
+        self.enc = SuffixWindows(task, self.l, seed=seed)
+        self.store_windows = store_windows
+        self._x = torch.from_numpy(self.enc.out)  # shares memory with enc.out
+        self.set_reward_model(reward_model, lmbda)
+
+    def set_reward_model(self, reward_model: RewardModel | None, lmbda: float) -> None:
+        self.reward_model = reward_model
+        self.lmbda = float(lmbda)
+
+    def _state(self, obs: Any, info: dict[str, Any]) -> np.ndarray:
+        st = info.get("state")
+        return np.asarray(st if st is not None else self.task.state_of(obs), dtype=np.float32)
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        self.enc.reset(self._state(obs, info))
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        obs, r_env, terminated, truncated, info = self.env.step(action)
+        n = self.enc.step(int(action), self._state(obs, info))
+        shaping = 0.0
+        if self.reward_model is not None and self.lmbda != 0.0:
+            with torch.inference_mode():
+                r = self.reward_model.net(self._x)
+            shaping = self.lmbda * float(r[:n].sum())
+        info["r_env"] = float(r_env)
+        info["r_shaping"] = shaping
+        if self.store_windows:
+            info[INFO_WINDOWS] = self.enc.out.copy()
+            info[INFO_N] = n
+        return obs, float(r_env) + shaping, terminated, truncated, info
+
+
+class ShapingReplayBuffer(ReplayBuffer):
+    """SB3 ReplayBuffer that also stores R_env and the shaping windows, for ``relabel``."""
+
+    def __init__(self, buffer_size: int, observation_space: Any, action_space: Any, device: Any = "auto",
+                 n_envs: int = 1, optimize_memory_usage: bool = False, handle_timeout_termination: bool = True,
+                 window_count: int = 1, window_size: int = 1) -> None:
+        super().__init__(buffer_size, observation_space, action_space, device=device, n_envs=n_envs,
+                         optimize_memory_usage=optimize_memory_usage,
+                         handle_timeout_termination=handle_timeout_termination)
+        self.window_count, self.window_size = int(window_count), int(window_size)
+        self.base_rewards = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
+        self.windows = np.zeros((self.buffer_size, self.n_envs, self.window_count, self.window_size),
+                                dtype=np.float32)
+        self.n_valid = np.zeros((self.buffer_size, self.n_envs), dtype=np.int16)
+
+    def add(self, obs: np.ndarray, next_obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
+            done: np.ndarray, infos: list[dict[str, Any]]) -> None:
+        pos = self.pos
+        for e, info in enumerate(infos):
+            self.base_rewards[pos, e] = info.get("r_env", reward[e])
+            w = info.get(INFO_WINDOWS)
+            if w is not None:
+                self.windows[pos, e] = w
+                self.n_valid[pos, e] = info[INFO_N]
+            else:
+                self.n_valid[pos, e] = 0
+        super().add(obs, next_obs, action, reward, done, infos)
+
+    def filled(self) -> int:
+        return self.buffer_size if self.full else self.pos
+
+    def relabel(self, reward_model: RewardModel | None, lmbda: float) -> int:
+        """rewards = R_env + λ·Σ R_s over every stored transition; returns how many were relabelled."""
+        n = self.filled()
+        if n == 0:
+            return 0
+        base = self.base_rewards[:n].reshape(-1)
+        if reward_model is None or lmbda == 0.0:
+            self.rewards[:n] = base.reshape(n, self.n_envs)
+            return n * self.n_envs
+        w = self.windows[:n].reshape(-1, self.window_count, self.window_size)
+        s = shaped_sum(reward_model, w, self.n_valid[:n].reshape(-1))
+        self.rewards[:n] = (base + np.float32(lmbda) * s).reshape(n, self.n_envs)
+        return n * self.n_envs

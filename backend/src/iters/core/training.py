@@ -1,0 +1,169 @@
+"""Chunked SB3 DQN: build, train k more steps per iteration, checkpoint model + replay buffer.
+
+SB3 recomputes exploration progress per ``learn`` call against ``num_timesteps_at_start + k``, so ε
+would only decay inside the first chunk. ``ChunkEpsilon`` is installed before every chunk (also after a
+load) and decays ε from ``exploration_initial_eps`` to ``exploration_final_eps`` over the first
+``fraction·k`` steps *of the chunk*, with fraction = max(0.05, 0.8 − 0.01·iteration) (reference code).
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any, Callable
+
+import gymnasium as gym
+from stable_baselines3 import DQN
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.monitor import Monitor
+
+from iters.core.reward_model import configure_torch_threads
+from iters.core.shaping import ShapedReward, ShapingReplayBuffer
+from iters.core.spec import TaskSpec
+
+__all__ = ["DEFAULT_DQN", "dqn_kwargs_for", "ChunkEpsilon", "ProgressCallback", "exploration_fraction",
+           "build_model", "train_chunk", "save_checkpoint", "load_checkpoint", "make_shaped_env"]
+
+DEFAULT_DQN: dict[str, Any] = {
+    "policy_kwargs": {"net_arch": [256, 256]},
+    "learning_rate": 5e-4,
+    "buffer_size": 15000,
+    "learning_starts": 200,
+    "batch_size": 32,
+    "train_freq": 1,
+    "gradient_steps": 1,
+    "target_update_interval": 50,
+    "gamma": 0.98,
+    "exploration_initial_eps": 1.0,
+    "exploration_final_eps": 0.05,
+}
+
+ProgressFn = Callable[[int, int], Any]
+
+
+def dqn_kwargs_for(task: TaskSpec, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """DEFAULT_DQN <- task.defaults['dqn'] (and 'gamma') <- overrides."""
+    kw = dict(DEFAULT_DQN)
+    d = task.defaults or {}
+    task_dqn = d.get("dqn") or d.get("dqn_kwargs") or {}
+    if "gamma" in d:
+        kw["gamma"] = d["gamma"]
+    kw.update(task_dqn)
+    kw.update(overrides or {})
+    return kw
+
+
+def exploration_fraction(iteration: int) -> float:
+    return max(0.05, 0.8 - 0.01 * iteration)
+
+
+class ChunkEpsilon:
+    """ε schedule over one chunk, expressed through SB3's progress_remaining of this learn call."""
+
+    def __init__(self, start_step: int, k: int, fraction: float, eps_init: float, eps_final: float) -> None:
+        self.start_step, self.k, self.fraction = int(start_step), int(k), float(fraction)
+        self.eps_init, self.eps_final = float(eps_init), float(eps_final)
+
+    def at_chunk_step(self, step: int) -> float:
+        prog = step / max(1, self.k)
+        if prog >= self.fraction:
+            return self.eps_final
+        return self.eps_init + prog * (self.eps_final - self.eps_init) / self.fraction
+
+    def __call__(self, progress_remaining: float) -> float:
+        total = self.start_step + self.k  # SB3: _total_timesteps for learn(k, reset_num_timesteps=False)
+        step = (1.0 - progress_remaining) * total - self.start_step
+        return self.at_chunk_step(max(0.0, step))
+
+
+class ProgressCallback(BaseCallback):
+    """Calls ``fn(done, total)`` every ``every`` steps and at the end; ``fn`` returning False stops."""
+
+    def __init__(self, fn: ProgressFn, total: int, every: int = 500) -> None:
+        super().__init__()
+        self.fn, self.total, self.every = fn, int(total), max(1, int(every))
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.every == 0:
+            return self.fn(min(self.n_calls, self.total), self.total) is not False
+        return True
+
+    def _on_training_end(self) -> None:
+        self.fn(min(self.n_calls, self.total), self.total)
+
+
+def make_shaped_env(task: TaskSpec, env_kwargs: dict[str, Any] | None, codec: Any, reward_model: Any,
+                    lmbda: float, seed: int) -> ShapedReward:
+    """task env -> Monitor (episode stats on R_env) -> ShapedReward."""
+    env = task.make_env(**{**(task.env_kwargs or {}), **(env_kwargs or {})})
+    env = Monitor(env)
+    return ShapedReward(env, task, codec, reward_model, lmbda, seed=seed)
+
+
+def _buffer_kwargs(env: gym.Env, task: TaskSpec) -> dict[str, Any]:
+    sw = env
+    while not isinstance(sw, ShapedReward) and hasattr(sw, "env"):
+        sw = sw.env
+    if isinstance(sw, ShapedReward):
+        return {"window_count": sw.l, "window_size": sw.enc.size}
+    return {"window_count": 1, "window_size": 1}
+
+
+def build_model(task: TaskSpec, env: gym.Env, seed: int, dqn_kwargs: dict[str, Any] | None = None,
+                threads: int = 1) -> DQN:
+    """A fresh DQN with the ShapingReplayBuffer (so stored rewards can be relabelled)."""
+    configure_torch_threads(threads)
+    kw = dqn_kwargs_for(task, dqn_kwargs)
+    kw.setdefault("exploration_fraction", exploration_fraction(1))
+    return DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0,
+               replay_buffer_class=ShapingReplayBuffer, replay_buffer_kwargs=_buffer_kwargs(env, task), **kw)
+
+
+def train_chunk(model: DQN, k: int, iteration: int, callback: BaseCallback | None = None) -> DQN:
+    """Train ``k`` more steps with this chunk's ε schedule (installed here, after any load)."""
+    frac = exploration_fraction(iteration)
+    model.exploration_fraction = frac
+    model.exploration_schedule = ChunkEpsilon(model.num_timesteps, k, frac, model.exploration_initial_eps,
+                                              model.exploration_final_eps)
+    model.learn(int(k), reset_num_timesteps=False, callback=callback, progress_bar=False)
+    return model
+
+
+def save_checkpoint(model: DQN, path: str | Path, meta: dict[str, Any] | None = None) -> Path:
+    """Write ``path/`` = model.zip + replay_buffer.pkl + meta.json atomically (tmp dir + os.replace)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}-"))
+    try:
+        model.save(tmp / "model.zip")
+        model.save_replay_buffer(tmp / "replay_buffer.pkl")
+        info = {"num_timesteps": int(model.num_timesteps), "buffer_pos": int(model.replay_buffer.pos),
+                "buffer_full": bool(model.replay_buffer.full), **(meta or {})}
+        (tmp / "meta.json").write_text(json.dumps(info, indent=1))
+        if path.exists():  # idempotent re-save of the same iteration
+            old = path.with_name(f".{path.name}-old-{os.getpid()}")
+            os.replace(path, old)
+            os.replace(tmp, path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return path
+
+
+def checkpoint_complete(path: str | Path) -> bool:
+    p = Path(path)
+    return (p / "meta.json").exists() and (p / "model.zip").exists() and (p / "replay_buffer.pkl").exists()
+
+
+def load_checkpoint(path: str | Path, env: gym.Env, threads: int = 1) -> DQN:
+    """DQN + its replay buffer back from ``save_checkpoint`` (new env attached, episode restarts)."""
+    configure_torch_threads(threads)
+    path = Path(path)
+    model = DQN.load(path / "model.zip", env=env, device="cpu")
+    model.load_replay_buffer(path / "replay_buffer.pkl")
+    return model
