@@ -1,23 +1,90 @@
-# ITERS Studio — developer commands. `make run` and `make test` work on a fresh machine.
+# ITERS Studio — developer commands. `make run` and `make test` work on a fresh machine
+# (Python 3.11 and Node 20 present). Stamp files make the second run skip what has not changed.
 PY ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed
+STAMP := $(VENV)/.iters-installed
 PIP_INSTALL := $(BIN)/pip install -q -c requirements/constraints.txt
+HOST ?= 127.0.0.1
+PORT ?= 8000
+ENV ?= gridworld
+REPRO_ARGS ?=
+BENCH_FLAGS ?= --quick
 
-.PHONY: install test test-py run clean
+FRONTEND := $(wildcard frontend/package.json)
+NPM_STAMP := frontend/node_modules/.iters-npm-installed
+UI_STAMP := frontend/dist/index.html
+UI_SOURCES := $(shell find frontend/src frontend/public -type f 2>/dev/null | grep -v -E '\.(test|spec)\.' ) \
+              $(wildcard frontend/index.html frontend/vite.config.* frontend/tsconfig*.json)
 
+.PHONY: install ui run dev test test-py test-ui test-e2e reproduce bench migrate clean help
+
+help:
+	@echo "make run        install (first time), build the UI, migrate, start API + worker on http://$(HOST):$(PORT)/"
+	@echo "make test       every test: Python (SQLite, PostgreSQL, Redis), UI component tests, browser e2e"
+	@echo "make dev        API with --reload + a worker (+ Vite dev server when the UI exists)"
+	@echo "make reproduce ENV=gridworld   headless ITERS with the simulated user (iters reproduce)"
+	@echo "make bench      the benchmark suite with a reduced budget ($(BENCH_FLAGS))"
+
+# ---- Python -----------------------------------------------------------------------------------------
 $(STAMP): backend/pyproject.toml worker/pyproject.toml requirements/constraints.txt
-	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	@test -x $(BIN)/python || { echo "creating $(VENV) with $(PY)"; $(PY) -m venv $(VENV); }
+	@echo "installing pinned Python packages (first time: a few minutes)"
+	$(PIP_INSTALL) --upgrade pip setuptools wheel
 	$(PIP_INSTALL) -e "backend[train,dev]" -e worker
-	touch $(STAMP)
+	@touch $(STAMP)
 
 install: $(STAMP)
 
-test-py: $(STAMP)
-	$(BIN)/python -m pytest
+# ---- UI ---------------------------------------------------------------------------------------------
+ifneq ($(FRONTEND),)
+$(NPM_STAMP): frontend/package.json $(wildcard frontend/package-lock.json)
+	@echo "installing npm packages"
+	cd frontend && if [ -f package-lock.json ]; then npm ci --no-audit --no-fund; else npm install --no-audit --no-fund; fi
+	@touch $(NPM_STAMP)
 
-test: test-py
+$(UI_STAMP): $(NPM_STAMP) $(UI_SOURCES)
+	@echo "building the UI"
+	cd frontend && npm run build
+	@touch $(UI_STAMP)
+
+ui: $(UI_STAMP)
+else
+ui:
+	@echo "frontend/package.json is not there yet: skipping the UI build (the API is served alone)"
+endif
+
+# ---- Run --------------------------------------------------------------------------------------------
+migrate: $(STAMP)
+	$(BIN)/iters migrate
+
+run: $(STAMP) ui
+	$(BIN)/python scripts/run_local.py --host $(HOST) --port $(PORT)
+
+dev: $(STAMP)
+	$(BIN)/python scripts/run_local.py --host $(HOST) --port $(PORT) --reload $(if $(FRONTEND),--vite)
+
+reproduce: $(STAMP)
+	$(BIN)/iters reproduce --env $(ENV) $(REPRO_ARGS)
+
+bench: $(STAMP)
+	@set -e; found=0; for f in bench/*.py; do [ -f "$$f" ] || continue; case "$$f" in bench/_*|bench/common*) continue;; esac; \
+	  found=1; echo "== $$f $(BENCH_FLAGS)"; $(BIN)/python "$$f" $(BENCH_FLAGS); done; \
+	  [ $$found = 1 ] || echo "no benchmarks in bench/ yet"
+
+# ---- Test -------------------------------------------------------------------------------------------
+# Stages run in order; each runs only when its part exists; any failing stage fails `make test`.
+test: $(STAMP) $(if $(FRONTEND),$(NPM_STAMP))
+	bash scripts/test.sh all
+
+test-py: $(STAMP)
+	bash scripts/test.sh py
+
+test-ui: $(STAMP) $(if $(FRONTEND),$(NPM_STAMP))
+	bash scripts/test.sh ui
+
+test-e2e: $(STAMP) $(if $(FRONTEND),$(NPM_STAMP))
+	bash scripts/test.sh e2e
 
 clean:
-	rm -rf $(VENV) var
+	rm -rf $(VENV) var frontend/node_modules frontend/dist
