@@ -1,0 +1,435 @@
+"""Iterations as the worker drives them: claim, heartbeat, progress, summary, metrics, status.
+
+Worker-facing functions commit by default (``commit=True``) so that a claim or a progress update is
+visible to other processes at once; call them with a short-lived session.
+"""
+from __future__ import annotations
+
+import math
+import uuid
+from collections.abc import Sequence
+from datetime import timedelta
+from typing import Any
+
+from sqlalchemy import func, or_, select, update
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session, selectinload
+
+from iters.store.models import (
+    ITERATION_STATUSES,
+    RUN_TERMINAL,
+    Iteration,
+    Mark,
+    Run,
+    TrajectoryRow,
+    utcnow,
+)
+
+# A claim for one of these phases needs the iteration to be in the given status.
+PHASE_STATUS = {"train": "training", "feedback": "shaping"}
+
+
+def get_iteration(session: Session, run_id: int, index: int) -> Iteration | None:
+    """The iteration ``index`` (1-based) of a run, or None."""
+    return session.scalars(
+        select(Iteration).where(Iteration.run_id == run_id, Iteration.index == index)
+    ).first()
+
+
+def list_iterations(session: Session, run_id: int) -> list[Iteration]:
+    """All iterations of a run in order."""
+    return list(
+        session.scalars(select(Iteration).where(Iteration.run_id == run_id).order_by(Iteration.index))
+    )
+
+
+def ensure_iteration(session: Session, run_id: int, index: int, commit: bool = True) -> Iteration:
+    """Get or create iteration ``index`` (status ``training``); safe when two processes race."""
+    it = get_iteration(session, run_id, index)
+    if it is None:
+        try:
+            with session.begin_nested():
+                it = Iteration(run_id=run_id, index=index, status="training")
+                session.add(it)
+        except IntegrityError:
+            it = get_iteration(session, run_id, index)
+            assert it is not None
+    if commit:
+        session.commit()
+    return it
+
+
+def claim_iteration(
+    session: Session,
+    run_id: int,
+    index: int,
+    phase: str,
+    worker_id: str,
+    stale_after_s: float = 300.0,
+) -> bool:
+    """Atomically claim (run, iteration, phase) for ``worker_id``; True if this worker now holds it.
+
+    One conditional UPDATE, so two workers never both succeed. It succeeds when the iteration is
+    unclaimed, already held by ``worker_id`` (a redelivered task resumes), claimed for another phase,
+    or held by a worker whose heartbeat is older than ``stale_after_s`` (a dead worker's claim is
+    taken over). For phases ``train``/``feedback`` the iteration must be in status
+    ``training``/``shaping``. The run must not be stopped/done/failed. Increments ``attempts``. Commits.
+    """
+    now = utcnow()
+    cutoff = now - timedelta(seconds=stale_after_s)
+    active_run = select(Run.id).where(Run.id == run_id, Run.status.not_in(RUN_TERMINAL))
+    cond = [
+        Iteration.run_id == run_id,
+        Iteration.index == index,
+        Iteration.run_id.in_(active_run),
+        or_(
+            Iteration.claimed_by.is_(None),
+            Iteration.claimed_by == worker_id,
+            Iteration.claim_phase.is_(None),
+            Iteration.claim_phase != phase,
+            Iteration.heartbeat_at.is_(None),
+            Iteration.heartbeat_at < cutoff,
+        ),
+    ]
+    if phase in PHASE_STATUS:
+        cond.append(Iteration.status == PHASE_STATUS[phase])
+    res = session.execute(
+        update(Iteration)
+        .where(*cond)
+        .values(
+            claim_phase=phase,
+            claimed_by=worker_id,
+            claim_token=uuid.uuid4().hex,
+            claimed_at=now,
+            heartbeat_at=now,
+            attempts=Iteration.attempts + 1,
+            updated_at=now,
+        )
+        .execution_options(synchronize_session=False)
+    )
+    session.commit()
+    return res.rowcount == 1
+
+
+def heartbeat(session: Session, run_id: int, index: int, worker_id: str) -> bool:
+    """Refresh the claim's heartbeat; False if ``worker_id`` no longer holds the claim. Commits."""
+    now = utcnow()
+    res = session.execute(
+        update(Iteration)
+        .where(Iteration.run_id == run_id, Iteration.index == index, Iteration.claimed_by == worker_id)
+        .values(heartbeat_at=now)
+        .execution_options(synchronize_session=False)
+    )
+    session.commit()
+    return res.rowcount == 1
+
+
+def release_claim(session: Session, run_id: int, index: int, worker_id: str) -> bool:
+    """Give up the claim held by ``worker_id`` (end of a phase). Commits."""
+    res = session.execute(
+        update(Iteration)
+        .where(Iteration.run_id == run_id, Iteration.index == index, Iteration.claimed_by == worker_id)
+        .values(claimed_by=None, claim_token=None, claim_phase=None, heartbeat_at=None)
+        .execution_options(synchronize_session=False)
+    )
+    session.commit()
+    return res.rowcount == 1
+
+
+def set_progress(
+    session: Session,
+    run_id: int,
+    index: int,
+    progress: float,
+    steps_done: int | None = None,
+    worker_id: str | None = None,
+) -> bool:
+    """Record training progress (0..1, clipped) and refresh the heartbeat. Commits.
+
+    With ``worker_id``, only the claim holder may write (False if the claim was lost).
+    """
+    now = utcnow()
+    values: dict[str, Any] = {"progress": min(1.0, max(0.0, float(progress))), "updated_at": now}
+    if steps_done is not None:
+        values["steps_done"] = int(steps_done)
+    cond = [Iteration.run_id == run_id, Iteration.index == index]
+    if worker_id is not None:
+        cond.append(Iteration.claimed_by == worker_id)
+        values["heartbeat_at"] = now
+    res = session.execute(
+        update(Iteration).where(*cond).values(**values).execution_options(synchronize_session=False)
+    )
+    session.commit()
+    return res.rowcount == 1
+
+
+def set_iteration_status(
+    session: Session, run_id: int, index: int, status: str, error: str | None = None, commit: bool = True
+) -> Iteration:
+    """Set an iteration's status and keep its run in step.
+
+    ``training``/``shaping`` -> run ``running``; ``awaiting_feedback`` -> run ``awaiting_feedback``;
+    ``failed`` -> run ``failed`` with ``error``. A stopped/done/failed run keeps its status. The run's
+    ``current_iteration`` becomes at least ``index``. Creates the iteration if missing.
+    """
+    if status not in ITERATION_STATUSES:
+        raise ValueError(f"unknown iteration status {status!r}; expected one of {ITERATION_STATUSES}")
+    it = ensure_iteration(session, run_id, index, commit=False)
+    it.status = status
+    if status == "awaiting_feedback":
+        it.progress = 1.0
+    if error is not None:
+        it.last_error = error[:10_000]
+    run = session.get(Run, run_id)
+    if run is not None:
+        run.current_iteration = max(run.current_iteration, index)
+        if run.status not in RUN_TERMINAL:
+            run_status = {"training": "running", "shaping": "running",
+                          "awaiting_feedback": "awaiting_feedback", "failed": "failed"}.get(status)
+            if run_status:
+                run.status = run_status
+            if status == "failed" and error is not None:
+                run.error = error[:10_000]
+        run.updated_at = utcnow()
+    session.flush()
+    if commit:
+        session.commit()
+    return it
+
+
+def record_metrics(
+    session: Session,
+    run_id: int,
+    index: int,
+    metrics: dict[str, Any] | None = None,
+    timings: dict[str, Any] | None = None,
+    commit: bool = True,
+) -> Iteration:
+    """Merge ``metrics`` (env_return, true_return, task metrics, marks, rs stats...) and ``timings``."""
+    it = ensure_iteration(session, run_id, index, commit=False)
+    if metrics:
+        it.metrics = {**(it.metrics or {}), **_jsonable(metrics)}
+    if timings:
+        it.timings = {**(it.timings or {}), **_jsonable(timings)}
+    session.flush()
+    if commit:
+        session.commit()
+    return it
+
+
+def _num(x: Any) -> float | None:
+    """A finite float or None (NaN/inf are not valid JSON)."""
+    if x is None:
+        return None
+    v = float(x)
+    return v if math.isfinite(v) else None
+
+
+def _jsonable(obj: Any) -> Any:
+    """Convert numpy scalars/arrays and non-finite floats to plain JSON values."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if hasattr(obj, "tolist"):  # numpy array or scalar
+        return _jsonable(obj.tolist())
+    if isinstance(obj, bool) or obj is None or isinstance(obj, (int, str)):
+        return obj
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    return obj
+
+
+def trajectory_record(
+    traj: Any,
+    feature_names: Sequence[str],
+    action_names: Sequence[str],
+    shaping: Sequence[float] | None = None,
+) -> dict[str, Any]:
+    """Convert a core ``Trajectory`` (numpy arrays) into the stored row fields.
+
+    ``steps[t]``: features of state t, action, action_name, env/true/train reward, shaping, frame t;
+    ``final``: features and frame of the state after the last action.
+    """
+    states = traj.states
+    actions = [int(a) for a in traj.actions]
+    T = len(actions)
+    frames = list(traj.frames or [])
+    env_r = [float(x) for x in traj.env_rewards]
+    true_r = [_num(x) for x in traj.true_rewards] if traj.true_rewards is not None else [None] * T
+    train_r = [float(x) for x in traj.train_rewards] if traj.train_rewards is not None else env_r
+
+    def feats(row: Any) -> dict[str, float]:
+        return {name: float(v) for name, v in zip(feature_names, row)}
+
+    steps = []
+    for t in range(T):
+        a = actions[t]
+        steps.append({
+            "t": t,
+            "features": feats(states[t]),
+            "action": a,
+            "action_name": action_names[a] if 0 <= a < len(action_names) else str(a),
+            "env_reward": env_r[t],
+            "true_reward": true_r[t],
+            "train_reward": train_r[t],
+            "shaping": _num(shaping[t]) if shaping is not None and t < len(shaping) else None,
+            "frame": _jsonable(frames[t]) if t < len(frames) else None,
+        })
+    final = {
+        "features": feats(states[T]) if len(states) > T else None,
+        "frame": _jsonable(frames[T]) if len(frames) > T else None,
+    }
+    trues = [x for x in true_r if x is not None]
+    metrics = _jsonable(traj.info.get("metrics", {})) if isinstance(getattr(traj, "info", None), dict) else {}
+    return {
+        "env_return": float(sum(env_r)),
+        "true_return": float(sum(trues)) if trues else None,
+        "train_return": float(sum(train_r)),
+        "length": T,
+        "steps": steps,
+        "final": final,
+        "metrics": metrics,
+    }
+
+
+def save_summary(
+    session: Session,
+    run_id: int,
+    index: int,
+    trajectories: Sequence[Any],
+    feature_names: Sequence[str] | None = None,
+    action_names: Sequence[str] | None = None,
+    metrics: Sequence[dict[str, Any]] | None = None,
+    commit: bool = True,
+) -> list[TrajectoryRow]:
+    """Store the iteration's top-m summary; ``trajectories[0]`` gets rank 0 (the best).
+
+    Items are core ``Trajectory`` objects (then ``feature_names``/``action_names`` are needed, taken
+    from the task registry when omitted) or dicts as made by :func:`trajectory_record`.
+    Idempotent: rows are updated in place by rank (marks keep pointing at them), extra old ranks
+    without marks are removed. ``metrics[i]`` (optional) are per-trajectory task metrics.
+    """
+    run = session.get(Run, run_id)
+    if run is None:
+        raise LookupError(f"run {run_id} does not exist")
+    if trajectories and not isinstance(trajectories[0], dict) and (feature_names is None or action_names is None):
+        from iters.core.envs.registry import get_task  # numpy-only; lazy to keep the store light
+
+        task = get_task(run.env)
+        feature_names = feature_names or task.feature_names
+        action_names = action_names or task.actions
+    it = ensure_iteration(session, run_id, index, commit=False)
+    existing = {row.rank: row for row in session.scalars(
+        select(TrajectoryRow).where(TrajectoryRow.iteration_id == it.id))}
+    rows = []
+    for rank, traj in enumerate(trajectories):
+        rec = traj if isinstance(traj, dict) else trajectory_record(traj, feature_names or (), action_names or ())
+        if metrics is not None and rank < len(metrics):
+            rec = {**rec, "metrics": _jsonable(metrics[rank])}
+        row = existing.pop(rank, None)
+        if row is None:
+            row = TrajectoryRow(iteration_id=it.id, rank=rank)
+            session.add(row)
+        for key in ("env_return", "true_return", "train_return", "length", "steps", "final", "metrics"):
+            if key in rec:
+                setattr(row, key, rec[key])
+        rows.append(row)
+    for row in existing.values():
+        has_marks = session.scalar(select(func.count()).select_from(Mark).where(Mark.trajectory_id == row.id))
+        if not has_marks:
+            session.delete(row)
+    it.summary_version = (it.summary_version or 0) + 1
+    session.flush()
+    if commit:
+        session.commit()
+    return rows
+
+
+def set_trajectory_shaping(
+    session: Session, run_id: int, index: int, rank: int, shaping: Sequence[float], commit: bool = True
+) -> bool:
+    """Store R_s's per-step shaping penalty on one summary trajectory (once R_s exists)."""
+    it = get_iteration(session, run_id, index)
+    if it is None:
+        return False
+    row = session.scalars(
+        select(TrajectoryRow).where(TrajectoryRow.iteration_id == it.id, TrajectoryRow.rank == rank)
+    ).first()
+    if row is None:
+        return False
+    steps = [dict(s) for s in row.steps]
+    for t, s in enumerate(steps):
+        s["shaping"] = _num(shaping[t]) if t < len(shaping) else None
+    row.steps = steps
+    it.summary_version = (it.summary_version or 0) + 1
+    session.flush()
+    if commit:
+        session.commit()
+    return True
+
+
+def trajectories_of(session: Session, iteration_id: int) -> list[TrajectoryRow]:
+    """The stored summary trajectories of an iteration, by rank."""
+    return list(session.scalars(
+        select(TrajectoryRow).where(TrajectoryRow.iteration_id == iteration_id).order_by(TrajectoryRow.rank)
+    ))
+
+
+def marks_for_iteration(session: Session, run_id: int, index: int) -> list[Mark]:
+    """The marks given on an iteration, oldest first, with ``mark.trajectory`` loaded (``.rank``)."""
+    return list(session.scalars(
+        select(Mark)
+        .join(Iteration, Mark.iteration_id == Iteration.id)
+        .where(Iteration.run_id == run_id, Iteration.index == index)
+        .options(selectinload(Mark.trajectory))
+        .order_by(Mark.id)
+    ))
+
+
+def mark_specs_for_iteration(session: Session, run_id: int, index: int) -> list[Any]:
+    """The iteration's marks as core ``MarkSpec`` (trajectory = rank, explanation as core object)."""
+    from iters.core.explanations import explanation_from_dict
+    from iters.core.spec import MarkSpec
+
+    return [
+        MarkSpec(trajectory=m.trajectory.rank, start=m.start_step, end=m.end_step,
+                 explanation=explanation_from_dict(m.explanation))
+        for m in marks_for_iteration(session, run_id, index)
+    ]
+
+
+def begin_feedback(session: Session, run_id: int, index: int) -> bool:
+    """Atomically move an iteration from ``awaiting_feedback`` to ``shaping`` (the submit).
+
+    True only for the call that made the change, so a retried submit enqueues nothing. Commits.
+    """
+    now = utcnow()
+    res = session.execute(
+        update(Iteration)
+        .where(Iteration.run_id == run_id, Iteration.index == index, Iteration.status == "awaiting_feedback")
+        .values(status="shaping", submitted_at=now, updated_at=now)
+        .execution_options(synchronize_session=False)
+    )
+    if res.rowcount == 1:
+        session.execute(
+            update(Run).where(Run.id == run_id, Run.status.not_in(RUN_TERMINAL))
+            .values(status="running", updated_at=now).execution_options(synchronize_session=False)
+        )
+    session.commit()
+    return res.rowcount == 1
+
+
+def undo_begin_feedback(session: Session, run_id: int, index: int) -> None:
+    """Revert :func:`begin_feedback` when the task could not be enqueued. Commits."""
+    session.execute(
+        update(Iteration)
+        .where(Iteration.run_id == run_id, Iteration.index == index, Iteration.status == "shaping")
+        .values(status="awaiting_feedback", submitted_at=None)
+        .execution_options(synchronize_session=False)
+    )
+    session.execute(
+        update(Run).where(Run.id == run_id, Run.status == "running")
+        .values(status="awaiting_feedback").execution_options(synchronize_session=False)
+    )
+    session.commit()

@@ -1,0 +1,69 @@
+"""Marks: inclusive step ranges of a summary trajectory with an explanation.
+
+The API checks the rules of the game before calling these; :func:`lock_iteration` serialises mark
+changes with the submit (a mark is never added after the worker has read the marks).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from iters.store.models import Iteration, Mark, TrajectoryRow
+
+
+def lock_iteration(session: Session, iteration_id: int) -> Iteration | None:
+    """Re-read the iteration with a row lock (``FOR UPDATE`` on PostgreSQL; SQLite locks the file)."""
+    return session.scalars(
+        select(Iteration).where(Iteration.id == iteration_id).with_for_update()
+        .execution_options(populate_existing=True)
+    ).first()
+
+
+def add_mark(
+    session: Session,
+    iteration_id: int,
+    trajectory_id: int,
+    start_step: int,
+    end_step: int,
+    explanation: dict[str, Any],
+    author_id: int | None,
+) -> Mark:
+    """Insert a mark (already validated)."""
+    mark = Mark(iteration_id=iteration_id, trajectory_id=trajectory_id, start_step=start_step,
+                end_step=end_step, explanation=explanation, author_id=author_id)
+    session.add(mark)
+    session.flush()
+    return mark
+
+
+def get_mark(session: Session, iteration_id: int, mark_id: int) -> Mark | None:
+    """A mark of this iteration, or None."""
+    mark = session.get(Mark, mark_id)
+    if mark is None or mark.iteration_id != iteration_id:
+        return None
+    return mark
+
+
+def list_marks(session: Session, iteration_id: int) -> list[Mark]:
+    """The marks of an iteration, oldest first."""
+    return list(session.scalars(select(Mark).where(Mark.iteration_id == iteration_id).order_by(Mark.id)))
+
+
+def marks_of_run(session: Session, run_id: int) -> list[tuple[Mark, int, int]]:
+    """Every mark of a run with its iteration index and trajectory rank, for export."""
+    rows = session.execute(
+        select(Mark, Iteration.index, TrajectoryRow.rank)
+        .join(Iteration, Mark.iteration_id == Iteration.id)
+        .join(TrajectoryRow, Mark.trajectory_id == TrajectoryRow.id)
+        .where(Iteration.run_id == run_id)
+        .order_by(Iteration.index, Mark.id)
+    ).all()
+    return [(m, int(i), int(r)) for m, i, r in rows]
+
+
+def delete_mark(session: Session, mark: Mark) -> None:
+    """Remove a mark."""
+    session.delete(mark)
+    session.flush()
