@@ -51,6 +51,7 @@ _FACTORIES: dict[str, Callable[[], TaskSpec]] = {
     "gridworld": _gridworld, "inventory": _inventory, "highway": _highway, "cartpole": _cartpole,
 }
 _TASKS: dict[str, TaskSpec] = {}
+_ORDER: list[str] = list(_FACTORIES)  # registration order, stable whatever gets built first
 
 
 def register_task(spec: TaskSpec, *, replace: bool = False) -> None:
@@ -61,10 +62,12 @@ def register_task(spec: TaskSpec, *, replace: bool = False) -> None:
         raise ValueError(f"task {spec.name!r} is already registered (pass replace=True to override)")
     _FACTORIES.pop(spec.name, None)
     _TASKS[spec.name] = spec
+    if spec.name not in _ORDER:
+        _ORDER.append(spec.name)
 
 
 def _names() -> list[str]:
-    return list(dict.fromkeys([*_TASKS, *_FACTORIES]))
+    return list(_ORDER)
 
 
 def _resolve(name: str) -> TaskSpec:
