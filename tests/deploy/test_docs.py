@@ -1,0 +1,37 @@
+"""The README stays true: every ITERS_* setting is documented, and the files it links to are there
+(except the ones other parts produce at test time)."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from iters.settings import Settings
+
+ROOT = Path(__file__).resolve().parents[2]
+README = (ROOT / "README.md").read_text()
+PRODUCED_LATER = {"frontend/e2e/screenshots/review.png", "bench/README.md", "docs/scripted-feedback.md"}
+
+
+def test_every_setting_is_in_the_configuration_reference() -> None:
+    reference = README.split("## Configuration reference", 1)[1]
+    missing = [f"ITERS_{name.upper()}" for name in Settings.model_fields
+               if f"`ITERS_{name.upper()}`" not in reference]
+    assert not missing, f"document these in README.md's configuration reference: {missing}"
+
+
+def test_compose_variables_are_documented() -> None:
+    compose = (ROOT / "docker-compose.yml").read_text()
+    for name in set(re.findall(r"\$\{(\w+)", compose)):
+        assert name in README, f"{name} (docker-compose.yml) is not in README.md"
+
+
+def test_local_links_exist() -> None:
+    for target in re.findall(r"\]\(([^)#:]+)\)", README):
+        if target not in PRODUCED_LATER:
+            assert (ROOT / target).exists(), f"README.md links to a missing file: {target}"
+
+
+def test_make_targets_in_readme_exist() -> None:
+    makefile = (ROOT / "Makefile").read_text()
+    for target in set(re.findall(r"`make ([a-z][\w-]*)", README)):
+        assert re.search(rf"^{target}:", makefile, re.M), f"README.md mentions `make {target}`"
