@@ -266,7 +266,8 @@ def test_highway_few_steps_frame_and_true_reward():
     u = env.unwrapped
     assert u.config["lanes_count"] == 4 and u.config["right_lane_reward"] == 0
     assert u.config["observation"]["vehicles_count"] == 5
-    states, acts, r_env, r_true, frames, term, trunc = rollout(env, [0, 2, 0, 2, 1, 1], seed=0)
+    states, acts, r_env, r_true, frames, term, trunc = rollout(env, [0, 2, 0, 2, 0, 2], seed=1)
+    assert not term and len(acts) == 6  # seed 1: zig-zag without a crash
     f = frames[-1]
     assert f["lanes_count"] == 4 and f["lane_width"] == pytest.approx(4.0)
     assert sum(v["is_ego"] for v in f["vehicles"]) == 1
@@ -279,8 +280,7 @@ def test_highway_few_steps_frame_and_true_reward():
     np.testing.assert_allclose(r_true, r_env - 0.8 * (trailing >= 3))
     m = task.metrics(traj)
     assert m["lane_changes"] == changes.sum() and 0 <= m["collision"] <= 1 and m["mean_speed"] > 0
-    if not term:  # changing lane left/right alternately: a change per step
-        assert changes[:4].sum() >= 3 and (r_true < r_env).any()
+    assert changes.sum() == 6 and (r_true < r_env).sum() == 4  # penalised from the 3rd change on
     env.close()
 
 

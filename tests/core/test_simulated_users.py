@@ -1,0 +1,100 @@
+"""The paper's simulated users on hand-built trajectories."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from iters.core.envs import get_task
+from iters.core.explanations import ActionExplanation, FeatureExplanation, RuleExplanation
+from iters.core.simulated_users import gridworld_user, highway_user, inventory_user
+from iters.core.spec import MarkSpec, Trajectory
+
+
+def traj(states, actions) -> Trajectory:
+    s = np.asarray(states, np.float32)
+    a = np.asarray(actions, np.int64)
+    z = np.zeros(a.shape[0])
+    return Trajectory(s, a, z, z, z)
+
+
+def grid(actions, goal_at_end=False) -> Trajectory:
+    T = len(actions)
+    s = np.tile(np.array([0, 0, 3, 3, 0], np.float32), (T + 1, 1))
+    if goal_at_end:
+        s[-1, :2] = 3
+    return traj(s, actions)
+
+
+def test_tasks_wire_their_users():
+    assert get_task("gridworld").simulated_user is gridworld_user
+    assert get_task("inventory").simulated_user is inventory_user
+    assert get_task("highway").simulated_user is highway_user
+    assert get_task("cartpole").simulated_user is None
+
+
+def test_gridworld_marks_one_four_turn_window_of_best_ranked():
+    trajs = [grid([0, 1, 1, 1, 0, 1]), grid([0, 0, 1, 1, 1, 1, 1]), grid([1, 1, 1, 1])]
+    marks = gridworld_user(trajs, 5)
+    assert marks == [MarkSpec(1, 2, 5, ActionExplanation())]
+    assert marks[0].end - marks[0].start + 1 == 4
+
+
+def test_gridworld_no_marks_when_a_trajectory_reaches_the_goal():
+    trajs = [grid([1, 1, 1, 1]), grid([0, 0, 0], goal_at_end=True)]
+    assert gridworld_user(trajs, 5) == []
+
+
+def test_gridworld_no_marks_without_four_turns():
+    assert gridworld_user([grid([1, 1, 1, 0, 1, 1, 1])], 5) == []
+
+
+def test_gridworld_user_needs_l_of_four():
+    with pytest.raises(ValueError, match="l=3"):
+        gridworld_user([grid([1, 1, 1, 1])], 3)
+
+
+def inv(actions) -> Trajectory:
+    return traj(np.zeros((len(actions) + 1, 1)), actions)
+
+
+def test_inventory_marks_first_week_with_more_than_five_orders():
+    ok = inv([1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0])  # never > 5 in 7 days
+    bad = inv([0, 0, 1, 2, 0, 3, 1, 1, 4, 0, 0, 0, 0, 0])  # days 2..8: 6 orders
+    marks = inventory_user([ok, bad, inv([1] * 14)], 7)
+    assert marks == [MarkSpec(1, 2, 8, RuleExplanation("COUNT(action > 0) > 5"))]
+
+
+def test_inventory_exactly_five_orders_is_fine():
+    assert inventory_user([inv([1, 1, 1, 1, 1, 0, 0] * 2)], 7) == []
+
+
+def test_inventory_rule_parses_if_rules_available():
+    rules = pytest.importorskip("iters.core.rules")
+    parse = getattr(rules, "parse_rule", None)
+    if parse is None:
+        pytest.skip("rule parser not there yet")
+    parse("COUNT(action > 0) > 5", ["stock"])
+
+
+def hw(ys) -> Trajectory:
+    s = np.zeros((len(ys), 5), np.float32)
+    s[:, 0], s[:, 2] = 1.0, ys
+    return traj(s, np.ones(len(ys) - 1))
+
+
+def test_highway_marks_every_window_with_three_lane_changes_greedily():
+    # changes at steps 1, 2, 3 (→ first full window 0..4), then 8, 9, 11 (→ 7..11); 0.02 jitter ignored
+    ys = [0.5, 0.5, 0.75, 0.5, 0.25, 0.25, 0.27, 0.25, 0.25, 0.5, 0.75, 0.75, 0.5, 0.5, 0.5]
+    quiet = hw([0.25] * 10)
+    marks = highway_user([quiet, hw(ys)], 5)
+    assert marks == [MarkSpec(1, 0, 4, FeatureExplanation(("y",))), MarkSpec(1, 7, 11, FeatureExplanation(("y",)))]
+
+
+def test_highway_marks_are_non_overlapping():
+    ys = np.array([0.0, 0.25] * 8)  # a change at every step
+    marks = highway_user([hw(ys)], 5)
+    assert [(m.start, m.end) for m in marks] == [(0, 4), (5, 9), (10, 14)]
+
+
+def test_highway_two_changes_not_marked():
+    assert highway_user([hw([0, .25, .25, .5, .5, .5, .5])], 5) == []
