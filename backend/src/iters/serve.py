@@ -111,7 +111,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
         migrate(settings.database_url)
     import uvicorn
 
-    spec, _ = _resolve(_CREATE_APP)
+    # ITERS_APP_FACTORY=module:function serves another app factory (used by the supervisor's tests).
+    override = os.environ.get("ITERS_APP_FACTORY")
+    spec, _ = _resolve((override,) if override else _CREATE_APP)
     ui = f"UI from {settings.static_dir}" if settings.static_dir else "UI not built: API only"
     print(f"iters: serving http://{settings.host}:{settings.port}/ ({ui})", flush=True)
     uvicorn.run(
