@@ -147,8 +147,8 @@ class ItersClient:
         explanation: dict[str, Any],
     ) -> dict[str, Any]:
         """Post one mark: ``trajectory`` is the trajectory id the API gave, steps inclusive."""
-        body = {"trajectory_id": trajectory, "trajectory": trajectory, "start_step": start_step,
-                "end_step": end_step, "explanation": explanation}
+        body = {"trajectory_id": trajectory, "start_step": start_step, "end_step": end_step,
+                "explanation": explanation}
         return self.request("POST", f"/runs/{run_id}/iterations/{i}/marks", json=body, idempotent=False)
 
     def delete_mark(self, run_id: int, i: int, mark_id: int) -> None:

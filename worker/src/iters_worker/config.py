@@ -1,0 +1,41 @@
+"""Worker settings: the shared :class:`iters.settings.Settings` plus claim/heartbeat/retry knobs."""
+from __future__ import annotations
+
+import os
+import socket
+from functools import lru_cache
+from pathlib import Path
+
+from iters.settings import Settings
+
+
+class WorkerSettings(Settings):
+    """``ITERS_*`` variables; the extra ones only matter to the worker."""
+
+    # A claim whose heartbeat is older than this is considered abandoned (worker died).
+    stale_after_s: float = 60.0
+    heartbeat_s: float = 5.0
+    # Claims per (iteration, phase) before the iteration (and the run) is marked failed.
+    max_attempts: int = 3
+    # Seconds between two progress writes to the store (progress also needs >= progress_every steps).
+    progress_interval_s: float = 1.0
+    progress_every: int = 200
+    # The worker's own sweep for abandoned work (0 disables the periodic sweep; startup sweep stays).
+    recovery_interval_s: float = 30.0
+    # Seconds before a retry of a failed task.
+    retry_countdown_s: float = 2.0
+
+
+@lru_cache
+def get_worker_settings() -> WorkerSettings:
+    return WorkerSettings()
+
+
+def worker_id() -> str:
+    """Identifies this process in claims: host:pid."""
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def run_dir(settings: Settings, run_id: int) -> Path:
+    """Artifacts of one run: checkpoints, replay buffer, B/M, R_s (``artifacts_dir/run_<id>``)."""
+    return Path(settings.artifacts_dir) / f"run_{run_id}"

@@ -1,0 +1,344 @@
+"""Orchestration of one run's phases: iters.core.loop steps + the store, testable without Celery.
+
+Each phase function claims (run, iteration, phase) in the DB, does its work with a heartbeat thread
+running, writes its results under the claim, releases it, and returns the follow-up tasks (the Celery
+adapter enqueues them *after* the DB commit; a follow-up lost in between is found by :func:`recover`).
+A redelivered or duplicated task finds the claim busy or the phase done and returns nothing.
+Torch is only imported through ``ctx.steps`` (lazily), never at module import.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import threading
+import time
+import traceback
+from contextlib import contextmanager
+from dataclasses import dataclass, field, fields, is_dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterator, Protocol, Sequence
+
+from sqlalchemy.orm import Session, sessionmaker
+
+from iters.core.explanations import explanation_to_dict
+from iters.core.spec import MarkSpec, Trajectory
+from iters.store import baselines as baselines_repo
+from iters.store import iterations as its
+from iters.store import runs as runs_repo
+from iters.store.models import RUN_TERMINAL, Run
+from iters_worker import store_ops as ops
+from iters_worker.config import WorkerSettings, run_dir
+
+log = logging.getLogger("iters_worker")
+
+NextTask = tuple[str, dict[str, Any]]  # (task short name, kwargs)
+
+
+class RunStopped(Exception):
+    """The run was stopped (or failed) while we worked: end at this safe point."""
+
+
+class Steps(Protocol):
+    """What the pipeline needs from the core (``iters.core.loop``); tests pass a fake."""
+
+    def make_config(self, run: Run, workdir: Path) -> Any: ...
+    def init_run(self, cfg: Any) -> Any: ...
+    def baselines(self, cfg: Any, cache_dir: Path) -> dict[str, dict]: ...
+    def train_chunk(self, cfg: Any, i: int, progress_cb: Callable[..., Any]) -> Any: ...
+    def summarize(self, cfg: Any, i: int) -> list[Trajectory]: ...
+    def evaluate(self, cfg: Any, i: int) -> dict[str, Any]: ...
+    def apply_feedback(self, cfg: Any, i: int, marks: list[Any]) -> dict[str, Any]: ...
+    def make_marks(self, trajs: Sequence[Trajectory], specs: Sequence[MarkSpec]) -> list[Any]: ...
+    def task(self, env: str) -> Any: ...
+
+
+@dataclass
+class Context:
+    session_factory: sessionmaker[Session]
+    settings: WorkerSettings
+    worker: str
+    steps: Steps
+    timers: dict[str, float] = field(default_factory=dict)
+
+
+@contextmanager
+def _session(ctx: Context) -> Iterator[Session]:
+    s = ctx.session_factory()
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+class _Heartbeat:
+    """Refreshes the claim every ``heartbeat_s`` in a thread; ``lost`` is set if the claim is gone."""
+
+    def __init__(self, ctx: Context, claim: ops.Claim) -> None:
+        self.ctx, self.claim = ctx, claim
+        self.lost = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True, name="iters-heartbeat")
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.ctx.settings.heartbeat_s):
+            try:
+                with _session(self.ctx) as s:
+                    if not ops.heartbeat(s, self.claim):
+                        self.lost.set()
+                        return
+            except Exception:  # a DB hiccup: try again next beat
+                log.exception("heartbeat failed")
+
+    def __enter__(self) -> "_Heartbeat":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+
+class PhaseError(RuntimeError):
+    """A phase failed; ``final`` when its attempts are used up (iteration and run are failed)."""
+
+    def __init__(self, message: str, final: bool) -> None:
+        super().__init__(message)
+        self.final = final
+
+
+def _run(ctx: Context, run_id: int) -> Run:
+    with _session(ctx) as s:
+        run = s.get(Run, run_id)
+        if run is None:
+            raise RunStopped(f"run {run_id} does not exist")
+        s.expunge(run)
+        return run
+
+
+def _check_active(ctx: Context, claim: ops.Claim, hb: _Heartbeat | None = None) -> None:
+    """The safe-point check: raise if our claim was taken over or the run was stopped."""
+    if hb is not None and hb.lost.is_set():
+        raise ops.ClaimLost(f"claim on run {claim.run_id} iteration {claim.index} lost")
+    with _session(ctx) as s:
+        run = s.get(Run, claim.run_id)
+        if run is None or run.status in RUN_TERMINAL:
+            raise RunStopped(f"run {claim.run_id} is {run.status if run else 'deleted'}")
+
+
+def _claim(ctx: Context, run_id: int, i: int, phase: str) -> ops.Claim | None:
+    with _session(ctx) as s:
+        c = ops.claim(s, run_id, i, phase, ctx.worker, stale_after_s=ctx.settings.stale_after_s,
+                      max_attempts=ctx.settings.max_attempts)
+    if isinstance(c, ops.ClaimRefused):
+        log.info("run %s iteration %s %s: not claimed (%s: %s)", run_id, i, phase, c.reason, c.detail)
+        return None
+    log.info("run %s iteration %s %s: claimed by %s (attempt %s)", run_id, i, phase, ctx.worker, c.attempt)
+    return c
+
+
+@contextmanager
+def _phase(ctx: Context, claim: ops.Claim) -> Iterator[_Heartbeat]:
+    """Heartbeat while the body runs. On a stop: release. On an error: record it and release (the
+    task retries) or, on the last attempt, fail the iteration and the run."""
+    with _Heartbeat(ctx, claim) as hb:
+        try:
+            yield hb
+        except ops.ClaimLost:
+            raise
+        except RunStopped as exc:
+            with _session(ctx) as s:
+                ops.release_with_error(s, claim, f"stopped: {exc}")
+            raise
+        except Exception as exc:
+            tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__)[-6:])
+            msg = f"{claim.phase} attempt {claim.attempt} on {ctx.worker}: {type(exc).__name__}: {exc}\n{tb}"
+            final = claim.attempt >= ctx.settings.max_attempts
+            with _session(ctx) as s:
+                (ops.fail if final else ops.release_with_error)(s, claim, msg)
+            raise PhaseError(msg, final) from exc
+
+
+def config_hash(run: Run) -> str:
+    """Key of the baseline cache: env, env kwargs, k, n, DQN parameters."""
+    key = {"env": run.env, "env_kwargs": run.env_kwargs, "k": run.k, "n": run.n, "dqn": run.dqn}
+    return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()
+
+
+# ---- phases --------------------------------------------------------------------------------
+def start_run(ctx: Context, run_id: int) -> list[NextTask]:
+    """B⁽⁰⁾ and (when the run asks for evaluation) the cached M_env / M_true baselines."""
+    claim = _claim(ctx, run_id, 1, "init")
+    if claim is None:
+        return []
+    run = _run(ctx, run_id)
+    with _phase(ctx, claim):
+        with _session(ctx) as s:
+            runs_repo.set_run_status(s, run_id, "running")
+        cfg = ctx.steps.make_config(run, run_dir(ctx.settings, run_id))
+        t0 = time.perf_counter()
+        ctx.steps.init_run(cfg)
+        timings: dict[str, float] = {"buffer0_s": time.perf_counter() - t0}
+        metrics: dict[str, Any] = {}
+        if run.evaluate_baselines:
+            t0 = time.perf_counter()
+            chash = config_hash(run)
+            with _session(ctx) as s:
+                cached = {k: b.metrics for k in ("m_env", "m_true")
+                          if (b := baselines_repo.get_baseline(s, run.env, chash, run.seed, k)) is not None}
+            if len(cached) < 2:
+                computed = ctx.steps.baselines(cfg, Path(ctx.settings.artifacts_dir))
+                with _session(ctx) as s:
+                    for kind, m in computed.items():
+                        if kind not in cached:
+                            baselines_repo.save_baseline(s, run.env, chash, run.seed, kind, m)
+                cached = {**computed, **cached}
+            metrics["baselines"] = cached
+            timings["baselines_s"] = time.perf_counter() - t0
+        with _session(ctx) as s:
+            ops.record(s, claim, metrics=metrics, timings=timings, phase_done=True, release=True)
+    return [("train_iteration", {"run_id": run_id, "iteration": 1})]
+
+
+def train_iteration(ctx: Context, run_id: int, i: int) -> list[NextTask]:
+    """Train chunk i (from checkpoint i-1), unroll the top-m summary, evaluate, store; then wait for
+    feedback, or with ``run.auto`` let the built-in simulated user answer and submit."""
+    claim = _claim(ctx, run_id, i, "train")
+    if claim is None:
+        return []
+    run = _run(ctx, run_id)
+    st = ctx.settings
+    with _phase(ctx, claim) as hb:
+        with _session(ctx) as s:
+            its.set_iteration_status(s, run_id, i, "training")
+        cfg = ctx.steps.make_config(run, run_dir(st, run_id))
+        last = {"t": -1e9}
+        store_s = [0.0]
+
+        def progress(done: int, total: int | None = None, *_: Any) -> bool:
+            now = time.monotonic()
+            final = total is not None and done >= total
+            if not final and now - last["t"] < st.progress_interval_s:
+                return True
+            last["t"] = now
+            t0 = time.perf_counter()
+            _check_active(ctx, claim, hb)
+            with _session(ctx) as s:
+                if not ops.set_progress(s, claim, int(done), int(total or run.k)):
+                    raise ops.ClaimLost("claim lost during training")
+            store_s[0] += time.perf_counter() - t0
+            return True
+
+        t0 = time.perf_counter()
+        ctx.steps.train_chunk(cfg, i, progress)
+        t_train = time.perf_counter() - t0
+        _check_active(ctx, claim, hb)
+        t0 = time.perf_counter()
+        trajs = ctx.steps.summarize(cfg, i)
+        t_unroll = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        metrics = ctx.steps.evaluate(cfg, i)
+        t_eval = time.perf_counter() - t0
+        task = ctx.steps.task(run.env)
+        t0 = time.perf_counter()
+        with _session(ctx) as s:
+            its.save_summary(s, run_id, i, trajs, task.feature_names, task.actions,
+                             metrics=[task.metrics(t) for t in trajs])
+        timings = {"train_s": t_train - store_s[0], "progress_writes_s": store_s[0],
+                   "unroll_s": t_unroll, "evaluate_s": t_eval,
+                   "store_summary_s": time.perf_counter() - t0}
+        auto_marks: list[dict[str, Any]] | None = None
+        if run.auto:
+            t0 = time.perf_counter()
+            specs = task.simulated_user(trajs, run.l) if task.simulated_user is not None else []
+            auto_marks = [{"rank": m.trajectory, "start": int(m.start), "end": int(m.end),
+                           "explanation": explanation_to_dict(m.explanation)} for m in specs]
+            timings["simulated_user_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        with _session(ctx) as s:
+            if auto_marks is not None:
+                ops.add_auto_marks(s, claim, auto_marks)
+            timings["store_status_s"] = time.perf_counter() - t0
+            ops.record(s, claim, metrics=metrics, timings=timings, status="awaiting_feedback",
+                       phase_done=True, release=True)
+            if auto_marks is not None:
+                its.begin_feedback(s, run_id, i)  # as if the user had submitted
+    if run.auto:
+        return [("apply_feedback", {"run_id": run_id, "iteration": i})]
+    return []
+
+
+def apply_feedback(ctx: Context, run_id: int, i: int) -> list[NextTask]:
+    """Apply iteration i's stored marks (augment, B/M, retrain R_s), then go on or finish the run."""
+    claim = _claim(ctx, run_id, i, "feedback")
+    if claim is None:
+        return []
+    run = _run(ctx, run_id)
+    with _phase(ctx, claim) as hb:
+        t0 = time.perf_counter()
+        task = ctx.steps.task(run.env)
+        with _session(ctx) as s:
+            it = its.get_iteration(s, run_id, i)
+            assert it is not None
+            rows = its.trajectories_of(s, it.id)
+            specs = its.mark_specs_for_iteration(s, run_id, i)
+            authors = sorted({m.author_id for m in its.marks_for_iteration(s, run_id, i)
+                              if m.author_id is not None})
+            trajs = [row_to_trajectory(r, task.feature_names) for r in rows]
+        t_read = time.perf_counter() - t0
+        cfg = ctx.steps.make_config(run, run_dir(ctx.settings, run_id))
+        t0 = time.perf_counter()
+        stats = ctx.steps.apply_feedback(cfg, i, ctx.steps.make_marks(trajs, specs)) or {}
+        t_fb = time.perf_counter() - t0
+        _check_active(ctx, claim, hb)
+        finished = i >= run.n
+        t0 = time.perf_counter()
+        with _session(ctx) as s:
+            ops.record(s, claim, status="done",
+                       metrics={"feedback": {**_jsonable(stats), "marks": len(specs), "author_ids": authors}},
+                       timings={"feedback_s": t_fb, "store_read_s": t_read}, phase_done=True)
+            if finished:
+                runs_repo.set_run_status(s, run_id, "done")
+            else:
+                its.ensure_iteration(s, run_id, i + 1)
+            ops.record(s, claim, timings={"store_write_s": time.perf_counter() - t0}, release=True)
+    return [] if finished else [("train_iteration", {"run_id": run_id, "iteration": i + 1})]
+
+
+def recover(ctx: Context) -> list[NextTask]:
+    """Follow-up tasks for abandoned work (dead workers, lost messages); duplicates are no-ops."""
+    with _session(ctx) as s:
+        found = ops.abandoned_work(s, ctx.settings.stale_after_s)
+    out: list[NextTask] = []
+    for name, run_id, i in found:
+        kw: dict[str, Any] = {"run_id": run_id}
+        if name != "start_run":
+            kw["iteration"] = i
+        out.append((name, kw))
+    if out:
+        log.warning("recovery: re-enqueueing %s", out)
+    return out
+
+
+# ---- helpers -------------------------------------------------------------------------------
+def row_to_trajectory(row: Any, feature_names: Sequence[str]) -> Trajectory:
+    """A stored TrajectoryRow back to spec.Trajectory (what the user saw is what is learned from)."""
+    from iters.client.simulate import trajectory_from_api
+
+    t = trajectory_from_api({"id": row.id, "rank": row.rank, "steps": row.steps, "final": row.final},
+                            feature_names)
+    return t
+
+
+def _jsonable(d: Any) -> Any:
+    if isinstance(d, dict):
+        return {str(k): _jsonable(v) for k, v in d.items()}
+    if isinstance(d, (list, tuple)):
+        return [_jsonable(v) for v in d]
+    if hasattr(d, "item"):
+        return d.item()
+    if is_dataclass(d):
+        return {f.name: _jsonable(getattr(d, f.name)) for f in fields(d)}
+    if isinstance(d, (int, float, str, bool)) or d is None:
+        return d
+    return str(d)

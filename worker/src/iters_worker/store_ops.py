@@ -1,0 +1,207 @@
+"""Worker-side use of the store (``iters.store.iterations`` etc.): claims with a per-phase attempt cap,
+fenced writes, the auto user's marks and the sweep for abandoned work.
+
+A claim on (run, iteration, phase) lives in the iteration row (``iters.store.iterations.claim_iteration``);
+writes made under it check that this worker still holds it, so a worker declared dead that wakes up
+cannot overwrite its successor's work. Phases: ``init`` (B⁽⁰⁾ + baselines, on iteration 1),
+``train`` (chunk + summary; iteration in ``training``), ``feedback`` (iteration in ``shaping``).
+Per phase, every claim is logged in ``timings["claims"]``; the attempt count comes from that log.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import timedelta, timezone
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from iters.store import iterations as its
+from iters.store import marks as marks_repo
+from iters.store import runs as runs_repo
+from iters.store.models import RUN_TERMINAL, Iteration, Run, User, utcnow
+
+SIMULATED_USER = "simulated-user"
+
+
+class ClaimLost(RuntimeError):
+    """Another worker took over this claim (ours went stale) or the run moved on."""
+
+
+@dataclass(frozen=True)
+class Claim:
+    run_id: int
+    index: int
+    phase: str
+    worker: str
+    attempt: int
+
+
+@dataclass(frozen=True)
+class ClaimRefused:
+    """``done`` (nothing to do), ``busy`` (held by a live worker), ``failed``, ``stopped``."""
+
+    reason: str
+    detail: str = ""
+
+
+def _aware(t: Any) -> Any:
+    if t is not None and t.tzinfo is None:  # SQLite gives naive datetimes back
+        return t.replace(tzinfo=timezone.utc)
+    return t
+
+
+def _phases_done(it: Iteration) -> list[str]:
+    return list((it.timings or {}).get("phases_done", []))
+
+
+def claim(
+    session: Session, run_id: int, index: int, phase: str, worker: str, *,
+    stale_after_s: float, max_attempts: int,
+) -> Claim | ClaimRefused:
+    """Claim (run, index, phase); at most ``max_attempts`` claims per phase, then the iteration fails."""
+    run = session.get(Run, run_id)
+    if run is None or run.status in RUN_TERMINAL:
+        session.rollback()
+        return ClaimRefused("stopped", f"run {run_id} is {run.status if run else 'missing'}")
+    it = its.ensure_iteration(session, run_id, index)
+    if phase in _phases_done(it) or it.status in ("done", "failed"):
+        return ClaimRefused("done", f"iteration {index} is {it.status}; {phase} done")
+    if phase == "init" and it.status != "training":
+        return ClaimRefused("done", f"iteration {index} is {it.status}")
+    if not its.claim_iteration(session, run_id, index, phase, worker, stale_after_s=stale_after_s):
+        session.expire_all()
+        run, it = session.get(Run, run_id), its.get_iteration(session, run_id, index)
+        if run is None or run.status in RUN_TERMINAL:
+            return ClaimRefused("stopped", f"run {run_id} is {run.status if run else 'missing'}")
+        if it is not None and it.status != its.PHASE_STATUS.get(phase, it.status):
+            return ClaimRefused("done", f"iteration {index} is {it.status}")
+        return ClaimRefused("busy", f"held by {it.claimed_by if it else '?'} ({it.claim_phase if it else ''})")
+    session.expire_all()
+    it = its.get_iteration(session, run_id, index)
+    assert it is not None
+    timings = dict(it.timings or {})
+    log = list(timings.get("claims", []))
+    attempt = 1 + sum(1 for c in log if c.get("phase") == phase)
+    log.append({"phase": phase, "worker": worker, "attempt": attempt, "at": utcnow().isoformat(),
+                "steps_done": it.steps_done})
+    timings["claims"] = log
+    it.timings = timings
+    session.commit()
+    c = Claim(run_id, index, phase, worker, attempt)
+    if attempt > max_attempts:
+        msg = f"{phase} gave up after {max_attempts} attempts; last error: {it.last_error or 'worker lost'}"
+        its.set_iteration_status(session, run_id, index, "failed", error=msg)
+        its.release_claim(session, run_id, index, worker)
+        return ClaimRefused("failed", msg)
+    return c
+
+
+def _held(session: Session, c: Claim) -> Iteration:
+    session.expire_all()
+    it = its.get_iteration(session, c.run_id, c.index)
+    if it is None or it.claimed_by != c.worker or it.claim_phase != c.phase:
+        raise ClaimLost(f"run {c.run_id} iteration {c.index}: {c.phase} claim of {c.worker} lost")
+    return it
+
+
+def heartbeat(session: Session, c: Claim) -> bool:
+    return its.heartbeat(session, c.run_id, c.index, c.worker)
+
+
+def set_progress(session: Session, c: Claim, steps_done: int, total: int) -> bool:
+    return its.set_progress(session, c.run_id, c.index, steps_done / max(1, total), steps_done=steps_done,
+                            worker_id=c.worker)
+
+
+def record(session: Session, c: Claim, *, metrics: dict | None = None, timings: dict | None = None,
+           status: str | None = None, phase_done: bool = False, release: bool = False) -> None:
+    """Merge metrics and this phase's timings, set the status, finish/release the phase; fenced."""
+    it = _held(session, c)
+    t = dict(it.timings or {})
+    if timings:
+        t[c.phase] = {**t.get(c.phase, {}), **timings}
+    if phase_done:
+        t["phases_done"] = sorted(set(t.get("phases_done", [])) | {c.phase})
+    its.record_metrics(session, c.run_id, c.index, metrics=metrics, timings=t, commit=False)
+    if status is not None:
+        its.set_iteration_status(session, c.run_id, c.index, status, commit=False)
+    session.commit()
+    if release:
+        its.release_claim(session, c.run_id, c.index, c.worker)
+
+
+def release_with_error(session: Session, c: Claim, error: str) -> None:
+    """Record the error on the iteration and give the claim up (a retry may take it at once)."""
+    it = its.get_iteration(session, c.run_id, c.index)
+    if it is not None and it.claimed_by == c.worker:
+        it.last_error = error[:10_000]
+        session.commit()
+        its.release_claim(session, c.run_id, c.index, c.worker)
+
+
+def fail(session: Session, c: Claim, error: str) -> None:
+    """The phase gave up: iteration and run ``failed`` with the reason."""
+    its.set_iteration_status(session, c.run_id, c.index, "failed", error=error)
+    its.release_claim(session, c.run_id, c.index, c.worker)
+
+
+def simulated_user_id(session: Session) -> int:
+    """The user 'simulated-user', author of the marks made inside the worker (created on first use)."""
+    uid = session.scalar(select(User.id).where(User.name == SIMULATED_USER))
+    if uid is None:
+        try:
+            with session.begin_nested():
+                session.add(User(name=SIMULATED_USER, token_hash=None, is_local=False))
+        except IntegrityError:
+            pass
+        uid = session.scalar(select(User.id).where(User.name == SIMULATED_USER))
+        session.commit()
+    return int(uid)
+
+
+def add_auto_marks(session: Session, c: Claim, marks: list[dict[str, Any]]) -> int:
+    """Store the built-in user's marks (rank, start, end, explanation) once; a retry adds none."""
+    it = _held(session, c)
+    if marks_repo.list_marks(session, it.id):
+        return 0
+    author = simulated_user_id(session)
+    by_rank = {t.rank: t.id for t in its.trajectories_of(session, it.id)}
+    for m in marks:
+        marks_repo.add_mark(session, it.id, by_rank[m["rank"]], m["start"], m["end"], m["explanation"],
+                            author)
+    session.commit()
+    return len(marks)
+
+
+def abandoned_work(session: Session, stale_after_s: float) -> list[tuple[str, int, int]]:
+    """(task, run_id, iteration) for active runs whose current step nobody holds and did not move.
+
+    Covers a worker killed mid-task (its claim's heartbeat is stale) and a follow-up task lost between
+    a commit and its enqueue. A duplicate is harmless: the second delivery finds the claim taken or
+    the phase done. Iterations awaiting feedback (not submitted) are left alone.
+    """
+    cutoff = utcnow() - timedelta(seconds=stale_after_s)
+    out: list[tuple[str, int, int]] = []
+    for run in session.scalars(select(Run).where(Run.status.not_in(RUN_TERMINAL))).all():
+        rows = its.list_iterations(session, run.id)
+        if not rows:
+            if _aware(run.updated_at) < cutoff:
+                out.append(("start_run", run.id, 0))
+            continue
+        last = rows[-1]
+        moved = _aware(last.heartbeat_at) or _aware(last.updated_at)
+        if moved is not None and moved >= cutoff:
+            continue
+        if last.status == "training":
+            init_done = "init" in _phases_done(rows[0])
+            out.append(("train_iteration", run.id, last.index) if init_done or last.index > 1
+                       else ("start_run", run.id, 0))
+        elif last.status == "shaping":
+            out.append(("apply_feedback", run.id, last.index))
+        elif last.status == "done" and last.index < run.n:
+            out.append(("train_iteration", run.id, last.index + 1))
+        elif last.status == "done":
+            runs_repo.set_run_status(session, run.id, "done")
+    return out

@@ -1,0 +1,92 @@
+"""Celery tasks: thin adapters over :mod:`iters_worker.pipeline`.
+
+Each task runs one phase and enqueues its follow-ups after the phase committed. A redelivered or
+duplicate message is a no-op (the DB claim). A failed phase is retried up to ``max_attempts`` in all
+(the claim log in the iteration counts attempts, so retries and redeliveries share the cap) with the
+reason recorded in ``iteration.last_error``; then the iteration and the run are failed.
+A stopped run ends at the next safe point (progress callback, between phases).
+"""
+from __future__ import annotations
+
+import logging
+from functools import lru_cache
+from typing import Any, Callable
+
+from celery import Task
+
+from iters.queue import APPLY_FEEDBACK, START_RUN, TRAIN_ITERATION, TRAINING_QUEUE
+from iters_worker import pipeline
+from iters_worker.app import app
+from iters_worker.config import get_worker_settings, worker_id
+from iters_worker.store_ops import ClaimLost
+
+log = logging.getLogger("iters_worker")
+
+TASK_NAMES = {"start_run": START_RUN, "train_iteration": TRAIN_ITERATION, "apply_feedback": APPLY_FEEDBACK}
+
+
+@lru_cache
+def _steps() -> pipeline.Steps:
+    from iters_worker.steps import LoopSteps  # imports the core lazily (torch only when training)
+
+    return LoopSteps()
+
+
+def context() -> pipeline.Context:
+    from iters_worker.db import session_factory
+
+    return pipeline.Context(session_factory=session_factory(), settings=get_worker_settings(),
+                            worker=worker_id(), steps=_steps())
+
+
+def enqueue(follow_ups: list[pipeline.NextTask]) -> None:
+    for name, kwargs in follow_ups:
+        app.send_task(TASK_NAMES[name], kwargs=kwargs, queue=TRAINING_QUEUE)
+
+
+def _execute(task: Task, fn: Callable[..., list[pipeline.NextTask]], *args: Any) -> str:
+    try:
+        follow = fn(context(), *args)
+    except (pipeline.RunStopped, ClaimLost) as exc:
+        log.warning("%s%s ended early: %s", task.name, args, exc)
+        return "ended"
+    except pipeline.PhaseError as exc:
+        if exc.final:
+            log.error("%s%s failed for good: %s", task.name, args, exc)
+            return "failed"
+        s = get_worker_settings()
+        raise task.retry(exc=exc, countdown=s.retry_countdown_s, max_retries=s.max_attempts)
+    enqueue(follow)
+    return "ok"
+
+
+_opts: dict[str, Any] = {"bind": True, "acks_late": True, "reject_on_worker_lost": True}
+
+
+@app.task(name=START_RUN, **_opts)
+def start_run(self: Task, run_id: int) -> str:
+    """Build B⁽⁰⁾ (and cached baselines when asked), then enqueue train_iteration(1)."""
+    return _execute(self, pipeline.start_run, int(run_id))
+
+
+@app.task(name=TRAIN_ITERATION, **_opts)
+def train_iteration(self: Task, run_id: int, iteration: int) -> str:
+    """Train chunk ``iteration``, store its summary and metrics; await feedback (or auto-answer)."""
+    return _execute(self, pipeline.train_iteration, int(run_id), int(iteration))
+
+
+@app.task(name=APPLY_FEEDBACK, **_opts)
+def apply_feedback(self: Task, run_id: int, iteration: int) -> str:
+    """Apply the iteration's marks, retrain R_s, then enqueue the next chunk or finish the run."""
+    return _execute(self, pipeline.apply_feedback, int(run_id), int(iteration))
+
+
+def sweep_abandoned() -> list[pipeline.NextTask]:
+    """Re-enqueue work abandoned by dead workers (runs in the worker's main process; no torch)."""
+    from iters_worker.db import session_factory
+
+    ctx = pipeline.Context(session_factory=session_factory(), settings=get_worker_settings(),
+                           worker=worker_id(), steps=None)  # type: ignore[arg-type]
+    follow = pipeline.recover(ctx)
+    enqueue(follow)
+    return follow
