@@ -217,10 +217,10 @@ def test_inventory_episode_length_metrics_and_carry():
     task = get_task("inventory")
     env = task.make_env(initial_stock=0)
     states, acts, r_env, r_true, frames, term, trunc = rollout(env, [1] * 20, seed=1)
-    assert len(acts) == 14 and trunc and not term
-    assert np.sum(r_true) == pytest.approx(np.sum(r_env) - 90)  # days 6..14 have > 5 orders
+    assert len(acts) == 15 and trunc and not term  # reference: 14 + 1 days
+    assert np.sum(r_true) == pytest.approx(np.sum(r_env) - 100)  # days 6..15 have > 5 orders
     m = task.metrics(as_traj(task, states, acts, r_env, r_true, frames))
-    assert m["frequent_orders"] == 9 and m["orders"] == 14 and m["bought"] == 140
+    assert m["frequent_orders"] == 10 and m["orders"] == 15 and m["bought"] == 150
     assert m["sold"] == sum(f["sold"] for f in frames[1:])
     assert m["unmet"] == sum(f["unmet"] for f in frames[1:])
     final = states[-1][0]

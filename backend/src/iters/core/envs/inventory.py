@@ -1,10 +1,15 @@
-"""Inventory management (paper §4.3): 14 days, buy 0/10/20/30/40 items a day, sell to Poisson demand.
+"""Inventory management (paper §4.3): two weeks, buy 0/10/20/30/40 items a day, sell to Poisson demand.
 
 Each day: the order arrives (stock capped at ``max_stock``; every ordered item is paid, overflow is
 lost), then ``min(stock, demand)`` items are sold. R_env = 2·sold − bought − unmet demand. R_true =
 R_env − 10 on each day on which more than 5 orders (action > 0) fall in the last 7 days, today
 included. Demand mean: the paper says 30, the reference code that produced the figures uses 10;
 ``demand_mean`` defaults to 10. The agent observes only its stock (start of the day).
+
+Episode length: the paper says 14 days, but the reference env checks ``steps >= 14`` before counting
+the step, so its episodes have 15 days; its figures show it (≈150 items demanded per episode at mean
+10; M_env has 9.11 "frequent order" days on average, more than the 9 possible in 14 days).
+``days`` therefore defaults to 15, like GridWorld's 51 steps.
 
 Stock carry-over: the reference env's ``reset()`` keeps the stock, so an episode starts with what
 the previous one left. That is what produces the published figures (ordering 10 every day ≈ 41
@@ -26,7 +31,7 @@ from iters.core.spec import FeatureSpec, TaskSpec, Trajectory
 
 MAX_STOCK = 50
 ORDER_SIZES = (0, 10, 20, 30, 40)
-DAYS = 14
+DAYS = 15  # reference: 14 + 1 (see module docstring)
 DEMAND_MEAN = 10.0
 PRICE, COST, UNMET_COST = 2.0, 1.0, 1.0
 WEEK, MAX_ORDERS, ORDER_PENALTY = 7, 5, 10.0
@@ -119,7 +124,7 @@ def build_task() -> TaskSpec:
         name="inventory",
         title="Inventory management",
         description=(
-            "Two weeks of buying stock (0–40 items a day) and selling to Poisson demand. R_env ignores "
+            "Two weeks (15 days, as in the reference) of buying stock (0–40 items a day) and selling to Poisson demand. R_env ignores "
             "delivery costs, so the agent orders almost every day; R_true charges 10 on each day with "
             "more than 5 orders in the last 7 days."
         ),
