@@ -1,0 +1,98 @@
+"""The FastAPI application: ``create_app(settings=None, queue=None)`` (used by ``iters serve``)."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import FileResponse, JSONResponse
+from sqlalchemy import Engine
+
+from iters.api.catalog import RegistryCatalog, TaskCatalog
+from iters.api.deps import AppState
+from iters.api.errors import BodySizeLimit, install_error_handlers
+from iters.api import events
+from iters.api.routers import envs, health, iterations, marks, rules, runs
+from iters.queue import TaskQueue
+from iters.settings import Settings, get_settings
+from iters.store.db import make_engine, make_session_factory
+
+API_PREFIX = "/api/v1"
+
+
+class LazyCeleryQueue:
+    """Builds the Celery client on first enqueue (so the app starts even if the broker is down)."""
+
+    def __init__(self, settings: Settings) -> None:
+        self._settings = settings
+        self._queue: Any = None
+
+    def enqueue(self, task: str, **kwargs: Any) -> None:
+        if self._queue is None:
+            from iters.queue import CeleryQueue, make_celery
+
+            self._queue = CeleryQueue(make_celery(self._settings))
+        self._queue.enqueue(task, **kwargs)
+
+
+def create_app(
+    settings: Settings | None = None,
+    queue: TaskQueue | None = None,
+    *,
+    catalog: TaskCatalog | None = None,
+    engine: Engine | None = None,
+    events_poll_s: float = 0.5,
+) -> FastAPI:
+    """Build the API. The database must already be migrated (``iters migrate`` / ``upgrade_db``)."""
+    settings = settings or get_settings()
+    engine = engine or make_engine(settings.database_url)
+    state = AppState(
+        settings=settings,
+        engine=engine,
+        sessions=make_session_factory(engine),
+        read_sessions=make_session_factory(engine, readonly=True),
+        queue=queue or LazyCeleryQueue(settings),
+        catalog=catalog or RegistryCatalog(),
+        events_poll_s=events_poll_s,
+    )
+    app = FastAPI(
+        title="ITERS Studio API",
+        version="1.0.0",
+        description="Iterative reward shaping from human feedback: runs, iterations, summary "
+                    "trajectories, marks with explanations, rules, live events.",
+        openapi_url=f"{API_PREFIX}/openapi.json",
+        docs_url=f"{API_PREFIX}/docs",
+        redoc_url=None,
+    )
+    app.state.iters = state
+    install_error_handlers(app)
+    for module in (health, envs, runs, iterations, marks, rules):
+        app.include_router(module.router, prefix=API_PREFIX)
+    app.include_router(events.router, prefix=API_PREFIX)
+    if settings.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
+                           allow_headers=["*"])
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    if settings.static_dir is not None:
+        _mount_ui(app, Path(settings.static_dir))
+    return app
+
+
+def _mount_ui(app: FastAPI, root: Path) -> None:
+    """Serve the built UI at ``/`` with a single-page-app fallback to ``index.html``."""
+    root = root.resolve()
+    index = root / "index.html"
+
+    @app.get("/{path:path}", include_in_schema=False)
+    async def ui(path: str, request: Request) -> Any:
+        if path.startswith(API_PREFIX.strip("/")):
+            return JSONResponse({"detail": f"no API endpoint {request.url.path}", "code": "not_found"},
+                                status_code=404)
+        candidate = (root / path).resolve()
+        if path and candidate.is_file() and root in candidate.parents:
+            headers = {"Cache-Control": "public, max-age=31536000, immutable"} if "/assets/" in f"/{path}" else {}
+            return FileResponse(candidate, headers=headers)
+        if index.is_file():
+            return FileResponse(index, headers={"Cache-Control": "no-cache"})
+        return JSONResponse({"detail": "the UI is not built", "code": "not_found"}, status_code=404)

@@ -1,0 +1,128 @@
+"""FastAPI dependencies: app state, DB sessions, the current user, the queue and the env catalog."""
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from threading import Lock
+from typing import Annotated
+
+from fastapi import Depends, Request
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
+
+from iters.api.catalog import TaskCatalog
+from iters.api.errors import ApiError
+from iters.queue import TaskQueue
+from iters.settings import Settings
+from iters.store import users as users_repo
+from iters.store.models import User
+
+
+class BytesCache:
+    """A small thread-safe LRU of serialised responses keyed by (iteration id, summary version)."""
+
+    def __init__(self, max_items: int = 64) -> None:
+        self._data: OrderedDict[tuple[int, int], bytes] = OrderedDict()
+        self._lock = Lock()
+        self.max_items = max_items
+
+    def get(self, key: tuple[int, int]) -> bytes | None:
+        with self._lock:
+            value = self._data.get(key)
+            if value is not None:
+                self._data.move_to_end(key)
+            return value
+
+    def put(self, key: tuple[int, int], value: bytes) -> None:
+        with self._lock:
+            self._data[key] = value
+            self._data.move_to_end(key)
+            while len(self._data) > self.max_items:
+                self._data.popitem(last=False)
+
+
+@dataclass
+class AppState:
+    """Everything a request needs, built once by ``create_app``."""
+
+    settings: Settings
+    engine: Engine
+    sessions: sessionmaker[Session]
+    read_sessions: sessionmaker[Session]
+    queue: TaskQueue
+    catalog: TaskCatalog
+    trajectory_cache: BytesCache = field(default_factory=BytesCache)
+    local_user_id: int | None = None
+    events_poll_s: float = 0.5
+
+
+def get_state(request: Request) -> AppState:
+    return request.app.state.iters
+
+
+State = Annotated[AppState, Depends(get_state)]
+
+
+def get_session(state: State) -> Iterator[Session]:
+    """A read-write session (committed by the route), closed after the request."""
+    session = state.sessions()
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def get_read_session(state: State) -> Iterator[Session]:
+    """A read-only session (plain BEGIN on SQLite: readers never wait for each other)."""
+    session = state.read_sessions()
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+DbSession = Annotated[Session, Depends(get_session)]
+ReadSession = Annotated[Session, Depends(get_read_session)]
+
+
+@dataclass(frozen=True)
+class CurrentUser:
+    id: int
+    name: str
+
+
+def _bearer(request: Request) -> str | None:
+    header = request.headers.get("authorization")
+    if header:
+        scheme, _, token = header.partition(" ")
+        if scheme.lower() != "bearer" or not token.strip():
+            raise ApiError(401, "unauthorized", "the Authorization header must be 'Bearer <token>'",
+                           headers={"WWW-Authenticate": "Bearer"})
+        return token.strip()
+    # EventSource cannot send headers: the events stream also accepts ?access_token=
+    return request.query_params.get("access_token") or None
+
+
+def get_current_user(request: Request, state: State) -> CurrentUser:
+    """The user of a request: bearer token; without one, the local user when auth is not required."""
+    token = _bearer(request)
+    if token is not None:
+        with state.read_sessions() as session:
+            user: User | None = users_repo.user_by_token(session, token, state.settings.secret_key)
+            if user is None:
+                raise ApiError(401, "unauthorized", "unknown or revoked token",
+                               headers={"WWW-Authenticate": "Bearer"})
+            return CurrentUser(user.id, user.name)
+    if state.settings.auth_required:
+        raise ApiError(401, "unauthorized", "this server needs a token: send 'Authorization: Bearer <token>'",
+                       headers={"WWW-Authenticate": "Bearer"})
+    if state.local_user_id is None:
+        with state.sessions() as session:
+            local = users_repo.ensure_local_user(session)
+            session.commit()
+            state.local_user_id = local.id
+    return CurrentUser(state.local_user_id, users_repo.LOCAL_USER)
+
+
+UserDep = Annotated[CurrentUser, Depends(get_current_user)]

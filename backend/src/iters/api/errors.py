@@ -1,0 +1,184 @@
+"""Errors as JSON (:class:`~iters.api.schemas.ErrorOut`) and the request body size limit."""
+from __future__ import annotations
+
+import json
+import logging
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from sqlalchemy.exc import OperationalError, SQLAlchemyError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from iters.api.schemas import ErrorOut
+
+log = logging.getLogger("iters.api")
+
+
+class ApiError(Exception):
+    """An error answer: HTTP status, a stable ``code`` and a ``detail`` that says what to fix."""
+
+    def __init__(self, status: int, code: str, detail: str, *, field: str | None = None,
+                 location: dict[str, int] | None = None, headers: dict[str, str] | None = None) -> None:
+        super().__init__(detail)
+        self.status = status
+        self.code = code
+        self.detail = detail
+        self.field = field
+        self.location = location
+        self.headers = headers
+
+
+def not_found(what: str) -> ApiError:
+    return ApiError(404, "not_found", f"{what} not found")
+
+
+def invalid(detail: str, field: str | None = None, **kw: Any) -> ApiError:
+    return ApiError(422, "invalid", detail, field=field, **kw)
+
+
+def conflict(detail: str) -> ApiError:
+    return ApiError(409, "conflict", detail)
+
+
+def _body(status: int, code: str, detail: str, **extra: Any) -> JSONResponse:
+    payload = ErrorOut(detail=detail, code=code, **extra).model_dump(exclude_none=True)
+    return JSONResponse(payload, status_code=status, headers=extra.get("headers"))
+
+
+def _loc(loc: tuple[Any, ...] | list[Any]) -> str:
+    parts = [str(p) for p in loc if p not in ("body",)]
+    return ".".join(parts) or "body"
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    """Register handlers so that every error is an ``ErrorOut`` JSON body."""
+
+    @app.exception_handler(ApiError)
+    async def _api_error(_: Request, exc: ApiError) -> JSONResponse:
+        payload = ErrorOut(detail=exc.detail, code=exc.code, field=exc.field,
+                           location=exc.location).model_dump(exclude_none=True)
+        return JSONResponse(payload, status_code=exc.status, headers=exc.headers)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(_: Request, exc: RequestValidationError) -> JSONResponse:
+        items = []
+        for err in exc.errors():
+            loc = [p if isinstance(p, (str, int)) else str(p) for p in err.get("loc", ())]
+            items.append({"loc": loc, "msg": str(err.get("msg", "")), "type": str(err.get("type", ""))})
+        if items and items[0]["type"] == "json_invalid":
+            detail = "the request body is not valid JSON: " + items[0]["msg"]
+        else:
+            detail = "; ".join(f"{_loc(i['loc'])}: {i['msg']}" for i in items[:10]) or "invalid request"
+        first = _loc(items[0]["loc"]) if items else None
+        payload = ErrorOut(detail=detail, code="invalid_request", field=first,
+                           errors=items).model_dump(exclude_none=True)
+        return JSONResponse(payload, status_code=422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+        code = {404: "not_found", 405: "method_not_allowed", 401: "unauthorized"}.get(exc.status_code, "error")
+        detail = exc.detail if isinstance(exc.detail, str) else json.dumps(exc.detail)
+        payload = ErrorOut(detail=detail, code=code).model_dump(exclude_none=True)
+        return JSONResponse(payload, status_code=exc.status_code, headers=getattr(exc, "headers", None))
+
+    @app.exception_handler(OperationalError)
+    async def _db_busy(_: Request, exc: OperationalError) -> JSONResponse:
+        log.warning("database unavailable: %s", exc)
+        payload = ErrorOut(detail="the database is busy or unavailable; retry in a moment",
+                           code="db_unavailable").model_dump(exclude_none=True)
+        return JSONResponse(payload, status_code=503, headers={"Retry-After": "1"})
+
+    @app.exception_handler(SQLAlchemyError)
+    async def _db_error(_: Request, exc: SQLAlchemyError) -> JSONResponse:
+        log.exception("database error", exc_info=exc)
+        payload = ErrorOut(detail="internal database error", code="db_error").model_dump(exclude_none=True)
+        return JSONResponse(payload, status_code=500)
+
+
+class BodySizeLimit:
+    """Pure ASGI middleware: answer 413 when a request body exceeds ``max_bytes``.
+
+    Checks ``Content-Length`` up front and counts streamed chunks (chunked uploads) as they arrive.
+    """
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        limit = self.max_bytes
+        for name, value in scope.get("headers", ()):
+            if name == b"content-length":
+                try:
+                    size = int(value)
+                except ValueError:
+                    size = 0
+                if size > limit:
+                    await self._reject(send)
+                    return
+        seen = 0
+        too_big = False
+
+        async def limited_receive() -> Message:
+            nonlocal seen, too_big
+            msg = await receive()
+            if msg["type"] == "http.request":
+                seen += len(msg.get("body", b""))
+                if seen > limit:
+                    too_big = True
+                    raise _TooLarge()
+            return msg
+
+        started = False
+
+        async def tracking_send(msg: Message) -> None:
+            nonlocal started
+            if msg["type"] == "http.response.start":
+                started = True
+            await send(msg)
+
+        try:
+            await self.app(scope, limited_receive, tracking_send)
+        except _TooLarge:
+            if not started:
+                await self._reject(send)
+        except Exception:
+            if too_big and not started:
+                await self._reject(send)
+            else:
+                raise
+
+    async def _reject(self, send: Send) -> None:
+        body = json.dumps({"detail": f"request body too large: the limit is {self.max_bytes} bytes",
+                           "code": "body_too_large"}).encode()
+        await send({"type": "http.response.start", "status": 413,
+                    "headers": [(b"content-type", b"application/json"),
+                                (b"content-length", str(len(body)).encode())]})
+        await send({"type": "http.response.body", "body": body})
+
+
+class _TooLarge(Exception):
+    pass
+
+
+ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    401: {"model": ErrorOut, "description": "missing or invalid bearer token"},
+    404: {"model": ErrorOut, "description": "not found (or not yours)"},
+    413: {"model": ErrorOut, "description": "request body too large"},
+    422: {"model": ErrorOut, "description": "invalid request: `detail` says what to fix"},
+    503: {"model": ErrorOut, "description": "database busy; retry"},
+}
+
+
+def responses(*extra: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI responses of a route: the common errors plus ``extra`` (e.g. 409)."""
+    out = dict(ERROR_RESPONSES)
+    for status in extra:
+        out[status] = {"model": ErrorOut, "description": {409: "conflict with the current state"}.get(status, "error")}
+    return out

@@ -1,0 +1,85 @@
+"""Helpers shared by the routers: owner-scoped lookups and ORM -> schema conversion."""
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import Path
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from iters.api.errors import not_found
+from iters.api.schemas import INT32_MAX, EnvOut, FeatureOut, IterationOut, MarkOut, RunOut
+from iters.core.spec import TaskSpec
+from iters.store import iterations as it_repo
+from iters.store import runs as runs_repo
+from iters.store.iterations import _jsonable
+from iters.store.models import Iteration, Mark, Run, TrajectoryRow, User
+
+RunId = Annotated[int, Path(ge=1, le=INT32_MAX, description="run id")]
+IterIndex = Annotated[int, Path(ge=1, le=INT32_MAX, description="iteration index (1-based)")]
+ObjId = Annotated[int, Path(ge=1, le=INT32_MAX)]
+
+
+def owned_run(session: Session, run_id: int, owner_id: int) -> Run:
+    """The run if it exists and belongs to ``owner_id``; otherwise 404 (never reveal others' runs)."""
+    run = runs_repo.get_run(session, run_id, owner_id)
+    if run is None:
+        raise not_found(f"run {run_id}")
+    return run
+
+
+def owned_iteration(session: Session, run_id: int, index: int, owner_id: int) -> tuple[Run, Iteration]:
+    run = owned_run(session, run_id, owner_id)
+    it = it_repo.get_iteration(session, run_id, index)
+    if it is None:
+        raise not_found(f"iteration {index} of run {run_id}")
+    return run, it
+
+
+def run_out(run: Run) -> RunOut:
+    return RunOut.model_validate(run)
+
+
+def iteration_out(it: Iteration, n_marks: int | None = None, session: Session | None = None) -> IterationOut:
+    if n_marks is None:
+        assert session is not None
+        n_marks = int(session.scalar(select(func.count()).select_from(Mark).where(Mark.iteration_id == it.id)) or 0)
+    out = IterationOut.model_validate(it)
+    out.n_marks = n_marks
+    return out
+
+
+def mark_counts(session: Session, run_id: int) -> dict[int, int]:
+    """Number of marks per iteration id of a run."""
+    rows = session.execute(
+        select(Mark.iteration_id, func.count())
+        .join(Iteration, Mark.iteration_id == Iteration.id)
+        .where(Iteration.run_id == run_id)
+        .group_by(Mark.iteration_id)
+    ).all()
+    return {int(i): int(c) for i, c in rows}
+
+
+def mark_out(session: Session, mark: Mark, index: int, rank: int | None = None) -> MarkOut:
+    if rank is None:
+        rank = int(session.scalar(select(TrajectoryRow.rank).where(TrajectoryRow.id == mark.trajectory_id)) or 0)
+    author = session.get(User, mark.author_id).name if mark.author_id else None  # type: ignore[union-attr]
+    return MarkOut(id=mark.id, iteration=index, trajectory_id=mark.trajectory_id, trajectory_rank=rank,
+                   start_step=mark.start_step, end_step=mark.end_step, explanation=mark.explanation,
+                   author=author, created_at=mark.created_at, updated_at=mark.updated_at)
+
+
+def env_out(task: TaskSpec) -> EnvOut:
+    defaults: dict[str, Any] = _jsonable(dict(task.defaults))
+    l_default = defaults.get("l")
+    return EnvOut(
+        name=task.name, title=task.title, description=task.description,
+        features=[FeatureOut(name=f.name, low=float(f.low), high=float(f.high), kind=f.kind,
+                             description=f.description) for f in task.features],
+        actions=list(task.actions), defaults=defaults, env_kwargs=_jsonable(dict(task.env_kwargs)),
+        explanation_kinds=list(task.explanation_kinds), has_true_reward=bool(task.has_true_reward),
+        primary_metric=task.primary_metric, renderer=task.renderer,
+        has_simulated_user=task.simulated_user is not None,
+        simulated_user_description=task.simulated_user_description,
+        window_size=task.window_size(int(l_default)) if isinstance(l_default, int) else None,
+    )

@@ -1,0 +1,86 @@
+"""Iterations: list, get, the summary trajectories (fast cached path), and the idempotent submit."""
+from __future__ import annotations
+
+import json
+import logging
+
+from fastapi import APIRouter, Response
+
+from iters.api.deps import DbSession, ReadSession, State, UserDep
+from iters.api.errors import ApiError, conflict, responses
+from iters.api.routers.common import IterIndex, RunId, iteration_out, mark_counts, owned_iteration, owned_run
+from iters.api.schemas import IterationOut, Page, SubmitOut, TrajectoryList
+from iters.queue import APPLY_FEEDBACK
+from iters.store import iterations as it_repo
+from iters.store.models import RUN_TERMINAL
+
+log = logging.getLogger("iters.api")
+router = APIRouter(tags=["iterations"])
+
+
+@router.get("/runs/{run_id}/iterations", response_model=Page[IterationOut], responses=responses())
+def list_iterations(run_id: RunId, session: ReadSession, user: UserDep) -> Page[IterationOut]:
+    """All iterations of a run in order (at most n)."""
+    run = owned_run(session, run_id, user.id)
+    counts = mark_counts(session, run.id)
+    items = [iteration_out(it, counts.get(it.id, 0)) for it in it_repo.list_iterations(session, run.id)]
+    return Page[IterationOut](items=items, total=len(items), limit=max(1, len(items)), offset=0)
+
+
+@router.get("/runs/{run_id}/iterations/{index}", response_model=IterationOut, responses=responses())
+def get_iteration(run_id: RunId, index: IterIndex, session: ReadSession, user: UserDep) -> IterationOut:
+    """Status (training, awaiting_feedback, shaping, done, failed), progress and metrics."""
+    _, it = owned_iteration(session, run_id, index, user.id)
+    return iteration_out(it, session=session)
+
+
+@router.get("/runs/{run_id}/iterations/{index}/trajectories", response_model=TrajectoryList,
+            responses=responses())
+def get_trajectories(run_id: RunId, index: IterIndex, state: State, session: ReadSession,
+                     user: UserDep) -> Response:
+    """The iteration's summary: m trajectories by rank, each step with features, action, rewards, frame.
+
+    Serialised once per summary version and cached in the process (the data only changes when the
+    worker saves a summary or the R_s shaping of its steps).
+    """
+    _, it = owned_iteration(session, run_id, index, user.id)
+    key = (it.id, it.summary_version)
+    body = state.trajectory_cache.get(key)
+    if body is None:
+        items = [
+            {"id": row.id, "rank": row.rank, "env_return": row.env_return, "true_return": row.true_return,
+             "train_return": row.train_return, "length": row.length, "metrics": row.metrics or {},
+             "steps": row.steps or [], "final": row.final or {"features": None, "frame": None}}
+            for row in it_repo.trajectories_of(session, it.id)
+        ]
+        payload = {"items": items, "total": len(items), "version": it.summary_version}
+        body = json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
+        state.trajectory_cache.put(key, body)
+    return Response(body, media_type="application/json")
+
+
+@router.post("/runs/{run_id}/iterations/{index}/submit", response_model=SubmitOut, responses=responses(409))
+def submit(run_id: RunId, index: IterIndex, state: State, session: DbSession, user: UserDep) -> SubmitOut:
+    """End this iteration's feedback (zero marks allowed) and let the worker shape and go on.
+
+    Idempotent: only the request that moves the iteration from awaiting_feedback to shaping enqueues
+    the feedback task; a repeated submit answers 200 with ``enqueued: false``.
+    """
+    run, it = owned_iteration(session, run_id, index, user.id)
+    if run.status in RUN_TERMINAL and it.status == "awaiting_feedback":
+        raise conflict(f"run {run_id} is {run.status}; its feedback can no longer be submitted")
+    if it.status in ("training", "failed"):
+        raise conflict(f"iteration {index} is {it.status}; submit once it awaits feedback")
+    changed = it_repo.begin_feedback(session, run_id, index)
+    if changed:
+        try:
+            state.queue.enqueue(APPLY_FEEDBACK, run_id=run_id, iteration=index)
+        except Exception as exc:
+            log.exception("enqueue %s failed", APPLY_FEEDBACK)
+            it_repo.undo_begin_feedback(session, run_id, index)
+            raise ApiError(503, "queue_unavailable",
+                           f"the task queue is unreachable ({exc}); your marks are kept, submit again later")
+    session.expire_all()
+    it = it_repo.get_iteration(session, run_id, index)
+    assert it is not None
+    return SubmitOut(iteration=iteration_out(it, session=session), enqueued=changed)

@@ -1,0 +1,139 @@
+"""Marks: add, list, edit and remove marked step ranges with explanations (rules of the game)."""
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Response
+from sqlalchemy.orm import Session
+
+from iters.api.deps import DbSession, ReadSession, State, UserDep
+from iters.api.errors import conflict, invalid, not_found, responses
+from iters.api.routers.common import IterIndex, ObjId, RunId, mark_out, owned_iteration
+from iters.api.schemas import MarkIn, MarkList, MarkOut, MarkPatch
+from iters.core.spec import TaskSpec
+from iters.store import marks as marks_repo
+from iters.store.models import RUN_TERMINAL, Iteration, Run, TrajectoryRow
+from iters.store.iterations import trajectories_of
+
+router = APIRouter(tags=["marks"])
+
+
+def check_explanation(task: TaskSpec | None, explanation: dict[str, Any]) -> None:
+    """A feature explanation names known features; a rule parses against the env's fields."""
+    kind = explanation["kind"]
+    if task is None:
+        return
+    if kind not in task.explanation_kinds:
+        raise invalid(f"environment {task.name!r} does not take {kind!r} explanations; "
+                      f"use one of: {', '.join(task.explanation_kinds)}", field="explanation.kind")
+    if kind == "feature":
+        unknown = [f for f in explanation["features"] if f not in task.feature_names]
+        if unknown:
+            raise invalid(f"unknown feature(s) {', '.join(map(repr, unknown))} for {task.name!r}; "
+                          f"known features: {', '.join(task.feature_names)}", field="explanation.features")
+    elif kind == "rule":
+        from iters.core.rules import RuleError, parse_rule
+
+        try:
+            parse_rule(explanation["rule"], task.feature_names)
+        except RuleError as exc:
+            raise invalid(f"the rule does not parse: {exc}", field="explanation.rule",
+                          location={"line": exc.line, "column": exc.column, "pos": exc.pos}) from None
+
+
+def check_range(run: Run, traj: TrajectoryRow, start: int, end: int) -> None:
+    """The range lies inside the trajectory and spans at most l steps."""
+    if traj.length < 1:
+        raise invalid(f"trajectory {traj.id} has no steps to mark", field="trajectory_id")
+    if end < start:
+        raise invalid(f"end_step ({end}) is before start_step ({start}); steps are inclusive", field="end_step")
+    if end > traj.length - 1:
+        raise invalid(f"end_step {end} is outside trajectory {traj.id}: its steps are 0..{traj.length - 1}",
+                      field="end_step")
+    span = end - start + 1
+    if span > run.l:
+        raise invalid(f"the range {start}..{end} spans {span} steps; this run allows at most l={run.l}. "
+                      f"Mark at most {run.l} consecutive steps", field="end_step")
+
+
+def _open_iteration(session: Session, run: Run, it: Iteration) -> Iteration:
+    """Lock the iteration and require that it awaits feedback (409 otherwise)."""
+    locked = marks_repo.lock_iteration(session, it.id)
+    assert locked is not None
+    if run.status in RUN_TERMINAL:
+        raise conflict(f"run {run.id} is {run.status}; marks can no longer change")
+    if locked.status != "awaiting_feedback":
+        raise conflict(f"iteration {it.index} is {locked.status}; marks can only change while it awaits feedback")
+    return locked
+
+
+def _trajectory(session: Session, it: Iteration, trajectory_id: int) -> TrajectoryRow:
+    traj = session.get(TrajectoryRow, trajectory_id)
+    if traj is None or traj.iteration_id != it.id:
+        ids = ", ".join(str(t.id) for t in trajectories_of(session, it.id)) or "none"
+        raise invalid(f"trajectory {trajectory_id} is not one of iteration {it.index}'s trajectories "
+                      f"(ids: {ids})", field="trajectory_id")
+    return traj
+
+
+@router.get("/runs/{run_id}/iterations/{index}/marks", response_model=MarkList, responses=responses())
+def list_marks(run_id: RunId, index: IterIndex, session: ReadSession, user: UserDep) -> MarkList:
+    _, it = owned_iteration(session, run_id, index, user.id)
+    ranks = {t.id: t.rank for t in trajectories_of(session, it.id)}
+    items = [mark_out(session, m, index, ranks.get(m.trajectory_id, 0)) for m in marks_repo.list_marks(session, it.id)]
+    return MarkList(items=items, total=len(items))
+
+
+@router.post("/runs/{run_id}/iterations/{index}/marks", response_model=MarkOut, status_code=201,
+             responses=responses(409))
+def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, session: DbSession,
+             user: UserDep) -> MarkOut:
+    """Mark steps start_step..end_step (inclusive, at most l) of one trajectory and explain why."""
+    run, it = owned_iteration(session, run_id, index, user.id)
+    it = _open_iteration(session, run, it)
+    traj = _trajectory(session, it, body.trajectory_id)
+    check_range(run, traj, body.start_step, body.end_step)
+    explanation = body.explanation.model_dump()
+    check_explanation(state.catalog.get_task(run.env), explanation)
+    mark = marks_repo.add_mark(session, it.id, traj.id, body.start_step, body.end_step, explanation, user.id)
+    out = mark_out(session, mark, index, traj.rank)
+    session.commit()
+    return out
+
+
+@router.patch("/runs/{run_id}/iterations/{index}/marks/{mark_id}", response_model=MarkOut,
+              responses=responses(409))
+def edit_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, body: MarkPatch, state: State,
+              session: DbSession, user: UserDep) -> MarkOut:
+    """Change a mark's range or explanation while the iteration awaits feedback."""
+    run, it = owned_iteration(session, run_id, index, user.id)
+    mark = marks_repo.get_mark(session, it.id, mark_id)
+    if mark is None:
+        raise not_found(f"mark {mark_id} of iteration {index}")
+    it = _open_iteration(session, run, it)
+    traj = session.get(TrajectoryRow, mark.trajectory_id)
+    assert traj is not None
+    start = mark.start_step if body.start_step is None else body.start_step
+    end = mark.end_step if body.end_step is None else body.end_step
+    check_range(run, traj, start, end)
+    explanation = mark.explanation if body.explanation is None else body.explanation.model_dump()
+    check_explanation(state.catalog.get_task(run.env), explanation)
+    mark.start_step, mark.end_step, mark.explanation = start, end, explanation
+    session.flush()
+    out = mark_out(session, mark, index, traj.rank)
+    session.commit()
+    return out
+
+
+@router.delete("/runs/{run_id}/iterations/{index}/marks/{mark_id}", status_code=204,
+               responses=responses(409))
+def delete_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, session: DbSession, user: UserDep) -> Response:
+    """Remove a mark while the iteration awaits feedback."""
+    run, it = owned_iteration(session, run_id, index, user.id)
+    mark = marks_repo.get_mark(session, it.id, mark_id)
+    if mark is None:
+        raise not_found(f"mark {mark_id} of iteration {index}")
+    _open_iteration(session, run, it)
+    marks_repo.delete_mark(session, mark)
+    session.commit()
+    return Response(status_code=204)

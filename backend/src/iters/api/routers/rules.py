@@ -1,0 +1,62 @@
+"""``POST /rules/validate``: parse a rule with positioned errors; list the steps of a trajectory it matches."""
+from __future__ import annotations
+
+import numpy as np
+from fastapi import APIRouter
+
+from iters.api.deps import ReadSession, State, UserDep
+from iters.api.errors import invalid, not_found, responses
+from iters.api.routers.common import owned_run
+from iters.api.schemas import ErrorLocation, RuleValidateIn, RuleValidateOut
+from iters.store.models import Iteration, TrajectoryRow
+
+router = APIRouter(tags=["rules"])
+
+
+@router.post("/rules/validate", response_model=RuleValidateOut, responses=responses())
+def validate_rule(body: RuleValidateIn, state: State, session: ReadSession, user: UserDep) -> RuleValidateOut:
+    """``valid`` with the error and its position, or the steps of ``trajectory_id`` the rule matches.
+
+    The environment comes from ``env``, from ``run_id`` or from the trajectory's run. Matching uses
+    windows of the run's l steps (the longest mark), as the marking UI highlights them.
+    """
+    from iters.core.rules import RuleError, parse_rule
+
+    run = None
+    traj = None
+    if body.trajectory_id is not None:
+        traj = session.get(TrajectoryRow, body.trajectory_id)
+        it = session.get(Iteration, traj.iteration_id) if traj is not None else None
+        if traj is None or it is None:
+            raise not_found(f"trajectory {body.trajectory_id}")
+        run = owned_run(session, it.run_id, user.id)
+        if body.run_id is not None and body.run_id != run.id:
+            raise invalid(f"trajectory {traj.id} belongs to run {run.id}, not run {body.run_id}", field="run_id")
+    elif body.run_id is not None:
+        run = owned_run(session, body.run_id, user.id)
+    env_name = body.env or (run.env if run is not None else None)
+    if env_name is None:
+        raise invalid("give env (an environment name), run_id or trajectory_id", field="env")
+    if run is not None and body.env is not None and body.env != run.env:
+        raise invalid(f"run {run.id} uses environment {run.env!r}, not {body.env!r}", field="env")
+    task = state.catalog.get_task(env_name)
+    if task is None:
+        known = ", ".join(sorted(t.name for t in state.catalog.list_tasks())) or "none"
+        raise invalid(f"unknown environment {env_name!r}; choose one of: {known}", field="env")
+    fields = [*task.feature_names, "action"]
+    try:
+        rule = parse_rule(body.rule, task.feature_names)
+    except RuleError as exc:
+        return RuleValidateOut(valid=False, error=exc.message,
+                               location=ErrorLocation(line=exc.line, column=exc.column, pos=exc.pos),
+                               fields=fields)
+    matching = None
+    if traj is not None and run is not None:
+        steps = traj.steps or []
+        names = task.feature_names
+        states = np.array([[float(s["features"].get(n, 0.0)) for n in names] for s in steps],
+                          dtype=np.float64).reshape(len(steps), len(names))
+        actions = np.array([int(s["action"]) for s in steps], dtype=np.int64)
+        mask = rule.matching_steps(states, actions, run.l) if len(steps) else np.zeros(0, bool)
+        matching = [int(t) for t in np.flatnonzero(mask)]
+    return RuleValidateOut(valid=True, fields=fields, matching_steps=matching)

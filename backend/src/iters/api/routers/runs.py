@@ -1,0 +1,211 @@
+"""Runs: create (validated against the environment), list, get, stop, export."""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+from typing import Any, Literal
+
+from fastapi import APIRouter, Query, Response
+from fastapi.responses import JSONResponse
+from sqlalchemy import select
+
+from iters.api.deps import DbSession, ReadSession, State, UserDep
+from iters.api.errors import ApiError, invalid, responses
+from iters.api.routers.common import RunId, iteration_out, mark_counts, owned_run, run_out
+from iters.api.schemas import ExportMark, Page, RunCreate, RunExport, RunOut
+from iters.core.spec import TaskSpec
+from iters.queue import START_RUN
+from iters.store import iterations as it_repo
+from iters.store import marks as marks_repo
+from iters.store import runs as runs_repo
+from iters.store.models import User
+
+log = logging.getLogger("iters.api")
+router = APIRouter(tags=["runs"])
+
+ITERS_PARAMS = ("k", "n", "m", "l", "p", "lmbda")
+# DQN parameters a run may override: (type, low, high); None = no bound.
+DQN_PARAMS: dict[str, tuple[type, float | None, float | None]] = {
+    "learning_rate": (float, 1e-8, 1.0),
+    "buffer_size": (int, 1, 10_000_000),
+    "learning_starts": (int, 0, 10_000_000),
+    "batch_size": (int, 1, 65_536),
+    "train_freq": (int, 1, 100_000),
+    "gradient_steps": (int, -1, 10_000),
+    "target_update_interval": (int, 1, 10_000_000),
+    "gamma": (float, 0.0, 1.0),
+    "tau": (float, 0.0, 1.0),
+    "exploration_fraction": (float, 0.0, 1.0),
+    "exploration_initial_eps": (float, 0.0, 1.0),
+    "exploration_final_eps": (float, 0.0, 1.0),
+    "max_grad_norm": (float, 0.0, 1e6),
+}
+
+
+def _task_or_422(state: State, name: str) -> TaskSpec:
+    task = state.catalog.get_task(name)
+    if task is None:
+        known = ", ".join(sorted(t.name for t in state.catalog.list_tasks())) or "none"
+        raise invalid(f"unknown environment {name!r}; choose one of: {known}", field="env")
+    return task
+
+
+def _check_number(field: str, value: Any, kind: type, low: float | None, high: float | None) -> Any:
+    if kind is list:
+        if (not isinstance(value, list) or not (low or 0) <= len(value) <= (high or 1e9)
+                or not all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 4096 for v in value)):
+            raise invalid(f"{field} must be a list of 1-8 layer sizes between 1 and 4096, e.g. [256, 256]",
+                          field=field)
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise invalid(f"{field} must be a number", field=field)
+    if kind is int and (not isinstance(value, int) and not float(value).is_integer()):
+        raise invalid(f"{field} must be a whole number", field=field)
+    if (low is not None and value < low) or (high is not None and value > high):
+        raise invalid(f"{field} must be between {low:g} and {high:g}, got {value}", field=field)
+    return int(value) if kind is int else float(value)
+
+
+def resolve_params(task: TaskSpec, body: RunCreate) -> dict[str, Any]:
+    """The run's stored parameters: the body's values over the environment's defaults, validated."""
+    defaults = dict(task.defaults)
+    params: dict[str, Any] = {}
+    for key in ITERS_PARAMS:
+        value = getattr(body, key)
+        if value is None:
+            value = defaults.get(key)
+        if value is None:
+            raise invalid(f"{key} is required: environment {task.name!r} has no default for it", field=key)
+        if key == "lmbda":
+            value = _check_number(key, value, float, 0.0, 1e6)
+        else:
+            value = _check_number(key, value, int, 1, None)
+        params[key] = value
+    # env kwargs: only those the environment declares, with the declared value's type.
+    env_kwargs = dict(task.env_kwargs)
+    for key, value in body.env_kwargs.items():
+        if key not in task.env_kwargs:
+            known = ", ".join(sorted(task.env_kwargs)) or "none"
+            raise invalid(f"unknown env_kwargs key {key!r} for {task.name!r}; known keys: {known}",
+                          field=f"env_kwargs.{key}")
+        default = task.env_kwargs[key]
+        if isinstance(default, bool) != isinstance(value, bool) or (
+            isinstance(default, (int, float)) and not isinstance(value, (int, float))
+        ) or (isinstance(default, str) and not isinstance(value, str)):
+            raise invalid(f"env_kwargs.{key} must be of type {type(default).__name__} "
+                          f"(default {default!r})", field=f"env_kwargs.{key}")
+        env_kwargs[key] = value
+    dqn = dict(defaults.get("dqn") or {})
+    for key, value in body.dqn.items():
+        if key in ("net_arch", "policy_kwargs"):
+            arch = value.get("net_arch") if key == "policy_kwargs" and isinstance(value, dict) else value
+            if key == "policy_kwargs" and (not isinstance(value, dict) or set(value) - {"net_arch"}):
+                raise invalid("dqn.policy_kwargs may only set net_arch, e.g. {\"net_arch\": [256, 256]}",
+                              field="dqn.policy_kwargs")
+            arch = _check_number(f"dqn.{key}", arch, list, 1, 8)
+            dqn["policy_kwargs"] = {**(dqn.get("policy_kwargs") or {}), "net_arch": arch}
+            continue
+        if key not in DQN_PARAMS:
+            raise invalid(f"unknown DQN parameter {key!r}; allowed: "
+                          f"{', '.join(sorted([*DQN_PARAMS, 'net_arch', 'policy_kwargs']))}",
+                          field=f"dqn.{key}")
+        kind, low, high = DQN_PARAMS[key]
+        dqn[key] = _check_number(f"dqn.{key}", value, kind, low, high)
+    if body.auto and task.simulated_user is None:
+        raise invalid(f"environment {task.name!r} has no simulated user; set auto to false", field="auto")
+    return {"env_kwargs": env_kwargs, "dqn": dqn, **params}
+
+
+@router.post("/runs", response_model=RunOut, status_code=201, responses=responses())
+def create_run(body: RunCreate, state: State, session: DbSession, user: UserDep) -> RunOut:
+    """Start a run: parameters are checked against the environment, then the worker is asked to start."""
+    task = _task_or_422(state, body.env)
+    params = resolve_params(task, body)
+    run = runs_repo.create_run(session, user.id, env=task.name, name=body.name, seed=body.seed,
+                               auto=body.auto, evaluate_baselines=body.evaluate_baselines, **params)
+    session.commit()
+    try:
+        state.queue.enqueue(START_RUN, run_id=run.id)
+    except Exception as exc:  # broker down: the run is kept, marked failed with the reason
+        log.exception("enqueue %s failed", START_RUN)
+        runs_repo.set_run_status(session, run.id, "failed", error=f"could not reach the task queue: {exc}")
+        raise ApiError(503, "queue_unavailable",
+                       f"run {run.id} was saved but the task queue is unreachable; start a new run later")
+    session.refresh(run)
+    return run_out(run)
+
+
+@router.get("/runs", response_model=Page[RunOut], responses=responses())
+def list_runs(
+    session: ReadSession,
+    user: UserDep,
+    limit: int = Query(50, ge=1, le=200),
+    offset: int = Query(0, ge=0, le=1_000_000_000),
+    status: Literal["queued", "running", "awaiting_feedback", "stopped", "done", "failed"] | None = None,
+) -> Page[RunOut]:
+    """Your runs, newest first."""
+    rows, total = runs_repo.list_runs(session, user.id, limit=limit, offset=offset, status=status)
+    return Page[RunOut](items=[run_out(r) for r in rows], total=total, limit=limit, offset=offset)
+
+
+@router.get("/runs/{run_id}", response_model=RunOut, responses=responses())
+def get_run(run_id: RunId, session: ReadSession, user: UserDep) -> RunOut:
+    return run_out(owned_run(session, run_id, user.id))
+
+
+@router.post("/runs/{run_id}/stop", response_model=RunOut, responses=responses())
+def stop_run(run_id: RunId, session: DbSession, user: UserDep) -> RunOut:
+    """Stop a run (idempotent): the worker ends it before its next chunk. Done/failed runs stay."""
+    run = owned_run(session, run_id, user.id)
+    runs_repo.stop_run(session, run.id)
+    session.refresh(run)
+    return run_out(run)
+
+
+@router.get(
+    "/runs/{run_id}/export",
+    response_model=RunExport,
+    responses={**responses(), 200: {"content": {"text/csv": {}}, "description": "JSON or CSV"}},
+)
+def export_run(
+    run_id: RunId,
+    session: ReadSession,
+    user: UserDep,
+    format: Literal["json", "csv"] = Query("json", description="json: everything; csv: one table"),
+    table: Literal["marks", "iterations"] = Query("marks", description="which table as CSV"),
+) -> Any:
+    """A run's feedback (marks with explanations) and per-iteration metrics, as JSON or CSV."""
+    run = owned_run(session, run_id, user.id)
+    counts = mark_counts(session, run.id)
+    iterations = [iteration_out(it, counts.get(it.id, 0)) for it in it_repo.list_iterations(session, run.id)]
+    names = {u.id: u.name for u in session.scalars(select(User))}
+    marks = [
+        ExportMark(id=m.id, iteration=i, trajectory_id=m.trajectory_id, trajectory_rank=r,
+                   start_step=m.start_step, end_step=m.end_step, explanation=m.explanation,
+                   author=names.get(m.author_id) if m.author_id else None, created_at=m.created_at)
+        for m, i, r in marks_repo.marks_of_run(session, run.id)
+    ]
+    if format == "json":
+        data = RunExport(run=run_out(run), iterations=iterations, marks=marks)
+        return JSONResponse(json.loads(data.model_dump_json()),
+                            headers={"Content-Disposition": f'attachment; filename="run-{run.id}.json"'})
+    buf = io.StringIO()
+    writer = csv.writer(buf)
+    if table == "marks":
+        writer.writerow(["run", "iteration", "mark", "trajectory_id", "trajectory_rank", "start_step",
+                         "end_step", "kind", "features", "rule", "author", "created_at"])
+        for mk in marks:
+            e = mk.explanation
+            writer.writerow([run.id, mk.iteration, mk.id, mk.trajectory_id, mk.trajectory_rank, mk.start_step,
+                             mk.end_step, e.get("kind"), " ".join(e.get("features") or []), e.get("rule", ""),
+                             mk.author or "", mk.created_at.isoformat()])
+    else:
+        keys = sorted({k for it in iterations for k, v in it.metrics.items() if not isinstance(v, (dict, list))})
+        writer.writerow(["run", "iteration", "status", "steps_done", "n_marks", *keys])
+        for it in iterations:
+            writer.writerow([run.id, it.index, it.status, it.steps_done, it.n_marks,
+                             *[it.metrics.get(k, "") for k in keys]])
+    return Response(buf.getvalue(), media_type="text/csv",
+                    headers={"Content-Disposition": f'attachment; filename="run-{run.id}-{table}.csv"'})

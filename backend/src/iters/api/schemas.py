@@ -1,0 +1,305 @@
+"""Pydantic v2 request and response schemas of the REST API (``/api/v1``)."""
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Generic, Literal, TypeVar, Union
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+
+INT32_MAX = 2_147_483_647
+T = TypeVar("T")
+
+
+def _no_nul(value: str) -> str:
+    if "\x00" in value:
+        raise ValueError("text must not contain NUL (\\u0000) characters")
+    return value
+
+
+def _json_no_nul(value: Any) -> Any:
+    """Reject NUL characters anywhere in a JSON value (PostgreSQL cannot store them)."""
+    if isinstance(value, str):
+        _no_nul(value)
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            _no_nul(str(k))
+            _json_no_nul(v)
+    elif isinstance(value, list):
+        for v in value:
+            _json_no_nul(v)
+    return value
+
+
+SafeStr = Annotated[str, AfterValidator(_no_nul)]
+JsonDict = Annotated[dict[str, Any], AfterValidator(_json_no_nul)]
+
+
+class ErrorLocation(BaseModel):
+    """Where in a rule's text an error is (1-based line and column, 0-based character offset)."""
+
+    line: int
+    column: int
+    pos: int
+
+
+class ErrorItem(BaseModel):
+    loc: list[str | int]
+    msg: str
+    type: str
+
+
+class ErrorOut(BaseModel):
+    """Every 4xx/5xx answer: ``detail`` says what is wrong and what to fix."""
+
+    detail: str
+    code: str
+    field: str | None = None
+    location: ErrorLocation | None = None
+    errors: list[ErrorItem] | None = None
+
+
+class Page(BaseModel, Generic[T]):
+    """A page of a list: ``items``, the ``total`` count and the paging used."""
+
+    items: list[T]
+    total: int
+    limit: int
+    offset: int
+
+
+# ---- environments ------------------------------------------------------------------------------
+class FeatureOut(BaseModel):
+    name: str
+    low: float
+    high: float
+    kind: Literal["discrete", "continuous"]
+    description: str = ""
+
+
+class EnvOut(BaseModel):
+    """An environment offered by the server (a task spec of the core registry)."""
+
+    name: str
+    title: str
+    description: str
+    features: list[FeatureOut]
+    actions: list[str]
+    defaults: dict[str, Any]
+    env_kwargs: dict[str, Any]
+    explanation_kinds: list[Literal["feature", "action", "rule"]]
+    has_true_reward: bool
+    primary_metric: str | None
+    renderer: str
+    has_simulated_user: bool
+    simulated_user_description: str
+    window_size: int | None = Field(None, description="(l+1)*|s|+l+1 for the default l")
+
+
+# ---- runs --------------------------------------------------------------------------------------
+class RunCreate(BaseModel):
+    """A new run. Omitted ITERS parameters take the environment's defaults (see ``GET /envs``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    env: SafeStr = Field(..., min_length=1, max_length=100, description="environment name")
+    name: SafeStr = Field("", max_length=200)
+    env_kwargs: JsonDict = Field(default_factory=dict, description="environment parameters")
+    k: int | None = Field(None, ge=1, le=10_000_000, description="training steps per iteration")
+    n: int | None = Field(None, ge=1, le=1000, description="number of iterations")
+    m: int | None = Field(None, ge=1, le=100, description="summary trajectories per iteration")
+    l: int | None = Field(None, ge=1, le=100, description="maximum marked steps")  # noqa: E741
+    p: int | None = Field(None, ge=1, le=1_000_000, description="augmented copies per mark")
+    lmbda: float | None = Field(None, ge=0, le=1e6, description="shaping weight lambda")
+    seed: int = Field(0, ge=0, le=INT32_MAX)
+    dqn: JsonDict = Field(default_factory=dict, description="DQN parameters overriding the defaults")
+    auto: bool = Field(False, description="answer with the built-in simulated user inside the worker")
+    evaluate_baselines: bool = Field(False, description="also train/evaluate M_env and M_true")
+
+
+class RunOut(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    name: str
+    env: str
+    env_kwargs: dict[str, Any]
+    k: int
+    n: int
+    m: int
+    l: int  # noqa: E741
+    p: int
+    lmbda: float
+    dqn: dict[str, Any]
+    seed: int
+    auto: bool
+    evaluate_baselines: bool
+    status: Literal["queued", "running", "awaiting_feedback", "stopped", "done", "failed"]
+    current_iteration: int
+    error: str | None
+    created_at: datetime
+    updated_at: datetime
+
+
+# ---- iterations and trajectories -----------------------------------------------------------------
+class IterationOut(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    index: int
+    status: Literal["training", "awaiting_feedback", "shaping", "done", "failed"]
+    progress: float
+    steps_done: int
+    metrics: dict[str, Any]
+    timings: dict[str, Any]
+    n_marks: int = 0
+    attempts: int
+    last_error: str | None
+    submitted_at: datetime | None
+    created_at: datetime
+    updated_at: datetime
+
+
+class StepOut(BaseModel):
+    """One step: the state's features before the action, the action, the rewards, and a frame to draw."""
+
+    t: int
+    features: dict[str, float]
+    action: int
+    action_name: str
+    env_reward: float
+    true_reward: float | None
+    train_reward: float
+    shaping: float | None = Field(None, description="R_s penalty at this step, once R_s exists")
+    frame: dict[str, Any] | None
+
+
+class FinalStateOut(BaseModel):
+    features: dict[str, float] | None
+    frame: dict[str, Any] | None
+
+
+class TrajectoryOut(BaseModel):
+    id: int
+    rank: int
+    env_return: float
+    true_return: float | None
+    train_return: float
+    length: int
+    metrics: dict[str, Any]
+    steps: list[StepOut]
+    final: FinalStateOut
+
+
+class TrajectoryList(BaseModel):
+    items: list[TrajectoryOut]
+    total: int
+    version: int = Field(..., description="changes whenever the stored trajectories change")
+
+
+class SubmitOut(BaseModel):
+    iteration: IterationOut
+    enqueued: bool = Field(..., description="false when this was a repeated submit (nothing enqueued)")
+
+
+# ---- marks -----------------------------------------------------------------------------------
+class FeatureExplanationIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["feature"]
+    features: list[SafeStr] = Field(..., min_length=1, max_length=64)
+
+
+class ActionExplanationIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["action"]
+
+
+class RuleExplanationIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["rule"]
+    rule: SafeStr = Field(..., min_length=1, max_length=2000)
+
+
+ExplanationIn = Annotated[
+    Union[FeatureExplanationIn, ActionExplanationIn, RuleExplanationIn], Field(discriminator="kind")
+]
+
+
+class MarkIn(BaseModel):
+    """A marked inclusive step range of one of the iteration's trajectories, with its explanation."""
+
+    trajectory_id: int = Field(..., ge=1, le=INT32_MAX)
+    start_step: int = Field(..., ge=0, le=1_000_000)
+    end_step: int = Field(..., ge=0, le=1_000_000)
+    explanation: ExplanationIn
+
+
+class MarkPatch(BaseModel):
+    """Change a mark's range and/or explanation (omitted fields stay)."""
+
+    model_config = ConfigDict(extra="forbid")
+    start_step: int | None = Field(None, ge=0, le=1_000_000)
+    end_step: int | None = Field(None, ge=0, le=1_000_000)
+    explanation: ExplanationIn | None = None
+
+
+class MarkOut(BaseModel):
+    id: int
+    iteration: int
+    trajectory_id: int
+    trajectory_rank: int
+    start_step: int
+    end_step: int
+    explanation: dict[str, Any]
+    author: str | None
+    created_at: datetime
+    updated_at: datetime
+
+
+class MarkList(BaseModel):
+    items: list[MarkOut]
+    total: int
+
+
+# ---- rules -----------------------------------------------------------------------------------
+class RuleValidateIn(BaseModel):
+    """Check a rule against an environment's fields; optionally list the steps of a trajectory it matches."""
+
+    model_config = ConfigDict(extra="forbid")
+    env: SafeStr | None = Field(None, max_length=100, description="environment (or give run_id)")
+    rule: str = Field(..., max_length=2000)
+    run_id: int | None = Field(None, ge=1, le=INT32_MAX)
+    trajectory_id: int | None = Field(None, ge=1, le=INT32_MAX)
+
+
+class RuleValidateOut(BaseModel):
+    valid: bool
+    error: str | None = None
+    location: ErrorLocation | None = None
+    fields: list[str]
+    matching_steps: list[int] | None = Field(
+        None, description="steps t of the trajectory whose window ending at t satisfies the rule"
+    )
+
+
+# ---- events and export -------------------------------------------------------------------------
+class ExportMark(BaseModel):
+    id: int
+    iteration: int
+    trajectory_id: int
+    trajectory_rank: int
+    start_step: int
+    end_step: int
+    explanation: dict[str, Any]
+    author: str | None
+    created_at: datetime
+
+
+class RunExport(BaseModel):
+    run: RunOut
+    iterations: list[IterationOut]
+    marks: list[ExportMark]
+
+
+class Health(BaseModel):
+    status: Literal["ok", "degraded"]
+    database: bool
+    version: str
