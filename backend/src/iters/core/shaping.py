@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from stable_baselines3.common.buffers import ReplayBuffer
 
+from iters.core.encoding import random_states
 from iters.core.reward_model import RewardModel
 from iters.core.spec import TaskSpec
 
@@ -36,18 +37,13 @@ def window_l(codec: Any) -> int:
     return int(getattr(codec, "l"))
 
 
-def random_states(task: TaskSpec, shape: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
-    """States drawn uniformly within the feature bounds (discrete features: integers)."""
-    lows, highs = task.lows, task.highs
-    u = rng.random((*shape, task.n_features))
-    cont = lows + u * (highs - lows)
-    disc = np.floor(lows + u * (highs - lows + 1.0))
-    disc = np.minimum(disc, highs)
-    return np.where(task.discrete_mask, disc, cont).astype(np.float32)
-
-
 class SuffixWindows:
-    """Incremental encoder of the l suffix windows ending at the current step."""
+    """Incremental encoder of the l suffix windows ending at the current step.
+
+    Unlike ``encoding.SuffixEncoder`` (fixed padding, full history), this keeps only a rolling history of
+    l+1 states and always fills all l rows (rows ≥ n_valid are masked), and it refreshes the padding
+    every step from a pool drawn once with ``encoding.random_states`` (same bounds convention).
+    """
 
     def __init__(self, task: TaskSpec, l: int, seed: int = 0, pool: int = 2048) -> None:
         self.l, self.d = int(l), task.n_features
@@ -62,7 +58,7 @@ class SuffixWindows:
         self.idx_s = np.where(j <= lengths, l - lengths + j, l + 1 + j)  # (l, l+1)
         ja = np.arange(l)[None, :]
         self.idx_a = np.where(ja < lengths, l - lengths + ja, l + ja)  # (l, l)
-        self.pad_s = random_states(task, (pool, l + 1), rng)
+        self.pad_s = random_states((pool, l + 1), task.lows, task.highs, task.discrete_mask, rng)
         self.pad_a = rng.integers(0, task.n_actions, size=(pool, l)).astype(np.float32)
         self.pool, self.k = pool, 0
         self.out = np.zeros((l, self.size), dtype=np.float32)
