@@ -112,6 +112,12 @@ def test_inventory_rule_and_semantics_of_aggregates():
     assert not parse_rule("MAX(s / action) > -1e9", ["s"]).evaluate(s1, a1, L1)[0]
 
 
+def test_numbers_have_feature_precision():
+    s, a, L = _one(np.float32([0.9, 0.3]), [0, 0])
+    assert parse_rule("MIN(y) >= 0.9 OR MAX(y) == 0.3", ["y"]).evaluate(s, a, np.array([1]))[0]
+    assert parse_rule("MIN(y) == 0.3", ["y"]).evaluate(s, a, L)[0]
+
+
 def test_feature_index_mapping_and_missing_feature():
     r = parse_rule("MAX(y) > 0.5", FIELDS)
     s = np.zeros((1, 2, 5), dtype=np.float32)

@@ -8,6 +8,8 @@ Typing (checked at parse time, errors point at the offending operand):
 - ``prev``/``delta`` take numbers.
 - ``COUNT(e)`` counts the steps where a condition holds, or where a number is nonzero (and defined).
   ``SUM``/``MEAN``/``MIN``/``MAX`` of a condition use 1/0, so ``MEAN(action > 0)`` is a fraction.
+- Numbers are rounded to float32, the precision of recorded features (so ``y >= 0.9`` holds for
+  a y recorded as 0.9).
 - ``action`` (any case) is the action id; other names must be task features (exact, else a unique
   case-insensitive match). ``=`` means ``==`` and ``<>`` means ``!=``.
 """
@@ -148,7 +150,7 @@ class _Builder:
             expr = self.expr(expr_t)
             agg = str(agg_tok).lower()
             sign = -1.0 if len(num_t.children) == 2 else 1.0
-            return A.Condition(agg, expr, _norm_cmp(str(cmp_tok)), sign * float(num_t.children[-1]), sp)
+            return A.Condition(agg, expr, _norm_cmp(str(cmp_tok)), _f32(sign * float(num_t.children[-1])), sp)
         if t.data == "rule_and":
             return A.RuleAnd(self.cond(t.children[0]), self.cond(t.children[2]), sp)
         if t.data == "rule_or":
@@ -163,7 +165,7 @@ class _Builder:
         d = t.data
         c = t.children
         if d == "number":
-            return A.Num(float(c[0]), sp)
+            return A.Num(_f32(float(c[0])), sp)
         if d == "name":
             return self.name(c[0])
         if d in ("prev", "delta"):
@@ -210,6 +212,11 @@ class _Builder:
         hint = (f"; did you mean {' or '.join(repr(c) for c in close)}?" if close
                 else f"; known names: {', '.join(candidates)}")
         raise self.err(f"unknown name {name!r}{hint}", sp)
+
+
+def _f32(x: float) -> float:
+    """Numbers are rounded to float32 like the recorded features, so `MIN(y) >= 0.9` holds at y = 0.9."""
+    return float(np.float32(x))
 
 
 def _norm_cmp(op: str) -> str:
