@@ -18,6 +18,19 @@ APPLY_FEEDBACK = "iters.apply_feedback"
 TRAINING_QUEUE = "training"
 
 
+def transport_options(broker_url: str, visibility_timeout_s: int) -> dict[str, Any]:
+    """Broker transport options: a visibility timeout where the transport has one (Redis, SQS).
+
+    kombu's SQLAlchemy transport passes its options to ``create_engine`` and has no visibility
+    timeout (a message taken by a killed worker is never redelivered), so it gets none; the worker's
+    recovery sweep (heartbeat-based) re-enqueues such work on every transport.
+    """
+    scheme = broker_url.split("://", 1)[0].lower()
+    if scheme in ("redis", "rediss", "redis+socket", "sentinel", "sqs"):
+        return {"visibility_timeout": visibility_timeout_s}
+    return {}
+
+
 def make_celery(settings: Settings | None = None, name: str = "iters") -> Celery:
     """A Celery app configured for long, idempotent training tasks."""
     s = settings or get_settings()
@@ -25,7 +38,7 @@ def make_celery(settings: Settings | None = None, name: str = "iters") -> Celery
         from pathlib import Path
 
         Path(s.broker_url.removeprefix("sqla+sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
-    transport = {"visibility_timeout": s.visibility_timeout_s}
+    transport = transport_options(s.broker_url, s.visibility_timeout_s)
     app = Celery(name, broker=s.broker_url, backend=s.result_backend)
     app.conf.update(
         task_acks_late=True,
@@ -33,7 +46,7 @@ def make_celery(settings: Settings | None = None, name: str = "iters") -> Celery
         worker_prefetch_multiplier=1,
         task_default_queue=TRAINING_QUEUE,
         broker_transport_options=transport,
-        result_backend_transport_options=transport,
+        result_backend_transport_options=transport if (s.result_backend or "").startswith("redis") else {},
         broker_connection_retry_on_startup=True,
         task_ignore_result=True,
         task_serializer="json",

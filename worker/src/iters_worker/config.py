@@ -24,6 +24,8 @@ class WorkerSettings(Settings):
     recovery_interval_s: float = 30.0
     # Seconds before a retry of a failed task.
     retry_countdown_s: float = 2.0
+    # "module:Class" of the core steps (tests substitute a fake to exercise the queue machinery).
+    steps: str = "iters_worker.steps:LoopSteps"
 
 
 @lru_cache

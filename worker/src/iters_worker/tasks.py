@@ -27,9 +27,10 @@ TASK_NAMES = {"start_run": START_RUN, "train_iteration": TRAIN_ITERATION, "apply
 
 @lru_cache
 def _steps() -> pipeline.Steps:
-    from iters_worker.steps import LoopSteps  # imports the core lazily (torch only when training)
+    import importlib
 
-    return LoopSteps()
+    module, _, cls = get_worker_settings().steps.partition(":")
+    return getattr(importlib.import_module(module), cls)()  # the core (torch) only now, in the child
 
 
 def context() -> pipeline.Context:

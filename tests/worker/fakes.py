@@ -1,0 +1,76 @@
+"""Fake core steps (no torch): GridWorld-shaped trajectories, call log, injectable failures.
+
+Importable as ``fakes:FakeSteps`` by a worker subprocess with ``PYTHONPATH=tests/worker``.
+"""
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from iters.core.envs.registry import get_task
+from iters.core.spec import MarkSpec, Trajectory
+from iters.store.models import Run
+
+
+class FakeSteps:
+    """Stands in for iters.core.loop: records calls, makes GridWorld-shaped trajectories, no torch."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, int]] = []
+        self.fail_next: dict[str, int] = {}
+        self.on_train: Callable[[int], None] | None = None
+
+    def _maybe_fail(self, what: str) -> None:
+        if self.fail_next.get(what, 0) > 0:
+            self.fail_next[what] -= 1
+            raise RuntimeError(f"injected {what} failure")
+
+    def task(self, env: str) -> Any:
+        return get_task(env)
+
+    def make_config(self, run: Run, workdir: Path) -> dict:
+        return {"run": run.id, "k": run.k, "m": run.m, "workdir": workdir}
+
+    def init_run(self, cfg: dict) -> None:
+        self.calls.append(("init", 0))
+
+    def baselines(self, cfg: dict, cache_dir: Path) -> dict[str, dict]:
+        self.calls.append(("baselines", 0))
+        return {"m_env": {"env_return": -51.0}, "m_true": {"true_return": -5.5}}
+
+    def train_chunk(self, cfg: dict, i: int, progress_cb: Callable[..., Any]) -> None:
+        self._maybe_fail("train")
+        if self.on_train:
+            self.on_train(i)
+        delay = float(os.environ.get("FAKE_TRAIN_S", "0")) / max(1, cfg["k"] // 100)
+        for done in range(0, cfg["k"] + 1, 100):
+            time.sleep(delay)
+            progress_cb(done, cfg["k"])
+        self.calls.append(("train", i))
+
+    def summarize(self, cfg: dict, i: int) -> list[Trajectory]:
+        rng = np.random.default_rng(i)
+        out = []
+        for _ in range(cfg["m"]):
+            T = 8
+            states = rng.integers(0, 5, size=(T + 1, 5)).astype(np.float32)
+            states[:, 4] = rng.integers(0, 4, size=T + 1)
+            actions = np.ones(T, dtype=np.int64)  # all turns: the GridWorld user marks 4 of them
+            r = -np.zeros(T)
+            out.append(Trajectory(states, actions, r, -np.ones(T), r, frames=[{}] * (T + 1)))
+        return out
+
+    def evaluate(self, cfg: dict, i: int) -> dict:
+        return {"env_return": -10.0 + i, "true_return": -20.0 + i}
+
+    def make_marks(self, trajs: Sequence[Trajectory], specs: Sequence[MarkSpec]) -> list:
+        return [(trajs[s.trajectory], s.start, s.end, s.explanation) for s in specs]
+
+    def apply_feedback(self, cfg: dict, i: int, marks: list) -> dict:
+        self._maybe_fail("feedback")
+        self.calls.append(("feedback", i))
+        return {"buffer_size": 100 * (len(marks) + 1), "rs_loss": 0.5, "new_marks": len(marks)}
