@@ -1,0 +1,42 @@
+import { api } from "./api/client";
+import { ErrorNote } from "./components/StatusBadge";
+import { ReviewPage } from "./pages/ReviewPage";
+import { RunDashboard } from "./pages/RunDashboard";
+import { RunsPage } from "./pages/RunsPage";
+import { href, useRoute } from "./lib/router";
+import { useAsync } from "./lib/useAsync";
+
+export function App() {
+  const route = useRoute();
+  const envs = useAsync(() => api.listEnvs(), []);
+  const list = envs.data ?? [];
+  return (
+    <div className="app">
+      <header className="topbar">
+        <a className="brand" href={href.runs()}>
+          <span className="logo" aria-hidden="true" />
+          ITERS <span className="brand-light">Studio</span>
+        </a>
+        <nav>
+          <a href={href.runs()} className={route.page === "runs" ? "active" : ""}>
+            Runs
+          </a>
+          <a href={href.newRun()} className={route.page === "new" ? "active" : ""}>
+            New run
+          </a>
+        </nav>
+        <span className="tagline muted small">Iterative reward shaping from human feedback</span>
+      </header>
+      <main>
+        {envs.error && (
+          <div className="page">
+            <ErrorNote error={`Could not load the environments: ${envs.error}`} />
+          </div>
+        )}
+        {(route.page === "runs" || route.page === "new") && <RunsPage envs={list} showForm={route.page === "new"} />}
+        {route.page === "run" && <RunDashboard key={route.runId} runId={route.runId} envs={list} />}
+        {route.page === "review" && <ReviewPage key={`${route.runId}/${route.iteration}`} runId={route.runId} iteration={route.iteration} envs={list} />}
+      </main>
+    </div>
+  );
+}

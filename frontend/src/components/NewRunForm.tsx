@@ -1,0 +1,184 @@
+import { useEffect, useState } from "react";
+import type { EnvInfo, NewRun, Run } from "../api/types";
+import { errorText } from "../api/errors";
+import { ErrorNote } from "./StatusBadge";
+
+type Field = "k" | "n" | "m" | "l" | "p" | "lmbda" | "seed";
+type Values = Record<Field, string> & { env: string; name: string; auto: boolean };
+
+const FIELDS: { key: Field; label: string; help: string; int: boolean; min: number; max?: number }[] = [
+  { key: "lmbda", label: "λ (shaping weight)", help: "r = R_env + λ·R_s", int: false, min: 0, max: 1000 },
+  { key: "k", label: "k (steps per iteration)", help: "DQN steps trained between feedback rounds", int: true, min: 1, max: 10_000_000 },
+  { key: "n", label: "n (iterations)", help: "feedback rounds at most", int: true, min: 1, max: 1000 },
+  { key: "m", label: "m (trajectories shown)", help: "top-m trajectories to review", int: true, min: 1, max: 100 },
+  { key: "l", label: "l (max marked steps)", help: "longest range a mark can span", int: true, min: 1, max: 100 },
+  { key: "p", label: "p (augmented copies)", help: "similar trajectories per mark", int: true, min: 1, max: 1_000_000 },
+  { key: "seed", label: "seed", help: "random seed", int: true, min: 0, max: 2 ** 31 - 1 },
+];
+
+export function defaultsFor(env: EnvInfo | undefined, prev?: Values): Values {
+  const d = env?.defaults;
+  const s = (v: unknown, fallback: string) => (typeof v === "number" ? String(v) : fallback);
+  return {
+    env: env?.name ?? "",
+    name: prev?.name ?? "",
+    auto: false,
+    k: s(d?.k, "10000"),
+    n: s(d?.n, "10"),
+    m: s(d?.m, "10"),
+    l: s(d?.l, "5"),
+    p: s(d?.p, "10000"),
+    lmbda: s(d?.lmbda, "0.1"),
+    seed: prev?.seed ?? "0",
+  };
+}
+
+export function validateRun(v: Values): Partial<Record<Field | "env", string>> {
+  const errs: Partial<Record<Field | "env", string>> = {};
+  if (!v.env) errs.env = "Choose an environment.";
+  for (const f of FIELDS) {
+    const raw = v[f.key].trim();
+    if (raw === "") {
+      errs[f.key] = "Required.";
+      continue;
+    }
+    const x = Number(raw);
+    if (!Number.isFinite(x)) errs[f.key] = "Enter a number.";
+    else if (f.int && !Number.isInteger(x)) errs[f.key] = "Enter a whole number.";
+    else if (x < f.min) errs[f.key] = `At least ${f.min}.`;
+    else if (f.max !== undefined && x > f.max) errs[f.key] = `At most ${f.max.toLocaleString("en-US")}.`;
+  }
+  return errs;
+}
+
+export function toNewRun(v: Values): NewRun {
+  return {
+    env: v.env,
+    ...(v.name.trim() ? { name: v.name.trim() } : {}),
+    k: Number(v.k),
+    n: Number(v.n),
+    m: Number(v.m),
+    l: Number(v.l),
+    p: Number(v.p),
+    lmbda: Number(v.lmbda),
+    seed: Number(v.seed),
+    auto: v.auto,
+  };
+}
+
+export interface NewRunFormProps {
+  envs: EnvInfo[];
+  onCreate: (r: NewRun) => Promise<Run>;
+  onCreated: (r: Run) => void;
+  onCancel?: () => void;
+}
+
+/** Start a run: each environment's defaults from GET /envs, checked before anything is sent. */
+export function NewRunForm({ envs, onCreate, onCreated, onCancel }: NewRunFormProps) {
+  const [values, setValues] = useState<Values>(() => defaultsFor(envs[0]));
+  const [touched, setTouched] = useState(false);
+  const [busy, setBusy] = useState(false);
+  const [error, setError] = useState<string | null>(null);
+  useEffect(() => {
+    if (!values.env && envs[0]) setValues(defaultsFor(envs[0], values));
+    // eslint-disable-next-line react-hooks/exhaustive-deps
+  }, [envs]);
+
+  const env = envs.find((e) => e.name === values.env);
+  const errs = validateRun(values);
+  const ok = Object.keys(errs).length === 0;
+  const canAuto = env?.has_simulated_user !== false;
+
+  const set = (k: keyof Values, v: string | boolean) => setValues((s) => ({ ...s, [k]: v }));
+  const pickEnv = (name: string) => setValues((s) => defaultsFor(envs.find((e) => e.name === name), s));
+
+  const submit = async (e: React.FormEvent) => {
+    e.preventDefault();
+    setTouched(true);
+    if (!ok || busy) return;
+    setBusy(true);
+    setError(null);
+    try {
+      const run = await onCreate(toNewRun(values));
+      onCreated(run);
+    } catch (err) {
+      setError(errorText(err)); // values are kept as typed
+    } finally {
+      setBusy(false);
+    }
+  };
+
+  return (
+    <form className="card form" onSubmit={submit} noValidate aria-label="New run">
+      <div className="card-head">
+        <h2>New run</h2>
+        {onCancel && (
+          <button type="button" className="btn ghost" onClick={onCancel}>
+            Cancel
+          </button>
+        )}
+      </div>
+      <div className="env-pick" role="radiogroup" aria-label="Environment">
+        {envs.map((e) => (
+          <label key={e.name} className={"env-card" + (values.env === e.name ? " active" : "")}>
+            <input type="radio" name="env" value={e.name} checked={values.env === e.name} onChange={() => pickEnv(e.name)} />
+            <b>{e.title || e.name}</b>
+            <span className="muted small">{e.description ?? ""}</span>
+            <span className="muted small mono">
+              {e.features.length} features · {e.actions.length} actions
+            </span>
+          </label>
+        ))}
+        {envs.length === 0 && <p className="muted">Loading environments…</p>}
+      </div>
+      {touched && errs.env && <p className="field-error">{errs.env}</p>}
+      <label className="field">
+        <span>Name (optional)</span>
+        <input className="input" value={values.name} maxLength={200} onChange={(e) => set("name", e.target.value)} placeholder={env ? `${env.title || env.name} run` : ""} />
+      </label>
+      <div className="grid-fields">
+        {FIELDS.map((f) => {
+          const err = (touched || values[f.key] !== defaultsFor(env)[f.key]) && errs[f.key];
+          return (
+            <label key={f.key} className={"field" + (err ? " has-error" : "")}>
+              <span>{f.label}</span>
+              <input
+                className="input mono"
+                name={f.key}
+                inputMode={f.int ? "numeric" : "decimal"}
+                value={values[f.key]}
+                aria-invalid={!!err}
+                onChange={(e) => set(f.key, e.target.value)}
+              />
+              {err ? <small className="field-error">{err}</small> : <small className="muted">{f.help}</small>}
+            </label>
+          );
+        })}
+      </div>
+      {env?.defaults.lambdas_tried && (
+        <p className="muted small">
+          λ values tried in the paper for this environment: {env.defaults.lambdas_tried.join(", ")}
+        </p>
+      )}
+      <fieldset className="field">
+        <legend>Feedback from</legend>
+        <div className="segmented">
+          <label className={"seg" + (!values.auto ? " active" : "")}>
+            <input type="radio" name="auto" checked={!values.auto} onChange={() => set("auto", false)} /> Me (review in the browser)
+          </label>
+          <label className={"seg" + (values.auto ? " active" : "") + (!canAuto ? " disabled" : "")}>
+            <input type="radio" name="auto" checked={values.auto} disabled={!canAuto} onChange={() => set("auto", true)} /> Simulated user
+          </label>
+        </div>
+        {env?.simulated_user_description && <small className="muted">{env.simulated_user_description}</small>}
+      </fieldset>
+      <ErrorNote error={error} onDismiss={() => setError(null)} />
+      <div className="form-actions">
+        <button type="submit" className="btn primary" disabled={busy || (touched && !ok)}>
+          {busy ? "Starting…" : "Start run"}
+        </button>
+        {touched && !ok && <span className="field-error">Fix the highlighted fields.</span>}
+      </div>
+    </form>
+  );
+}

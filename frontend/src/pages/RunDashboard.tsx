@@ -1,0 +1,140 @@
+import { useState } from "react";
+import { api } from "../api/client";
+import { errorText } from "../api/errors";
+import type { EnvInfo, Iteration } from "../api/types";
+import { ConvergenceChart } from "../components/ConvergenceChart";
+import { ErrorNote, ProgressBar, StatusBadge } from "../components/StatusBadge";
+import { fmtNum, fmtSteps } from "../lib/format";
+import { convergenceRows, references } from "../lib/metrics";
+import { href } from "../lib/router";
+import { useAsync } from "../lib/useAsync";
+import { useRunEvents } from "../lib/useRunEvents";
+
+export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }) {
+  const run = useAsync(() => api.getRun(runId), [runId]);
+  const its = useAsync(() => api.listIterations(runId), [runId]);
+  const live = useRunEvents(runId, () => {
+    void run.reload();
+    void its.reload();
+  });
+  const [stopError, setStopError] = useState<string | null>(null);
+  const [stopping, setStopping] = useState(false);
+
+  const r = run.data;
+  const env = envs.find((e) => e.name === r?.env);
+  const iterations: Iteration[] = [...(its.data ?? [])].sort((a, b) => a.index - b.index);
+  const current = iterations[iterations.length - 1];
+  const liveProgress = live.iteration === current?.index && typeof live.progress === "number" ? live.progress : undefined;
+  const progress = liveProgress ?? current?.progress ?? 0;
+  const itStatus = (live.iteration === current?.index ? live.iterationStatus : undefined) ?? current?.status;
+  const rows = convergenceRows(iterations, env?.primary_metric);
+  const refs = references(r, iterations, env?.primary_metric);
+  const awaiting = iterations.filter((i) => i.status === "awaiting_feedback");
+  const terminal = r && ["stopped", "done", "failed"].includes(r.status);
+
+  const stop = async () => {
+    if (!r || !window.confirm("Stop this run? The current policy and all feedback are kept.")) return;
+    setStopping(true);
+    setStopError(null);
+    try {
+      run.setData(await api.stopRun(r.id));
+      void its.reload();
+    } catch (e) {
+      setStopError(errorText(e));
+    } finally {
+      setStopping(false);
+    }
+  };
+
+  if (!r) {
+    return (
+      <div className="page">
+        <ErrorNote error={run.error} />
+        {!run.error && <p className="muted">Loading run…</p>}
+      </div>
+    );
+  }
+  return (
+    <div className="page">
+      <nav className="crumbs">
+        <a href={href.runs()}>Runs</a> / <span>{r.name || `Run ${r.id}`}</span>
+      </nav>
+      <section className="card run-head">
+        <div className="run-title">
+          <h2>{r.name || `Run ${r.id}`}</h2>
+          <StatusBadge status={r.status} />
+          <span className={"live-dot" + (live.connected ? " on" : "")} title={live.connected ? "Live updates connected" : "Live updates reconnecting (polling)"} />
+        </div>
+        <div className="kv-row mono small">
+          <span>{env?.title ?? r.env}</span>
+          <span>k={fmtSteps(r.k)}</span>
+          <span>n={r.n}</span>
+          <span>m={r.m}</span>
+          <span>l={r.l}</span>
+          <span>p={fmtSteps(r.p)}</span>
+          <span>λ={r.lmbda}</span>
+          <span>seed={r.seed}</span>
+          <span>{r.auto ? "simulated user" : "human feedback"}</span>
+        </div>
+        {r.error && <ErrorNote error={`The run failed: ${r.error}`} />}
+        {current && (
+          <div className="chunk">
+            <div className="chunk-label">
+              <span>
+                Iteration {current.index} of {r.n} · <StatusBadge status={itStatus ?? current.status} />
+              </span>
+              <span className="mono small">
+                {itStatus === "training"
+                  ? `${Math.round(progress * 100)}%${typeof (live.stepsDone ?? current.steps_done) === "number" ? ` · ${fmtSteps(live.stepsDone ?? current.steps_done ?? 0)} / ${fmtSteps(r.k)} steps` : ""}`
+                  : ""}
+              </span>
+            </div>
+            <ProgressBar value={itStatus === "training" ? progress : itStatus === "shaping" ? 1 : 1} label="Current chunk progress" />
+          </div>
+        )}
+        <div className="actions-row">
+          {awaiting.map((i) => (
+            <a key={i.index} className="btn primary" href={href.review(r.id, i.index)} data-testid="review-link">
+              Review iteration {i.index}
+            </a>
+          ))}
+          {!terminal && (
+            <button type="button" className="btn danger-ghost" onClick={stop} disabled={stopping}>
+              {stopping ? "Stopping…" : "Stop run"}
+            </button>
+          )}
+        </div>
+        <ErrorNote error={stopError} onDismiss={() => setStopError(null)} />
+      </section>
+
+      <section className="card">
+        <h3>Iterations</h3>
+        <ErrorNote error={its.error} />
+        <ol className="iter-timeline" data-testid="iteration-timeline">
+          {iterations.map((it) => (
+            <li key={it.index} className={"iter-node " + it.status}>
+              <a href={href.review(r.id, it.index)} title={`Open iteration ${it.index}`}>
+                <span className="iter-index">{it.index}</span>
+                <span className="iter-body">
+                  <StatusBadge status={it.status} />
+                  <span className="mono small muted">
+                    R_env {fmtNum(rows.find((x) => x.iteration === it.index)?.env)}
+                    {env?.has_true_reward !== false && ` · R_true ${fmtNum(rows.find((x) => x.iteration === it.index)?.true)}`}
+                    {` · marks ${fmtNum(rows.find((x) => x.iteration === it.index)?.marks ?? null)}`}
+                  </span>
+                  {it.status === "training" && <ProgressBar value={it.index === current?.index ? progress : it.progress} />}
+                </span>
+              </a>
+            </li>
+          ))}
+          {iterations.length === 0 && <li className="muted">Waiting for the worker to start the first iteration…</li>}
+        </ol>
+      </section>
+
+      <section className="card">
+        <h3>Convergence</h3>
+        <ConvergenceChart rows={rows} refs={refs} metricName={env?.primary_metric} hasTrue={env?.has_true_reward !== false} />
+      </section>
+    </div>
+  );
+}

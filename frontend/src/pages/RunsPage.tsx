@@ -1,0 +1,95 @@
+import { api } from "../api/client";
+import type { EnvInfo, Run } from "../api/types";
+import { NewRunForm } from "../components/NewRunForm";
+import { ErrorNote, ProgressBar, StatusBadge } from "../components/StatusBadge";
+import { fmtSteps, fmtTime } from "../lib/format";
+import { href, navigate } from "../lib/router";
+import { useAsync } from "../lib/useAsync";
+import { useEffect } from "react";
+
+function runProgress(r: Run): number {
+  const base = Math.max(0, (r.current_iteration || 1) - 1);
+  const within = typeof r.progress === "number" ? r.progress : 0;
+  return r.n ? Math.min(1, (base + (r.status === "done" ? 1 : within)) / r.n) : 0;
+}
+
+export function RunsPage({ envs, showForm }: { envs: EnvInfo[]; showForm: boolean }) {
+  const runs = useAsync(() => api.listRuns(), []);
+  useEffect(() => {
+    const t = setInterval(() => void runs.reload(), 5000);
+    return () => clearInterval(t);
+  }, [runs.reload]);
+  const list = [...(runs.data ?? [])].sort((a, b) => b.id - a.id);
+  const envTitle = (n: string) => envs.find((e) => e.name === n)?.title || n;
+
+  return (
+    <div className="page">
+      {showForm && (
+        <NewRunForm
+          envs={envs}
+          onCreate={(r) => api.createRun(r)}
+          onCreated={(r) => navigate(href.run(r.id))}
+          onCancel={() => navigate(href.runs())}
+        />
+      )}
+      <section className="card">
+        <div className="card-head">
+          <h2>Runs</h2>
+          {!showForm && (
+            <a className="btn primary" href={href.newRun()}>
+              New run
+            </a>
+          )}
+        </div>
+        <ErrorNote error={runs.error} />
+        {list.length === 0 && !runs.loading && !runs.error && (
+          <div className="empty">
+            <p>No runs yet.</p>
+            <p className="muted">Start one: pick an environment, keep the paper's defaults or use a tiny k to try the loop quickly.</p>
+          </div>
+        )}
+        {list.length > 0 && (
+          <table className="table runs-table" data-testid="runs-table">
+            <thead>
+              <tr>
+                <th>#</th>
+                <th>Run</th>
+                <th>Environment</th>
+                <th>Status</th>
+                <th>Iteration</th>
+                <th className="w-progress">Progress</th>
+                <th>Parameters</th>
+                <th>Created</th>
+              </tr>
+            </thead>
+            <tbody>
+              {list.map((r) => (
+                <tr key={r.id} className="clickable" onClick={() => navigate(href.run(r.id))}>
+                  <td className="mono muted">{r.id}</td>
+                  <td>
+                    <a href={href.run(r.id)}>{r.name || `Run ${r.id}`}</a>
+                    {r.auto && <span className="badge neutral small-badge">simulated user</span>}
+                  </td>
+                  <td>{envTitle(r.env)}</td>
+                  <td>
+                    <StatusBadge status={r.status} />
+                  </td>
+                  <td className="mono">
+                    {r.current_iteration || 0} / {r.n}
+                  </td>
+                  <td>
+                    <ProgressBar value={runProgress(r)} label={`Run ${r.id} progress`} />
+                  </td>
+                  <td className="mono small muted">
+                    k={fmtSteps(r.k)} m={r.m} l={r.l} λ={r.lmbda}
+                  </td>
+                  <td className="small muted">{fmtTime(r.created_at)}</td>
+                </tr>
+              ))}
+            </tbody>
+          </table>
+        )}
+      </section>
+    </div>
+  );
+}
