@@ -75,3 +75,42 @@ def wait_until(pred: Callable[[], Any], timeout: float, what: str, poll: float =
         time.sleep(poll)
     logs = "\n".join(f"--- {w.name}\n{w.log()[-3000:]}" for w in workers or [])
     raise AssertionError(f"timed out after {timeout}s waiting for {what}\n{logs}")
+
+
+class ApiServer:
+    """The real FastAPI app served by uvicorn in a thread on a free loopback port."""
+
+    def __init__(self, db_url: str, broker_url: str, artifacts: Path) -> None:
+        import socket
+        import threading
+
+        import uvicorn
+
+        from iters.api.app import create_app
+        from iters.settings import Settings
+
+        settings = Settings(database_url=db_url, broker_url=broker_url, artifacts_dir=artifacts)
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            self.port = sock.getsockname()[1]
+        self.url = f"http://127.0.0.1:{self.port}"
+        config = uvicorn.Config(create_app(settings), host="127.0.0.1", port=self.port, log_level="warning")
+        self.server = uvicorn.Server(config)
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+        self.thread.start()
+        deadline = time.monotonic() + 20
+        while not self.server.started:
+            if time.monotonic() > deadline:
+                raise RuntimeError("uvicorn did not start")
+            time.sleep(0.05)
+
+    def stop(self) -> None:
+        self.server.should_exit = True
+        self.thread.join(timeout=10)
+
+
+def flush_redis_db(url: str) -> None:
+    """Empty only the test's own Redis database (e.g. redis://127.0.0.1:6379/5)."""
+    import redis
+
+    redis.Redis.from_url(url).flushdb()
