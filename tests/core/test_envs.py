@@ -289,8 +289,21 @@ def test_highway_metrics_from_arrays():
     y = np.array([0, .25, .5, .5, .25, .25, .25, .25, .5, .5, .5])
     s = np.zeros((11, 5), np.float32)
     s[:, 2], s[:, 3] = y, 0.3125
-    traj = Trajectory(s, np.ones(10, int), np.zeros(10), np.zeros(10), np.zeros(10))
+    traj = Trajectory(s, np.ones(10, int), np.full(10, 0.9), np.zeros(10), np.zeros(10))
     m = task.metrics(traj)
     # changes at steps 0,1,3,7 → 5-step windows s=0..5: 3,2,1,2,1,1
     assert m["lane_changes"] == 4 and m["lane_changes_per_window"] == pytest.approx(10 / 6)
     assert m["mean_speed"] == pytest.approx(25.0) and m["collision"] == 0.0
+    traj.env_rewards[-1] = 0.2  # crash step (no frames recorded): detected from R_env
+    assert task.metrics(traj)["collision"] == 1.0
+
+
+def test_highway_crash_detected_without_frames():
+    task = get_task("highway")
+    env = task.make_env()
+    states, acts, r_env, r_true, frames, term, trunc = rollout(env, [0, 2, 0, 2, 1, 1], seed=0)
+    assert term and frames[-1]["crashed"]  # seed 0: this zig-zag crashes at step 2
+    with_frames = as_traj(task, states, acts, r_env, r_true, frames)
+    without = as_traj(task, states, acts, r_env, r_true, [])
+    assert task.metrics(with_frames)["collision"] == task.metrics(without)["collision"] == 1.0
+    env.close()

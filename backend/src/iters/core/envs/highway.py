@@ -26,6 +26,7 @@ OBS_VEHICLES = 5
 LANE_WINDOW, LANE_MAX_CHANGES, LANE_PENALTY = 5, 3, 0.8
 MAX_SPEED = 40.0  # highway_env Vehicle.MAX_SPEED; vx is normalised by ±2·MAX_SPEED
 FRAME_RANGE = 120.0  # frames list vehicles within this many metres of the ego (x)
+CRASH_REWARD_BELOW = 0.5  # see crashed()
 ACTION_NAMES = ("lane_left", "idle", "lane_right", "faster", "slower")
 
 BASE_CONFIG: dict[str, Any] = {
@@ -120,7 +121,23 @@ def state_of(obs: Any) -> np.ndarray:
         return o[0].copy()
     if o.ndim == 1 and o.shape[0] == len(OBS_FEATURES):
         return o.copy()
+    if o.ndim == 1 and o.shape[0] % len(OBS_FEATURES) == 0:  # a flattened observation
+        return o[: len(OBS_FEATURES)].copy()
     raise ValueError(f"highway observation must be (vehicles, {len(OBS_FEATURES)}) or ({len(OBS_FEATURES)},), got {o.shape}")
+
+
+def crashed(traj: Trajectory) -> bool:
+    """Whether the ego crashed: from the frames when recorded, else from R_env.
+
+    With the default reward config (collision −1, high speed 0.4, right lane 0, normalised) a step
+    without a crash earns ≥ 0.714 and a crash step ≤ 0.286, so a final R_env < 0.5 means a crash.
+    """
+    if traj.frames and "crashed" in traj.frames[-1]:
+        return bool(traj.frames[-1]["crashed"])
+    if "crashed" in traj.info:
+        return bool(traj.info["crashed"])
+    r = np.asarray(traj.env_rewards, dtype=np.float64)
+    return bool(r.size and r[-1] < CRASH_REWARD_BELOW)
 
 
 def highway_metrics(traj: Trajectory) -> dict[str, float]:
@@ -128,15 +145,13 @@ def highway_metrics(traj: Trajectory) -> dict[str, float]:
     s = np.asarray(traj.states, dtype=np.float64)
     flags = lane_change_flags(s[:, 2])
     per_window = float(window_counts(flags, LANE_WINDOW).mean()) if flags.size else 0.0
-    if traj.frames:
-        collision = float(bool(traj.frames[-1].get("crashed", False)))
-        speeds = [f["ego_speed"] for f in traj.frames[1:] if "ego_speed" in f]
-        speed = float(np.mean(speeds)) if speeds else float(np.mean(s[1:, 3]) * 2 * MAX_SPEED)
+    speeds = [f["ego_speed"] for f in traj.frames[1:] if "ego_speed" in f] if traj.frames else []
+    if speeds:
+        speed = float(np.mean(speeds))
     else:
-        collision = float(bool(traj.info.get("crashed", False)))
         speed = float(np.mean(s[1:, 3]) * 2 * MAX_SPEED) if s.shape[0] > 1 else 0.0
     return {"lane_changes_per_window": per_window, "lane_changes": float(flags.sum()),
-            "collision": collision, "mean_speed": speed}
+            "collision": float(crashed(traj)), "mean_speed": speed}
 
 
 def build_task() -> TaskSpec:
