@@ -136,6 +136,16 @@ def test_suffix_windows_match_segments(codec):
     np.testing.assert_array_equal(w1, w1c)
 
 
+def test_codec_suffix_windows_and_discrete_padding_with_fractional_bounds(codec):
+    rng = np.random.default_rng(4)
+    tr = make_traj(5, rng)
+    w = codec.suffix_windows(tr.states[:4], tr.actions[:3])
+    assert w.shape == (3, codec.size) and w[:, -1].tolist() == [1, 2, 3]
+    from iters.core.encoding import random_states
+    s = random_states((5000,), np.array([0.5]), np.array([3.5]), np.array([True]), rng)
+    assert set(np.unique(s).tolist()) == {1.0, 2.0, 3.0}
+
+
 def test_important_mask(codec):
     fi = codec.feature_index
     m = important_mask(FeatureExplanation(("y",)), 2, 4, 3, fi)

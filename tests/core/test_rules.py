@@ -40,6 +40,16 @@ def test_syntax_error_names_column(text, column):
     assert e.to_dict()["column"] == column
 
 
+def test_rule_error_pickles():
+    import pickle
+
+    with pytest.raises(RuleError) as ei:
+        parse_rule("COUNT(sped > 1) > 2", FIELDS)
+    e2 = pickle.loads(pickle.dumps(ei.value))
+    assert (e2.message, e2.column, e2.end_column, e2.pos, str(e2)) == (
+        ei.value.message, 7, 11, 6, str(ei.value))
+
+
 def test_multiline_error_position():
     with pytest.raises(RuleError) as ei:
         parse_rule("COUNT(speed > 1) > 2\nAND MAX(spd) < 3", FIELDS)

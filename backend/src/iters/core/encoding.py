@@ -48,8 +48,8 @@ def random_states(shape: tuple[int, ...], lows: np.ndarray, highs: np.ndarray,
     disc = np.asarray(discrete_mask, dtype=bool)
     u = rng.random(tuple(shape) + (lows.shape[0],))
     cont = lows + u * (highs - lows)
-    ints = np.floor(lows + u * (np.floor(highs) - np.ceil(lows) + 1))
-    ints = np.minimum(np.maximum(ints, np.ceil(lows)), np.floor(highs))
+    ilo = np.ceil(lows)
+    ints = np.minimum(np.floor(ilo + u * (np.floor(highs) - ilo + 1)), np.floor(highs))
     return np.where(disc, ints, cont).astype(np.float32)
 
 
@@ -215,7 +215,16 @@ class WindowCodec:
         return self.segment_windows(traj.states, traj.actions, offsets, all_lens, rng)
 
     def suffix_encoder(self, rng: np.random.Generator) -> "SuffixEncoder":
+        """A :class:`SuffixEncoder` with its own fixed padding drawn from ``rng``."""
         return SuffixEncoder(self, rng)
+
+    def suffix_windows(self, states_hist: np.ndarray, actions_hist: np.ndarray,
+                       rng: np.random.Generator | None = None) -> np.ndarray:
+        """Windows of lengths 1..min(l, T) ending at the latest step (cached encoder, fixed padding)."""
+        enc = getattr(self, "_suffix", None)
+        if enc is None or rng is not None:
+            enc = self._suffix = SuffixEncoder(self, rng if rng is not None else np.random.default_rng(0))
+        return enc(states_hist, actions_hist)
 
 
 def trajectory_windows(traj: "Trajectory", codec: WindowCodec, rng: np.random.Generator,

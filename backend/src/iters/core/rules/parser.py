@@ -70,6 +70,9 @@ class RuleError(Exception):
         self.end_column = self.column + (end - pos)
         super().__init__(str(self))
 
+    def __reduce__(self):  # picklable (e.g. across a Celery worker boundary)
+        return (_rebuild_error, (self.message, self.text, self.pos, self.pos + self.end_column - self.column))
+
     def __str__(self) -> str:
         where = f"column {self.column}" if self.line == 1 else f"line {self.line}, column {self.column}"
         return f"{self.message} (at {where})"
@@ -78,6 +81,10 @@ class RuleError(Exception):
         """JSON form for the API's /rules/validate."""
         return {"message": self.message, "line": self.line, "column": self.column,
                 "end_column": self.end_column, "pos": self.pos}
+
+
+def _rebuild_error(message: str, text: str, pos: int, end: int) -> RuleError:
+    return RuleError(message, text, pos, end)
 
 
 def _describe_token(tok: Token) -> str:
