@@ -50,7 +50,9 @@ def test_env_checker_and_info_contract(name):
     json.dumps(info["frame"])
     assert task.state_of(obs).shape == (task.n_features,)
     assert task.state_of(obs).dtype == np.float32
+    np.testing.assert_array_equal(info["state"], task.state_of(obs))
     obs, r, term, trunc, info = env.step(env.action_space.sample())
+    np.testing.assert_array_equal(info["state"], task.state_of(obs))
     assert isinstance(info["r_true"], float)
     assert math.isnan(info["r_true"]) != task.has_true_reward
     json.dumps(info["frame"])
@@ -124,7 +126,11 @@ def test_gym_ids_registered():
     env = gym.make("iters/GridWorld-v0")
     assert env.reset(seed=0)[0].shape == (5,)
     assert gym.make("iters/Inventory-v0").reset(seed=0)[0].shape == (1,)
-    assert "iters/Highway-v0" in gym.registry
+    hw = gym.make("iters/Highway-v0")
+    obs, info = hw.reset(seed=0)
+    assert obs.shape == (5, 5) and "frame" in info
+    assert "r_true" in hw.step(1)[4]
+    hw.close()
 
 
 # ---------------------------------------------------------------- GridWorld

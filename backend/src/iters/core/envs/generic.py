@@ -69,11 +69,12 @@ class GymTaskWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, **kwargs: Any):
         obs, info = self.env.reset(**kwargs)
-        return obs, {**info, "frame": self._frame(obs)}
+        return obs, {**info, "frame": self._frame(obs), "state": flat_state(obs)}
 
     def step(self, action: Any):
         obs, r, term, trunc, info = self.env.step(action)
-        return obs, r, term, trunc, {**info, "r_true": NO_TRUE_REWARD, "frame": self._frame(obs)}
+        return obs, r, term, trunc, {**info, "r_true": NO_TRUE_REWARD, "frame": self._frame(obs),
+                                     "state": flat_state(obs)}
 
 
 def return_metrics(traj: Trajectory) -> dict[str, float]:

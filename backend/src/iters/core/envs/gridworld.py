@@ -66,7 +66,8 @@ class GridWorldEnv(gym.Env):
         self._agent = np.array([rng.choice(cand[0]), rng.choice(cand[1])], dtype=np.int64)
         self._orient = int(rng.integers(0, 4))
         self._steps = 0
-        return self._obs(), {"frame": self._frame()}
+        obs = self._obs()
+        return obs, {"frame": self._frame(), "state": obs.copy()}
 
     def step(self, action: Any):
         a = int(action)
@@ -85,8 +86,9 @@ class GridWorldEnv(gym.Env):
         else:
             r_env, r_true = 0.0, -1.0
         truncated = (not reached) and self._steps > self.max_steps
-        info = {"r_true": r_true, "frame": self._frame(a), "goal_reached": reached}
-        return self._obs(), r_env, reached, truncated, info
+        obs = self._obs()
+        info = {"r_true": r_true, "frame": self._frame(a), "state": obs.copy(), "goal_reached": reached}
+        return obs, r_env, reached, truncated, info
 
 
 def gridworld_metrics(traj: Trajectory) -> dict[str, float]:

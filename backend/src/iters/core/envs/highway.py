@@ -91,7 +91,7 @@ class HighwayTask(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def reset(self, **kwargs: Any):
         obs, info = self.env.reset(**kwargs)
         self._ys = [float(obs[0, 2])]
-        return obs, {**info, "frame": self._frame()}
+        return obs, {**info, "frame": self._frame(), "state": state_of(obs)}
 
     def step(self, action: Any):
         obs, r_env, term, trunc, info = self.env.step(action)
@@ -100,7 +100,8 @@ class HighwayTask(gym.Wrapper, gym.utils.RecordConstructorArgs):
         changes = int(lane_change_flags(ys).sum())
         r_true = float(r_env) - (LANE_PENALTY if changes >= LANE_MAX_CHANGES else 0.0)
         info = {k: v for k, v in info.items() if k != "rewards"}  # keep infos small; R_env terms are in frame
-        info.update({"r_true": r_true, "lane_changes_last_5": changes, "frame": self._frame()})
+        info.update({"r_true": r_true, "lane_changes_last_5": changes, "frame": self._frame(),
+                     "state": state_of(obs)})
         info["crashed"] = bool(info.get("crashed", False))
         info["speed"] = float(info.get("speed", 0.0))
         return obs, float(r_env), term, trunc, info

@@ -74,7 +74,7 @@ class InventoryEnv(gym.Env):
         self._day, self._orders = 0, []
         frame = {"day": 0, "days": self.days, "stock": self._stock, "max_stock": self.max_stock,
                  "bought": 0, "demand": None, "sold": 0, "unmet": 0, "orders_last_week": 0}
-        return self._obs(), {"frame": frame}
+        return self._obs(), {"frame": frame, "state": self._obs()}
 
     def step(self, action: Any):
         a = int(action)
@@ -94,7 +94,8 @@ class InventoryEnv(gym.Env):
         frame = {"day": self._day, "days": self.days, "stock": self._stock, "max_stock": self.max_stock,
                  "bought": bought, "demand": demand, "sold": sold, "unmet": unmet, "orders_last_week": recent}
         truncated = self._day >= self.days
-        return self._obs(), float(r_env), False, truncated, {"r_true": float(r_true), "frame": frame}
+        info = {"r_true": float(r_true), "frame": frame, "state": self._obs()}
+        return self._obs(), float(r_env), False, truncated, info
 
 
 def inventory_metrics(traj: Trajectory) -> dict[str, float]:
