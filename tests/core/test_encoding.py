@@ -146,6 +146,13 @@ def test_codec_suffix_windows_and_discrete_padding_with_fractional_bounds(codec)
     assert set(np.unique(s).tolist()) == {1.0, 2.0, 3.0}
 
 
+def test_codec_rejects_infinite_bounds():
+    t = FakeTask()
+    object.__setattr__(t, "features", t.features[:2] + (FeatureSpec("v", 0, float("inf"), "continuous"),))
+    with pytest.raises(ValueError, match=r"\['v'\] need finite bounds"):
+        WindowCodec(t, 3)
+
+
 def test_important_mask(codec):
     fi = codec.feature_index
     m = important_mask(FeatureExplanation(("y",)), 2, 4, 3, fi)

@@ -154,6 +154,11 @@ class WindowCodec:
         self.discrete_mask = np.asarray(task.discrete_mask, dtype=bool)
         self.n_actions = int(task.n_actions)
         self.d = len(self.feature_names)
+        bad = [f for f, lo, hi in zip(self.feature_names, self.lows, self.highs)
+               if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi)]
+        if bad:
+            raise ValueError(f"features {bad} need finite bounds low <= high: window padding is drawn "
+                             "uniformly within them")
         self.size = window_size(self.l, self.d)
         self.feature_index: dict[str, int] = {f: i for i, f in enumerate(self.feature_names)}
         # per-element kind: True where the element is continuous (only continuous state features)
