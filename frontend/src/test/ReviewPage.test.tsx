@@ -1,0 +1,116 @@
+import { act, fireEvent, render, screen, waitFor } from "@testing-library/react";
+import userEvent from "@testing-library/user-event";
+import { beforeEach, describe, expect, it, vi } from "vitest";
+import type { Mark, NewMark } from "../api/types";
+import { ApiError } from "../api/errors";
+import { gridEnv, iteration, makeTrajectory, run } from "./fixtures";
+
+const state = vi.hoisted(() => ({ marks: [] as Mark[], nextId: 1, failNextAdd: false }));
+
+vi.mock("../api/client", () => ({
+  api: {
+    getRun: vi.fn(async () => run),
+    getIteration: vi.fn(async () => iteration),
+    listTrajectories: vi.fn(async () => [makeTrajectory(101, 0, 20), makeTrajectory(102, 1, 12)]),
+    listMarks: vi.fn(async () => [...state.marks]),
+    addMark: vi.fn(async (_r: number, _i: number, m: NewMark) => {
+      if (state.failNextAdd) {
+        state.failNextAdd = false;
+        throw new ApiError(409, "This iteration is no longer waiting for feedback.");
+      }
+      const mark = { id: state.nextId++, ...m };
+      state.marks.push(mark);
+      return mark;
+    }),
+    deleteMark: vi.fn(async (_r: number, _i: number, id: number) => {
+      state.marks = state.marks.filter((m) => m.id !== id);
+      return null;
+    }),
+    submit: vi.fn(async () => ({})),
+    stopRun: vi.fn(async () => run),
+    validateRule: vi.fn(async () => ({ valid: true, matching_steps: [1, 2] })),
+    eventsUrl: () => "/events",
+  },
+}));
+
+import { api } from "../api/client";
+import { ReviewPage } from "../pages/ReviewPage";
+
+const key = (k: string) => fireEvent.keyDown(window, { key: k });
+const selected = () => Array.from(document.querySelectorAll(".tl-cell.selected")).map((e) => Number((e as HTMLElement).dataset.step));
+
+async function renderPage() {
+  render(<ReviewPage runId={7} iteration={1} envs={[gridEnv]} />);
+  await screen.findByTestId("player");
+}
+
+describe("ReviewPage marking", () => {
+  beforeEach(() => {
+    state.marks = [];
+    state.nextId = 1;
+    vi.mocked(api.addMark).mockClear();
+  });
+
+  it("sets a range with ← → [ ] (at most l) and adds it with Enter", async () => {
+    const user = userEvent.setup();
+    await renderPage();
+    await user.click(screen.getByLabelText("orient"));
+    (document.activeElement as HTMLElement).blur();
+    key("ArrowRight");
+    key("ArrowRight");
+    expect(screen.getByTestId("step-counter")).toHaveTextContent("step 2 / 19");
+    key("[");
+    for (let i = 0; i < 8; i++) key("ArrowRight");
+    key("]"); // step 10: range would be 9 long, l = 5 → start follows
+    expect(selected()).toEqual([6, 7, 8, 9, 10]);
+    for (let i = 0; i < 3; i++) key("ArrowLeft");
+    key("["); // start 7, end kept at 10
+    expect(selected()).toEqual([7, 8, 9, 10]);
+    key("Enter");
+    await waitFor(() => expect(api.addMark).toHaveBeenCalledTimes(1));
+    expect(vi.mocked(api.addMark).mock.calls[0][2]).toEqual({
+      trajectory_id: 101,
+      start_step: 7,
+      end_step: 10,
+      explanation: { kind: "feature", features: ["orient"] },
+    });
+    await waitFor(() => expect(screen.getByTestId("marks")).toHaveTextContent("steps 7–10"));
+    // the new mark is selected: Delete removes it
+    key("Delete");
+    await waitFor(() => expect(api.deleteMark).toHaveBeenCalledWith(7, 1, 1));
+    await waitFor(() => expect(screen.getByTestId("marks")).not.toHaveTextContent("steps 7–10"));
+  });
+
+  it("keeps the range and explanation when the API refuses a mark", async () => {
+    const user = userEvent.setup();
+    await renderPage();
+    await user.click(screen.getByLabelText("A rule"));
+    await user.type(screen.getByLabelText("Rule"), "COUNT(action = 1) > 1");
+    await screen.findByTestId("rule-valid");
+    // matching steps from the validation are highlighted on the timeline
+    expect(Array.from(document.querySelectorAll(".tl-cell.match")).map((e) => (e as HTMLElement).dataset.step)).toEqual(["1", "2"]);
+    const cells = document.querySelectorAll(".tl-cell");
+    fireEvent.mouseDown(cells[3], { button: 0 });
+    fireEvent.mouseOver(cells[4]);
+    fireEvent.mouseOver(cells[12]);
+    fireEvent.mouseUp(window);
+    expect(selected()).toEqual([3, 4, 5, 6, 7]);
+    state.failNextAdd = true;
+    await user.click(screen.getByTestId("add-mark"));
+    expect(await screen.findByText(/no longer waiting for feedback/)).toBeInTheDocument();
+    expect(selected()).toEqual([3, 4, 5, 6, 7]);
+    expect(screen.getByLabelText("Rule")).toHaveValue("COUNT(action = 1) > 1");
+    await user.click(screen.getByTestId("add-mark"));
+    await waitFor(() => expect(state.marks).toHaveLength(1));
+    expect(state.marks[0]).toMatchObject({ start_step: 3, end_step: 7, explanation: { kind: "rule", rule: "COUNT(action = 1) > 1" } });
+  });
+
+  it("submits with zero marks", async () => {
+    await renderPage();
+    await act(async () => {
+      fireEvent.click(screen.getByTestId("submit"));
+    });
+    expect(api.submit).toHaveBeenCalledWith(7, 1);
+    expect(window.location.hash).toBe("#/runs/7");
+  });
+});

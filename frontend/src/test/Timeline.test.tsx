@@ -1,0 +1,93 @@
+import { fireEvent, render, screen } from "@testing-library/react";
+import { useState } from "react";
+import { describe, expect, it, vi } from "vitest";
+import { Timeline } from "../components/Timeline";
+import { dragRange, withEnd, withStart, type Range } from "../lib/range";
+
+function Harness({ length = 20, maxLen = 5, onSelect }: { length?: number; maxLen?: number; onSelect?: (r: Range) => void }) {
+  const [sel, setSel] = useState<Range | null>(null);
+  const [cur, setCur] = useState(0);
+  return (
+    <Timeline
+      length={length}
+      maxLen={maxLen}
+      current={cur}
+      selection={sel}
+      onSelect={(r) => {
+        onSelect?.(r);
+        setSel(r);
+      }}
+      onSeek={setCur}
+    />
+  );
+}
+
+const cell = (i: number) => document.querySelector(`[data-step="${i}"]`) as HTMLElement;
+const selected = () => Array.from(document.querySelectorAll(".tl-cell.selected")).map((e) => Number((e as HTMLElement).dataset.step));
+
+describe("range rules", () => {
+  it("clamps a drag to at most l steps towards the pointer", () => {
+    expect(dragRange(3, 12, 5, 20)).toEqual({ start: 3, end: 7 });
+    expect(dragRange(10, 0, 5, 20)).toEqual({ start: 6, end: 10 });
+    expect(dragRange(2, 4, 5, 20)).toEqual({ start: 2, end: 4 });
+    expect(dragRange(18, 40, 5, 20)).toEqual({ start: 18, end: 19 });
+  });
+  it("[ and ] keep the range within l and in order", () => {
+    expect(withStart(null, 4, 5, 20)).toEqual({ start: 4, end: 4 });
+    expect(withEnd({ start: 4, end: 4 }, 6, 5, 20)).toEqual({ start: 4, end: 6 });
+    // end too far: the start follows so the range stays ≤ l
+    expect(withEnd({ start: 4, end: 6 }, 12, 5, 20)).toEqual({ start: 8, end: 12 });
+    // start after the end: a fresh one-step range
+    expect(withStart({ start: 4, end: 6 }, 9, 5, 20)).toEqual({ start: 9, end: 9 });
+    // start moved back too far: the end follows
+    expect(withStart({ start: 8, end: 12 }, 2, 5, 20)).toEqual({ start: 2, end: 6 });
+  });
+});
+
+describe("Timeline drag selection", () => {
+  it("selects the dragged range", () => {
+    render(<Harness />);
+    fireEvent.mouseDown(cell(2), { button: 0 });
+    fireEvent.mouseOver(cell(3));
+    fireEvent.mouseOver(cell(5));
+    fireEvent.mouseUp(window);
+    expect(selected()).toEqual([2, 3, 4, 5]);
+    expect(screen.getByTestId("selection-label")).toHaveTextContent("Range 2–5 · 4 of at most 5 steps");
+  });
+
+  it("never selects more than l steps while dragging, in both directions", () => {
+    const seen: Range[] = [];
+    render(<Harness maxLen={4} onSelect={(r) => seen.push(r)} />);
+    fireEvent.mouseDown(cell(10), { button: 0 });
+    for (let i = 11; i <= 19; i++) fireEvent.mouseOver(cell(i));
+    // during the drag, the limit is shown and no intermediate selection is longer than l
+    expect(screen.getByText(/limited to 4 steps/)).toBeInTheDocument();
+    expect(selected()).toEqual([10, 11, 12, 13]);
+    for (let i = 9; i >= 0; i--) fireEvent.mouseOver(cell(i));
+    expect(selected()).toEqual([7, 8, 9, 10]);
+    fireEvent.mouseUp(window);
+    expect(seen.length).toBeGreaterThan(10);
+    expect(Math.max(...seen.map((r) => r.end - r.start + 1))).toBeLessThanOrEqual(4);
+    // after mouseup, hovering no longer changes the selection
+    fireEvent.mouseOver(cell(15));
+    expect(selected()).toEqual([7, 8, 9, 10]);
+  });
+
+  it("does not select when disabled (iteration submitted) but still seeks", () => {
+    const onSelect = vi.fn();
+    const onSeek = vi.fn();
+    render(<Timeline length={10} maxLen={3} current={0} selection={null} onSelect={onSelect} onSeek={onSeek} disabled />);
+    fireEvent.mouseDown(cell(4), { button: 0 });
+    fireEvent.mouseOver(cell(5));
+    expect(onSelect).not.toHaveBeenCalled();
+    expect(onSeek).toHaveBeenCalledWith(4);
+  });
+
+  it("draws the shaping penalty strip and rule matches", () => {
+    render(
+      <Timeline length={6} maxLen={3} current={0} selection={null} onSelect={() => {}} onSeek={() => {}} highlights={[1, 2]} shaping={[0, -0.5, -1, 0, null, 0]} />,
+    );
+    expect(screen.getByTestId("shaping-strip").children).toHaveLength(6);
+    expect(Array.from(document.querySelectorAll(".tl-cell.match")).map((e) => (e as HTMLElement).dataset.step)).toEqual(["1", "2"]);
+  });
+});
