@@ -98,3 +98,54 @@ def test_highway_marks_are_non_overlapping():
 
 def test_highway_two_changes_not_marked():
     assert highway_user([hw([0, .25, .25, .5, .5, .5, .5])], 5) == []
+
+
+# ---------------------------------------------------------------- properties
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from iters.core.metrics import trailing_count, window_counts  # noqa: E402
+
+flags_st = st.lists(st.booleans(), min_size=0, max_size=40)
+
+
+@settings(max_examples=60, deadline=None)
+@given(flags_st, st.integers(1, 8))
+def test_trailing_and_window_counts_match_loops(flags, w):
+    f = np.array(flags, dtype=bool)
+    assert trailing_count(f, w).tolist() == [int(f[max(0, t - w + 1): t + 1].sum()) for t in range(len(f))]
+    expected = [int(f[s: s + w].sum()) for s in range(len(f) - w + 1)] if len(f) > w else [int(f.sum())]
+    assert window_counts(f, w).tolist() == expected
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.lists(st.sampled_from([0.0, 0.25, 0.5, 0.75]), min_size=1, max_size=30), min_size=1, max_size=4))
+def test_highway_marks_valid_and_maximal(ys_list):
+    trajs = [hw(ys) for ys in ys_list]
+    marks = highway_user(trajs, 5)
+    for i, t in enumerate(trajs):
+        changes = np.abs(np.diff(t.states[:, 2])) > 0.1
+        mine = sorted((m.start, m.end) for m in marks if m.trajectory == i)
+        for (s, e), nxt in zip(mine, mine[1:] + [(10**9, None)]):
+            assert e - s + 1 == min(5, t.length) and e < nxt[0]  # ≤ l steps, non-overlapping
+            assert changes[s: e + 1].sum() >= 3
+        covered = np.zeros(t.length, bool)
+        for s, e in mine:
+            covered[s: e + 1] = True
+        for s in range(max(t.length - 4, 0)):  # any unmarked full window has < 3 changes
+            if not covered[s: s + 5].any():
+                assert changes[s: s + 5].sum() < 3
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.lists(st.integers(0, 4), min_size=7, max_size=15), min_size=1, max_size=5))
+def test_inventory_mark_is_first_offending_week(action_lists):
+    trajs = [inv(a) for a in action_lists]
+    marks = inventory_user(trajs, 7)
+    offending = [(i, s) for i, a in enumerate(action_lists) for s in range(len(a) - 6)
+                 if sum(x > 0 for x in a[s: s + 7]) > 5]
+    if not offending:
+        assert marks == []
+    else:
+        i, s = offending[0]
+        assert [(m.trajectory, m.start, m.end) for m in marks] == [(i, s, s + 6)]
