@@ -43,11 +43,6 @@ def conflict(detail: str) -> ApiError:
     return ApiError(409, "conflict", detail)
 
 
-def _body(status: int, code: str, detail: str, **extra: Any) -> JSONResponse:
-    payload = ErrorOut(detail=detail, code=code, **extra).model_dump(exclude_none=True)
-    return JSONResponse(payload, status_code=status, headers=extra.get("headers"))
-
-
 def _loc(loc: tuple[Any, ...] | list[Any]) -> str:
     parts = [str(p) for p in loc if p not in ("body",)]
     return ".".join(parts) or "body"
@@ -136,15 +131,24 @@ class BodySizeLimit:
             return msg
 
         started = False
+        replaced = False
 
-        async def tracking_send(msg: Message) -> None:
-            nonlocal started
+        async def guarded_send(msg: Message) -> None:
+            # The app may catch the error raised while reading (FastAPI answers 400): answer 413 instead.
+            nonlocal started, replaced
+            if replaced:
+                return
             if msg["type"] == "http.response.start":
+                if too_big:
+                    replaced = True
+                    started = True
+                    await self._reject(send)
+                    return
                 started = True
             await send(msg)
 
         try:
-            await self.app(scope, limited_receive, tracking_send)
+            await self.app(scope, limited_receive, guarded_send)
         except _TooLarge:
             if not started:
                 await self._reject(send)

@@ -1,0 +1,33 @@
+"""The API process never imports torch, stable_baselines3 or highway_env."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+
+def test_api_process_imports_no_training_stack(tmp_path) -> None:
+    code = textwrap.dedent(f"""
+        import sys
+        from fastapi.testclient import TestClient
+        from iters.api.app import create_app
+        from iters.settings import Settings
+        from iters.store.migrate import upgrade_db
+        url = "sqlite:///{tmp_path / 'nt.db'}"
+        upgrade_db(url)
+
+        class Q:
+            def enqueue(self, task, **kw): pass
+
+        c = TestClient(create_app(Settings(database_url=url), Q()))
+        assert c.get("/api/v1/envs").status_code == 200
+        run = c.post("/api/v1/runs", json={{"env": "highway", "k": 10}}).json()
+        c.post("/api/v1/rules/validate", json={{"env": "highway", "rule": "COUNT(y != prev(y)) > 2"}})
+        c.get(f"/api/v1/runs/{{run['id']}}/export")
+        bad = [m for m in ("torch", "stable_baselines3", "highway_env") if m in sys.modules]
+        print("LOADED", bad)
+        sys.exit(1 if bad else 0)
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "LOADED []" in out.stdout

@@ -1,0 +1,96 @@
+"""Runs: creation validated against the environment, pagination, stop, enqueue failures."""
+from __future__ import annotations
+
+from api_support import World
+
+from iters.queue import START_RUN
+from iters.store.models import Run
+
+API = "/api/v1"
+
+
+def test_create_run_uses_env_defaults_and_enqueues_start(world: World) -> None:
+    r = world.client.post(f"{API}/runs", json={"env": "inventory", "seed": 3, "dqn": {"learning_rate": 1e-3}})
+    assert r.status_code == 201, r.text
+    run = r.json()
+    assert (run["k"], run["n"], run["m"], run["l"], run["lmbda"]) == (10000, 30, 10, 7, 0.5)
+    assert run["env_kwargs"]["demand_mean"] == 10.0
+    assert run["dqn"]["learning_rate"] == 1e-3 and run["dqn"]["gamma"] == 0.8
+    assert run["status"] == "queued" and run["seed"] == 3
+    assert world.queue.named(START_RUN) == [{"run_id": run["id"]}]
+    assert world.client.get(f"{API}/runs/{run['id']}").json()["id"] == run["id"]
+
+
+def test_bad_params_are_422_with_a_message_and_nothing_enqueued(world: World) -> None:
+    cases = [
+        ({"env": "gridworld", "k": 0}, "k"),
+        ({"env": "gridworld", "l": 0}, "l"),
+        ({"env": "gridworld", "p": 0}, "p"),
+        ({"env": "gridworld", "m": 0}, "m"),
+        ({"env": "gridworld", "lmbda": -0.1}, "lmbda"),
+        ({"env": "nosuchenv"}, "env"),
+        ({"env": "gridworld", "dqn": {"learnin_rate": 0.1}}, "dqn.learnin_rate"),
+        ({"env": "gridworld", "dqn": {"gamma": 2}}, "dqn.gamma"),
+        ({"env": "gridworld", "dqn": {"net_arch": [0]}}, "dqn.net_arch"),
+        ({"env": "inventory", "env_kwargs": {"demand": 3}}, "env_kwargs.demand"),
+        ({"env": "inventory", "env_kwargs": {"demand_mean": "many"}}, "env_kwargs.demand_mean"),
+        ({"env": "cartpole", "auto": True}, "auto"),
+        ({"env": "gridworld", "lamda": 0.1}, "lamda"),
+        ({"env": "gridworld", "name": "a\x00b"}, "name"),
+    ]
+    for body, field in cases:
+        r = world.client.post(f"{API}/runs", json=body)
+        assert r.status_code == 422, (body, r.text)
+        err = r.json()
+        assert err["field"] == field, (body, err)
+        assert err["detail"] and isinstance(err["detail"], str)
+    assert "gridworld" in world.client.post(f"{API}/runs", json={"env": "nosuchenv"}).json()["detail"]
+    assert world.queue.calls == []
+    assert world.client.get(f"{API}/runs").json()["total"] == 0
+
+
+def test_pagination_and_status_filter(world: World) -> None:
+    ids = [world.create_run(name=f"r{i}")["id"] for i in range(5)]
+    page = world.client.get(f"{API}/runs", params={"limit": 2, "offset": 0}).json()
+    assert page["total"] == 5 and [r["id"] for r in page["items"]] == ids[::-1][:2]
+    page3 = world.client.get(f"{API}/runs", params={"limit": 2, "offset": 4}).json()
+    assert [r["id"] for r in page3["items"]] == [ids[0]]
+    world.client.post(f"{API}/runs/{ids[1]}/stop")
+    stopped = world.client.get(f"{API}/runs", params={"status": "stopped"}).json()
+    assert stopped["total"] == 1 and stopped["items"][0]["id"] == ids[1]
+    assert world.client.get(f"{API}/runs", params={"limit": 0}).status_code == 422
+    assert world.client.get(f"{API}/runs", params={"limit": 201}).status_code == 422
+
+
+def test_stop_is_idempotent_and_final(world: World) -> None:
+    run = world.create_run()
+    for _ in range(2):
+        r = world.client.post(f"{API}/runs/{run['id']}/stop")
+        assert r.status_code == 200 and r.json()["status"] == "stopped"
+    # a worker finishing later does not resurrect a stopped run
+    from iters.store import runs as runs_repo
+
+    with world.sessions() as s:
+        assert runs_repo.set_run_status(s, run["id"], "running") is False
+        assert runs_repo.is_run_active(s, run["id"]) is False
+
+
+def test_unknown_run_is_404(world: World) -> None:
+    for method, path in [("get", "/runs/999"), ("post", "/runs/999/stop"), ("get", "/runs/999/iterations"),
+                         ("get", "/runs/999/iterations/1"), ("get", "/runs/999/export"),
+                         ("get", "/runs/999/iterations/1/trajectories"), ("post", "/runs/999/iterations/1/submit")]:
+        r = getattr(world.client, method)(API + path)
+        assert r.status_code == 404, (path, r.text)
+        assert r.json()["code"] == "not_found"
+    run = world.create_run()
+    assert world.client.get(f"{API}/runs/{run['id']}/iterations/1").status_code == 404
+    assert world.client.get(f"{API}/runs/0").status_code == 422
+
+
+def test_queue_down_keeps_the_run_and_answers_503(world: World) -> None:
+    world.queue.fail = True
+    r = world.client.post(f"{API}/runs", json={"env": "gridworld"})
+    assert r.status_code == 503 and "queue" in r.json()["detail"]
+    with world.sessions() as s:
+        runs = s.query(Run).all()
+        assert len(runs) == 1 and runs[0].status == "failed" and "broker" in (runs[0].error or "")
