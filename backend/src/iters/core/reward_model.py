@@ -19,9 +19,13 @@ __all__ = ["RewardModel", "configure_torch_threads", "buffer_arrays"]
 
 
 def configure_torch_threads(n: int | None = None) -> int:
-    """Set torch intra-op threads (default: min(2, cpus)); the machine is small and shared."""
+    """Set torch intra-op threads (default 1, or $ITERS_TORCH_THREADS).
+
+    Measured on the shared 2-core machine: fitting R_s on 10k windows took 5.7 s with 1 thread and
+    78 s with 2 (load average ≈ 2, intra-op threads spin against other processes), so 1 is the default.
+    """
     if n is None:
-        n = max(1, min(2, os.cpu_count() or 1))
+        n = int(os.environ.get("ITERS_TORCH_THREADS", "1"))
     if torch.get_num_threads() != n:
         torch.set_num_threads(n)
     return n

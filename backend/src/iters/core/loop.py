@@ -1,0 +1,324 @@
+"""The ITERS loop as idempotent steps over a work directory, plus the headless ``run_iters``.
+
+Each step reads what earlier steps wrote and writes its own artifacts atomically, returning the
+stored result if it already ran, so the worker can call them one by one (and again after a crash):
+
+    workdir/config.json
+    workdir/feedback/iter_0/buffer.npz        B⁽⁰⁾ (init_run)
+    workdir/ckpt/iter_<i>/                    DQN + replay buffer after chunk i (train_chunk)
+    workdir/summary/iter_<i>.pkl              top-m trajectories (summarize)
+    workdir/eval/iter_<i>.json                evaluation (evaluate)
+    workdir/feedback/iter_<i>/{buffer.npz, rs.pt, result.json}   after the feedback of iteration i
+
+Chunk i trains on R_env + λ·R_s with the R_s fitted after iteration i-1's feedback (none for i = 1).
+With ``relabel`` on, the stored rewards of the reloaded replay buffer are recomputed with that R_s first.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pickle
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from iters.core.augment import augment_mark
+from iters.core.buffer import FeedbackBuffer
+from iters.core.encoding import WindowCodec
+from iters.core.envs.registry import get_task
+from iters.core.evaluation import evaluate_policy
+from iters.core.reward_model import RewardModel, configure_torch_threads
+from iters.core.spec import MarkSpec, TaskSpec, Trajectory
+from iters.core.summary import random_act, policy_act, summarize as summarize_policy, unroll
+from iters.core import training
+
+__all__ = ["RunConfig", "Mark", "init_run", "train_chunk", "summarize", "evaluate", "apply_feedback",
+           "run_iters", "iteration_row"]
+
+Mark = tuple[Trajectory, int, int, Any]  # (trajectory, start, end inclusive, explanation)
+ProgressFn = Callable[[int, int], Any]
+
+
+@dataclass
+class RunConfig:
+    """One ITERS run. ``None`` fields take the task's defaults (see :meth:`resolved`)."""
+
+    env: str
+    workdir: str
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    k: int | None = None
+    n: int | None = None
+    m: int | None = None
+    l: int | None = None
+    p: int | None = None
+    lmbda: float | None = None
+    seed: int = 0
+    dqn: dict[str, Any] = field(default_factory=dict)  # overrides of the task's DQN kwargs
+    eval_episodes: int = 100
+    summary_episodes: int = 50
+    b0_episodes: int | None = None
+    b0_policy: str | None = None  # "random" | "m_env"
+    noise_std: float | None = None
+    relabel: bool = True
+    deterministic_summary: bool = True
+    artifacts: str | None = None  # shared cache (baselines); default workdir/artifacts
+    threads: int = 1
+
+    def resolved(self) -> "RunConfig":
+        d = get_task(self.env).defaults
+        pick = lambda v, key, default=None: v if v is not None else d.get(key, default)  # noqa: E731
+        return dataclasses.replace(
+            self, k=int(pick(self.k, "k")), n=int(pick(self.n, "n")), m=int(pick(self.m, "m", 10)),
+            l=int(pick(self.l, "l", 5)), p=int(pick(self.p, "p", 10000)), lmbda=float(pick(self.lmbda, "lmbda")),
+            b0_episodes=int(pick(self.b0_episodes, "b0_episodes", 100)),
+            b0_policy=str(pick(self.b0_policy, "b0_policy", "random")),
+            noise_std=float(pick(self.noise_std, "noise_std", 0.001)),
+            env_kwargs={**(d.get("env_kwargs") or {}), **self.env_kwargs},
+            artifacts=self.artifacts or str(Path(self.workdir) / "artifacts"))
+
+    @classmethod
+    def from_json(cls, path: str | Path) -> "RunConfig":
+        return cls(**json.loads(Path(path).read_text()))
+
+
+# --------------------------------------------------------------------------- helpers
+def _cfg(cfg: RunConfig) -> tuple[RunConfig, TaskSpec, WindowCodec, Path]:
+    c = cfg.resolved()
+    task = get_task(c.env)
+    return c, task, WindowCodec(task, c.l), Path(c.workdir)
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    _atomic_write(path, json.dumps(obj, indent=1, default=_json_default).encode())
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def _ckpt(wd: Path, i: int) -> Path:
+    return wd / "ckpt" / f"iter_{i}"
+
+
+def _fb(wd: Path, i: int) -> Path:
+    return wd / "feedback" / f"iter_{i}"
+
+
+def _reward_model_before(wd: Path, i: int) -> RewardModel | None:
+    """R_s in force for chunk i: the latest one saved by the feedback of an iteration < i."""
+    for j in range(i - 1, 0, -1):
+        p = _fb(wd, j) / "rs.pt"
+        if p.exists():
+            return RewardModel.load(p)
+    return None
+
+
+def _seed(c: RunConfig, i: int, salt: int) -> int:
+    return int(c.seed) * 1_000_003 + i * 1009 + salt
+
+
+# --------------------------------------------------------------------------- steps
+def init_run(cfg: RunConfig) -> dict[str, Any]:
+    """Write config.json and B⁽⁰⁾: windows of ``b0_episodes`` episodes of the b0 policy (M = 0)."""
+    c, task, codec, wd = _cfg(cfg)
+    path = _fb(wd, 0) / "buffer.npz"
+    if path.exists():
+        return json.loads((_fb(wd, 0) / "result.json").read_text())
+    t0 = time.perf_counter()
+    wd.mkdir(parents=True, exist_ok=True)
+    _write_json(wd / "config.json", dataclasses.asdict(cfg))
+    if c.b0_policy == "m_env":
+        from iters.core.baselines import baseline_dir, train_baseline
+        from stable_baselines3 import DQN
+        train_baseline(task, "env", c.env_kwargs, c.seed, c.k, c.n, c.artifacts, c.dqn, c.eval_episodes)
+        bd = baseline_dir(c.artifacts, "env", task, {**(task.env_kwargs or {}), **c.env_kwargs}, c.seed, c.k, c.n,
+                          c.dqn, c.eval_episodes)
+        act = policy_act(DQN.load(bd / "final_model.zip", device="cpu"), deterministic=False)
+    else:
+        act = random_act(task.n_actions, _seed(c, 0, 1))
+    trajs = unroll(task, c.env_kwargs, act, c.b0_episodes, _seed(c, 0, 2), codec, record_frames=False)
+    rng = np.random.default_rng(_seed(c, 0, 3))
+    windows = np.concatenate([codec.trajectory_windows(t, rng) for t in trajs]) if trajs else \
+        np.empty((0, codec.size), np.float32)
+    buf = FeedbackBuffer(codec)
+    buf.add_initial(windows)
+    res = {"iteration": 0, "buffer_size": len(buf), "b0_episodes": len(trajs), "b0_policy": c.b0_policy,
+           "seconds": time.perf_counter() - t0}
+    buf.save(path)
+    _write_json(_fb(wd, 0) / "result.json", res)
+    return res
+
+
+def train_chunk(cfg: RunConfig, i: int, progress_cb: ProgressFn | None = None,
+                progress_every: int = 500) -> dict[str, Any]:
+    """Train chunk i (k steps) from checkpoint i-1 on the shaped reward; checkpoint i."""
+    c, task, codec, wd = _cfg(cfg)
+    out = _ckpt(wd, i)
+    if training.checkpoint_complete(out):
+        return json.loads((out / "meta.json").read_text())
+    if i > 1 and not training.checkpoint_complete(_ckpt(wd, i - 1)):
+        raise RuntimeError(f"chunk {i} needs the checkpoint of chunk {i - 1} in {wd}")
+    t0 = time.perf_counter()
+    rs = _reward_model_before(wd, i)
+    env = training.make_shaped_env(task, c.env_kwargs, codec, rs, c.lmbda, seed=_seed(c, i, 4))
+    relabelled = 0
+    if i == 1:
+        model = training.build_model(task, env, c.seed, c.dqn, threads=c.threads)
+    else:
+        model = training.load_checkpoint(_ckpt(wd, i - 1), env, threads=c.threads)
+        if c.relabel:
+            relabelled = model.replay_buffer.relabel(rs, c.lmbda)
+    cb = training.ProgressCallback(progress_cb, c.k, progress_every) if progress_cb else None
+    start_steps = int(model.num_timesteps)
+    training.train_chunk(model, c.k, i, cb)
+    meta = {"iteration": i, "start_steps": start_steps, "relabelled": relabelled,
+            "shaped": rs is not None, "train_seconds": time.perf_counter() - t0,
+            "exploration_fraction": training.exploration_fraction(i)}
+    training.save_checkpoint(model, out, meta)
+    return json.loads((out / "meta.json").read_text())
+
+
+def _load_model(c: RunConfig, wd: Path, i: int) -> Any:
+    from stable_baselines3 import DQN
+    configure_torch_threads(c.threads)
+    return DQN.load(_ckpt(wd, i) / "model.zip", device="cpu")
+
+
+def summarize(cfg: RunConfig, i: int) -> list[Trajectory]:
+    """Top-m of ``summary_episodes`` episodes of policy i by training return (cached)."""
+    c, task, codec, wd = _cfg(cfg)
+    path = wd / "summary" / f"iter_{i}.pkl"
+    if path.exists():
+        return pickle.loads(path.read_bytes())
+    model = _load_model(c, wd, i)
+    trajs = summarize_policy(task, c.env_kwargs, model, c.m, c.summary_episodes, _seed(c, i, 5), codec,
+                             _reward_model_before(wd, i), c.lmbda, deterministic=c.deterministic_summary)
+    _atomic_write(path, pickle.dumps(trajs))
+    return trajs
+
+
+def evaluate(cfg: RunConfig, i: int) -> dict[str, Any]:
+    """Mean R_env, R_true and task metrics of policy i over ``eval_episodes`` fixed-seed episodes."""
+    c, task, codec, wd = _cfg(cfg)
+    path = wd / "eval" / f"iter_{i}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    t0 = time.perf_counter()
+    res = {"iteration": i, **evaluate_policy(task, c.env_kwargs, _load_model(c, wd, i), c.eval_episodes, c.seed)}
+    res["eval_seconds"] = time.perf_counter() - t0
+    _write_json(path, res)
+    return res
+
+
+def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, Any]:
+    """Augment each mark p times, update B/M (Algorithm 1), retrain R_s; returns what was learned."""
+    c, task, codec, wd = _cfg(cfg)
+    out = _fb(wd, i)
+    if (out / "result.json").exists():
+        return json.loads((out / "result.json").read_text())
+    prev = next((j for j in range(i - 1, -1, -1) if (_fb(wd, j) / "buffer.npz").exists()), None)
+    if prev is None:
+        raise RuntimeError(f"no feedback buffer before iteration {i} in {wd}: call init_run first")
+    t0 = time.perf_counter()
+    buf = FeedbackBuffer.load(_fb(wd, prev) / "buffer.npz", codec)
+    rng = np.random.default_rng(_seed(c, i, 6))
+    aug = [augment_mark(t.states, t.actions, int(s), int(e), expl, codec, c.p, rng, c.noise_std)
+           for t, s, e, expl in marks]
+    t_aug = time.perf_counter()
+    stats = buf.add_iteration(aug) if aug else {"matched": 0, "new": 0, "mark_counts": [], "size": len(buf)}
+    t_buf = time.perf_counter()
+    res: dict[str, Any] = {"iteration": i, "marks": len(marks), "buffer_size": len(buf), **{
+        k: v for k, v in stats.items() if k != "size"}}
+    rs = _reward_model_before(wd, i)
+    if aug:
+        if rs is None:
+            rs = RewardModel(codec.size, seed=c.seed)
+        configure_torch_threads(c.threads)
+        res.update(rs.fit(buf))
+        keys = np.stack([a.key_window for a in aug])
+        res["rs_marked_mean"] = float(rs.predict(keys).mean())
+        res["rs_augmented_mean"] = float(np.mean([rs.predict(a.windows[:256]).mean() for a in aug]))
+        unmarked = buf.windows[buf.counts == 0]
+        if len(unmarked):
+            res["rs_unmarked_mean"] = float(rs.predict(unmarked[:2048]).mean())
+        rs.save(out / "rs.pt")
+    t_fit = time.perf_counter()
+    res.update({"augment_seconds": t_aug - t0, "buffer_seconds": t_buf - t_aug, "fit_seconds": t_fit - t_buf,
+                "seconds": t_fit - t0})
+    buf.save(out / "buffer.npz")
+    _write_json(out / "result.json", res)
+    return res
+
+
+# --------------------------------------------------------------------------- headless loop
+def iteration_row(i: int, ev: dict[str, Any], fb: dict[str, Any], chunk: dict[str, Any], total_marks: int) -> dict:
+    row = {"iteration": i, **{k: v for k, v in ev.items() if k != "iteration"}, "feedback": fb.get("marks", 0),
+           "total_marks": total_marks, "buffer_size": fb.get("buffer_size"), "rs_train_loss": fb.get("train_loss"),
+           "rs_val_loss": fb.get("val_loss"), "rs_marked_mean": fb.get("rs_marked_mean"),
+           "train_seconds": chunk.get("train_seconds"), "feedback_seconds": fb.get("seconds")}
+    return row
+
+
+def _marks_from(user_marks: Sequence[MarkSpec], trajs: Sequence[Trajectory]) -> list[Mark]:
+    return [(trajs[mk.trajectory], mk.start, mk.end, mk.explanation) for mk in user_marks]
+
+
+def run_iters(cfg: RunConfig, user: Callable[[Sequence[Trajectory], int], list[MarkSpec]] | None = None,
+              progress: bool = True, on_iteration: Callable[[dict], Any] | None = None) -> list[dict[str, Any]]:
+    """Run (or resume) all n iterations with a simulated user; returns one metrics row per iteration."""
+    from tqdm.auto import tqdm
+
+    c, task, codec, wd = _cfg(cfg)
+    user = user or task.simulated_user
+    if user is None:
+        raise ValueError(f"task {task.name!r} has no simulated user; pass one")
+    init_run(cfg)
+    rows: list[dict[str, Any]] = []
+    total = 0
+    outer = tqdm(range(1, c.n + 1), desc=f"ITERS {c.env} λ={c.lmbda} seed={c.seed}", disable=not progress,
+                 unit="it")
+    for i in outer:
+        bar = tqdm(total=c.k, desc=f"chunk {i}", leave=False, disable=not progress, unit="step")
+
+        def cb(done: int, tot: int, bar: Any = bar) -> None:
+            bar.n = done
+            bar.refresh()
+        chunk = train_chunk(cfg, i, cb)
+        bar.close()
+        trajs = summarize(cfg, i)
+        ev = evaluate(cfg, i)
+        fb_path = _fb(wd, i) / "result.json"
+        if fb_path.exists():
+            fb = json.loads(fb_path.read_text())
+        else:
+            fb = apply_feedback(cfg, i, _marks_from(user(trajs, c.l), trajs))
+        total += int(fb.get("marks", 0))
+        row = iteration_row(i, ev, fb, chunk, total)
+        rows.append(row)
+        outer.set_postfix(true=f"{ev.get('true_return', float('nan')):.2f}",
+                          env=f"{ev.get('env_return', float('nan')):.2f}", marks=total)
+        _write_json(wd / "metrics.json", rows)
+        if on_iteration:
+            on_iteration(row)
+    return rows

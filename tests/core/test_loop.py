@@ -1,0 +1,99 @@
+"""A tiny end-to-end ITERS loop on GridWorld, and resuming it after the process is killed mid-chunk."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+pytest.importorskip("stable_baselines3")
+
+from iters.core import loop, training  # noqa: E402
+from iters.core.explanations import ActionExplanation  # noqa: E402
+from iters.core.spec import MarkSpec  # noqa: E402
+
+TINY_DQN = {"policy_kwargs": {"net_arch": [32, 32]}, "learning_starts": 50, "buffer_size": 2000}
+
+
+def always_mark(trajs, l):
+    """Marks the first 4 steps of the best trajectory every iteration (exercises feedback each time)."""
+    return [MarkSpec(0, 0, 3, ActionExplanation())]
+
+
+def tiny_cfg(workdir: Path, n: int = 2, k: int = 300) -> loop.RunConfig:
+    return loop.RunConfig(env="gridworld", workdir=str(workdir), k=k, n=n, p=200, eval_episodes=4,
+                          summary_episodes=4, b0_episodes=4, dqn=dict(TINY_DQN))
+
+
+def test_tiny_loop_runs_and_steps_are_idempotent(tmp_path: Path) -> None:
+    cfg = tiny_cfg(tmp_path / "run")
+    rows = loop.run_iters(cfg, always_mark, progress=False)
+    assert [r["iteration"] for r in rows] == [1, 2]
+    assert rows[-1]["total_marks"] == 2 and rows[0]["feedback"] == 1
+    assert {"env_return", "true_return", "goal", "buffer_size", "rs_train_loss"} <= set(rows[0])
+    b0 = json.loads((tmp_path / "run/feedback/iter_0/result.json").read_text())["buffer_size"]
+    assert rows[0]["buffer_size"] == b0 + 200 and rows[1]["buffer_size"] == b0 + 400
+    fb2 = json.loads((tmp_path / "run/feedback/iter_2/result.json").read_text())
+    assert fb2["mark_counts"] == [2.0]  # the same 4-turn window marked again (Algorithm 1)
+    meta2 = loop.train_chunk(cfg, 2)
+    assert meta2["start_steps"] == 300 and meta2["num_timesteps"] == 600 and meta2["shaped"]
+    assert meta2["relabelled"] == 300
+    summ = loop.summarize(cfg, 2)
+    assert 1 <= len(summ) <= 10 and len(summ[0].frames) == summ[0].length + 1
+    rets = [s.info["train_return"] for s in summ]
+    assert rets == sorted(rets, reverse=True)
+    # idempotent: a second call returns the stored result, not a new one
+    assert loop.evaluate(cfg, 2) == loop.evaluate(cfg, 2)
+    assert loop.apply_feedback(cfg, 2, []) == fb2
+    # the replay buffer was checkpointed with the model
+    model = training.load_checkpoint(tmp_path / "run/ckpt/iter_2", training.make_shaped_env(
+        loop.get_task("gridworld"), {}, 5, None, 0.0, 0))
+    assert model.num_timesteps == 600 and model.replay_buffer.pos == 600
+    assert np.any(model.replay_buffer.n_valid[:600] == 5)
+
+
+SCRIPT = textwrap.dedent("""
+    import sys
+    sys.path.insert(0, {testdir!r})
+    from test_loop import tiny_cfg, always_mark
+    from pathlib import Path
+    from iters.core import loop
+    loop.run_iters(tiny_cfg(Path({wd!r}), n=3, k={k}), always_mark, progress=False)
+""")
+
+
+def test_resume_after_kill(tmp_path: Path) -> None:
+    wd, k = tmp_path / "run", 1500
+    code = SCRIPT.format(testdir=str(Path(__file__).parent), wd=str(wd), k=k)
+    proc = subprocess.Popen([sys.executable, "-c", code], start_new_session=True)
+    try:
+        deadline = time.time() + 240
+        while not (wd / "ckpt/iter_1/meta.json").exists():
+            assert proc.poll() is None, "the training process ended before the first checkpoint"
+            assert time.time() < deadline
+            time.sleep(0.2)
+        time.sleep(1.0)  # now inside feedback 1 or chunk 2
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert not training.checkpoint_complete(wd / "ckpt/iter_3")
+    cfg = tiny_cfg(wd, n=3, k=k)
+    rows = loop.run_iters(cfg, always_mark, progress=False)  # resumes from what is on disk
+    assert [r["iteration"] for r in rows] == [1, 2, 3]
+    for i in (1, 2, 3):
+        meta = json.loads((wd / f"ckpt/iter_{i}/meta.json").read_text())
+        assert meta["start_steps"] == (i - 1) * k and meta["num_timesteps"] == i * k
+        assert meta["buffer_pos"] == min(i * k, 2000) % 2000 or meta["buffer_full"]
+    # only complete checkpoints are visible (a killed save leaves at most a hidden tmp dir)
+    assert all(training.checkpoint_complete(p) for p in (wd / "ckpt").glob("iter_*"))
+    assert rows[-1]["total_marks"] == 3
