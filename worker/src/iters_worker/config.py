@@ -17,13 +17,19 @@ class WorkerSettings(Settings):
     heartbeat_s: float = 5.0
     # Claims per (iteration, phase) before the iteration (and the run) is marked failed.
     max_attempts: int = 3
-    # Seconds between two progress writes to the store (progress also needs >= progress_every steps).
+    # The core reports progress every progress_every steps; at most one store write per interval.
     progress_interval_s: float = 1.0
     progress_every: int = 200
     # The worker's own sweep for abandoned work (0 disables the periodic sweep; startup sweep stays).
     recovery_interval_s: float = 30.0
     # Seconds before a retry of a failed task.
     retry_countdown_s: float = 2.0
+    # Episodes unrolled for the summary (top-m of these) and for the evaluation of each policy.
+    summary_episodes: int = 50
+    eval_episodes: int = 100
+    torch_threads: int = 1
+    # Episodes of B⁽⁰⁾ (None: the task's default, e.g. 100 for GridWorld); small in tests.
+    b0_episodes: int | None = None
     # "module:Class" of the core steps (tests substitute a fake to exercise the queue machinery).
     steps: str = "iters_worker.steps:LoopSteps"
 

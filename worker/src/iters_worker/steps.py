@@ -1,0 +1,69 @@
+"""The real core steps for the pipeline: :mod:`iters.core.loop` over ``artifacts_dir/run_<id>``.
+
+Imported only inside a task (the loop imports torch and stable-baselines3), never in the worker's
+parent process before it forks.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from iters.core.spec import MarkSpec, TaskSpec, Trajectory
+from iters.store.models import Run
+from iters_worker.config import get_worker_settings
+
+
+class LoopSteps:
+    """Adapter: store Run -> ``RunConfig``; stored marks -> the loop's ``(traj, start, end, expl)``."""
+
+    def __init__(self) -> None:
+        from iters.core import loop  # torch + SB3 from here on
+
+        self.loop = loop
+
+    def task(self, env: str) -> TaskSpec:
+        from iters.core.envs.registry import get_task
+
+        return get_task(env)
+
+    def make_config(self, run: Run, workdir: Path) -> Any:
+        s = get_worker_settings()
+        return self.loop.RunConfig(
+            env=run.env, workdir=str(workdir), env_kwargs=dict(run.env_kwargs or {}), k=run.k, n=run.n,
+            m=run.m, l=run.l, p=run.p, lmbda=run.lmbda, seed=run.seed, dqn=dict(run.dqn or {}),
+            eval_episodes=s.eval_episodes, summary_episodes=s.summary_episodes,
+            artifacts=str(Path(s.artifacts_dir)), threads=s.torch_threads, b0_episodes=s.b0_episodes,
+        )
+
+    def init_run(self, cfg: Any) -> dict[str, Any]:
+        return self.loop.init_run(cfg)
+
+    def baselines(self, cfg: Any, artifacts: Path) -> dict[str, dict]:
+        """M_env (and M_true when the task has R_true) trained k·n steps, cached under artifacts."""
+        from iters.core.baselines import train_baseline
+
+        c = cfg.resolved()
+        task = self.task(c.env)
+        out: dict[str, dict] = {}
+        for kind, store_kind in (("env", "m_env"), ("true", "m_true")):
+            if kind == "true" and not task.has_true_reward:
+                continue
+            curve = train_baseline(task, kind, c.env_kwargs, c.seed, c.k, c.n, str(artifacts), c.dqn,
+                                   c.eval_episodes)
+            out[store_kind] = {"final": curve[-1] if curve else {}, "curve": curve}
+        return out
+
+    def train_chunk(self, cfg: Any, i: int, progress_cb: Callable[..., Any]) -> dict[str, Any]:
+        return self.loop.train_chunk(cfg, i, progress_cb, progress_every=get_worker_settings().progress_every)
+
+    def summarize(self, cfg: Any, i: int) -> list[Trajectory]:
+        return self.loop.summarize(cfg, i)
+
+    def evaluate(self, cfg: Any, i: int) -> dict[str, Any]:
+        return self.loop.evaluate(cfg, i)
+
+    def make_marks(self, trajs: Sequence[Trajectory], specs: Sequence[MarkSpec]) -> list[Any]:
+        return [(trajs[s.trajectory], s.start, s.end, s.explanation) for s in specs]
+
+    def apply_feedback(self, cfg: Any, i: int, marks: list[Any]) -> dict[str, Any]:
+        return self.loop.apply_feedback(cfg, i, marks)
