@@ -1,20 +1,15 @@
-// The one place that talks to the backend. Components import these functions (easy to mock in tests).
+// The one place that talks to the backend: openapi-fetch typed by the generated schema
+// (`npm run gen:api` regenerates src/api/schema.d.ts from openapi.json). Components import `api`
+// (easy to mock in tests) and get the UI's domain types (types.ts) back.
+import createClient, { type Middleware } from "openapi-fetch";
 import { ApiError, messageFromBody } from "./errors";
-import type {
-  EnvInfo,
-  Iteration,
-  Mark,
-  NewMark,
-  NewRun,
-  RuleValidation,
-  Run,
-  Trajectory,
-} from "./types";
+import type { components, paths } from "./schema";
+import type { EnvInfo, Explanation, Iteration, Mark, NewMark, NewRun, RuleValidation, Run, Trajectory } from "./types";
 
+type S = components["schemas"];
 export const API_BASE = "/api/v1";
 
-let token: string | null =
-  typeof localStorage !== "undefined" ? localStorage.getItem("iters.token") : null;
+let token: string | null = typeof localStorage !== "undefined" ? localStorage.getItem("iters.token") : null;
 export function setToken(t: string | null) {
   token = t;
   if (typeof localStorage !== "undefined") {
@@ -23,69 +18,72 @@ export function setToken(t: string | null) {
   }
 }
 
-async function request<T>(method: string, path: string, body?: unknown, signal?: AbortSignal): Promise<T> {
-  const headers: Record<string, string> = { Accept: "application/json" };
-  if (body !== undefined) headers["Content-Type"] = "application/json";
-  if (token) headers.Authorization = `Bearer ${token}`;
-  let res: Response;
+const auth: Middleware = {
+  onRequest({ request }) {
+    if (token) request.headers.set("Authorization", `Bearer ${token}`);
+    return request;
+  },
+};
+
+// relative to the page's origin: the backend serves the built app and the API on one URL
+const client = createClient<paths>({ baseUrl: typeof window !== "undefined" ? window.location.origin : "" });
+client.use(auth);
+
+/** Unwrap an openapi-fetch answer: data on success, an ApiError with readable words otherwise. */
+async function call<T>(p: Promise<{ data?: T; error?: unknown; response: Response }>): Promise<T> {
+  let res: { data?: T; error?: unknown; response: Response };
   try {
-    res = await fetch(API_BASE + path, {
-      method,
-      headers,
-      body: body === undefined ? undefined : JSON.stringify(body),
-      signal,
-    });
+    res = await p;
   } catch (e) {
-    if ((e as Error).name === "AbortError") throw e;
+    if ((e as Error)?.name === "AbortError") throw e;
     throw new ApiError(0, messageFromBody(0, null));
   }
-  const text = await res.text();
-  let data: unknown = null;
-  if (text) {
-    try {
-      data = JSON.parse(text);
-    } catch {
-      data = text;
-    }
-  }
-  if (!res.ok) throw new ApiError(res.status, messageFromBody(res.status, data), data);
-  return data as T;
+  if (!res.response.ok) throw new ApiError(res.response.status, messageFromBody(res.response.status, res.error), res.error);
+  return res.data as T;
 }
 
-/** Lists may come back bare or paginated ({items, total}). */
-function items<T>(data: unknown): T[] {
-  if (Array.isArray(data)) return data as T[];
-  if (data && typeof data === "object") {
-    const o = data as Record<string, unknown>;
-    for (const key of ["items", "results", "data", "runs", "envs", "iterations", "trajectories", "marks"]) {
-      if (Array.isArray(o[key])) return o[key] as T[];
-    }
-  }
-  return [];
-}
+const toRun = (r: S["RunOut"]): Run => r as unknown as Run;
+const toIteration = (i: S["IterationOut"]): Iteration => ({ ...i, marks_count: i.n_marks }) as unknown as Iteration;
+const toMark = (m: S["MarkOut"]): Mark => ({ ...m, explanation: m.explanation as unknown as Explanation });
+const toRule = (v: S["RuleValidateOut"]): RuleValidation => ({
+  valid: v.valid,
+  matching_steps: v.matching_steps ?? null,
+  error: v.valid ? null : { message: v.error ?? "This rule is not valid.", line: v.location?.line, column: v.location?.column, pos: v.location?.pos },
+});
+const runPath = (id: number) => ({ path: { run_id: id } });
+const itPath = (id: number, i: number) => ({ path: { run_id: id, index: i } });
 
 export const api = {
-  listEnvs: async (): Promise<EnvInfo[]> => items<EnvInfo>(await request("GET", "/envs")),
-  listRuns: async (): Promise<Run[]> => items<Run>(await request("GET", "/runs?limit=100")),
-  getRun: (id: number) => request<Run>("GET", `/runs/${id}`),
-  createRun: (body: NewRun) => request<Run>("POST", "/runs", body),
-  stopRun: (id: number) => request<Run>("POST", `/runs/${id}/stop`),
+  listEnvs: async (): Promise<EnvInfo[]> => (await call(client.GET("/api/v1/envs"))) as unknown as EnvInfo[],
+  listRuns: async (): Promise<Run[]> =>
+    (await call(client.GET("/api/v1/runs", { params: { query: { limit: 200 } } }))).items.map(toRun),
+  getRun: async (id: number) => toRun(await call(client.GET("/api/v1/runs/{run_id}", { params: runPath(id) }))),
+  createRun: async (body: NewRun) => toRun(await call(client.POST("/api/v1/runs", { body: { ...body, name: body.name ?? "" } }))),
+  stopRun: async (id: number) => toRun(await call(client.POST("/api/v1/runs/{run_id}/stop", { params: runPath(id) }))),
   listIterations: async (id: number): Promise<Iteration[]> =>
-    items<Iteration>(await request("GET", `/runs/${id}/iterations?limit=1000`)),
-  getIteration: (id: number, i: number) => request<Iteration>("GET", `/runs/${id}/iterations/${i}`),
+    (await call(client.GET("/api/v1/runs/{run_id}/iterations", { params: runPath(id) }))).items.map(toIteration),
+  getIteration: async (id: number, i: number) =>
+    toIteration(await call(client.GET("/api/v1/runs/{run_id}/iterations/{index}", { params: itPath(id, i) }))),
   listTrajectories: async (id: number, i: number): Promise<Trajectory[]> =>
-    items<Trajectory>(await request("GET", `/runs/${id}/iterations/${i}/trajectories`)),
+    (await call(client.GET("/api/v1/runs/{run_id}/iterations/{index}/trajectories", { params: itPath(id, i) }))).items as unknown as Trajectory[],
   listMarks: async (id: number, i: number): Promise<Mark[]> =>
-    items<Mark>(await request("GET", `/runs/${id}/iterations/${i}/marks`)),
-  addMark: (id: number, i: number, mark: NewMark) =>
-    request<Mark>("POST", `/runs/${id}/iterations/${i}/marks`, mark),
-  deleteMark: (id: number, i: number, markId: number) =>
-    request<unknown>("DELETE", `/runs/${id}/iterations/${i}/marks/${markId}`),
-  submit: (id: number, i: number) => request<unknown>("POST", `/runs/${id}/iterations/${i}/submit`),
-  validateRule: (
-    body: { rule: string; env: string; run_id?: number; iteration?: number; trajectory_id?: number },
-    signal?: AbortSignal,
-  ) => request<RuleValidation>("POST", "/rules/validate", body, signal),
+    (await call(client.GET("/api/v1/runs/{run_id}/iterations/{index}/marks", { params: itPath(id, i) }))).items.map(toMark),
+  addMark: async (id: number, i: number, mark: NewMark) =>
+    toMark(await call(client.POST("/api/v1/runs/{run_id}/iterations/{index}/marks", { params: itPath(id, i), body: mark }))),
+  updateMark: async (id: number, i: number, markId: number, patch: Partial<Omit<NewMark, "trajectory_id">>) =>
+    toMark(
+      await call(
+        client.PATCH("/api/v1/runs/{run_id}/iterations/{index}/marks/{mark_id}", {
+          params: { path: { run_id: id, index: i, mark_id: markId } },
+          body: patch,
+        }),
+      ),
+    ),
+  deleteMark: async (id: number, i: number, markId: number) =>
+    call(client.DELETE("/api/v1/runs/{run_id}/iterations/{index}/marks/{mark_id}", { params: { path: { run_id: id, index: i, mark_id: markId } } })),
+  submit: async (id: number, i: number) => call(client.POST("/api/v1/runs/{run_id}/iterations/{index}/submit", { params: itPath(id, i) })),
+  validateRule: async (body: { rule: string; env?: string; run_id?: number; trajectory_id?: number }, signal?: AbortSignal) =>
+    toRule(await call(client.POST("/api/v1/rules/validate", { body, signal }))),
   eventsUrl: (id: number) => `${API_BASE}/runs/${id}/events`,
 };
 

@@ -72,6 +72,7 @@ export interface NewRun {
   lmbda: number;
   seed: number;
   auto: boolean;
+  evaluate_baselines: boolean;
 }
 
 export interface Iteration {

@@ -4,7 +4,7 @@ import { errorText } from "../api/errors";
 import { ErrorNote } from "./StatusBadge";
 
 type Field = "k" | "n" | "m" | "l" | "p" | "lmbda" | "seed";
-type Values = Record<Field, string> & { env: string; name: string; auto: boolean };
+type Values = Record<Field, string> & { env: string; name: string; auto: boolean; baselines: boolean };
 
 const FIELDS: { key: Field; label: string; help: string; int: boolean; min: number; max?: number }[] = [
   { key: "lmbda", label: "λ (shaping weight)", help: "r = R_env + λ·R_s", int: false, min: 0, max: 1000 },
@@ -23,6 +23,7 @@ export function defaultsFor(env: EnvInfo | undefined, prev?: Values): Values {
     env: env?.name ?? "",
     name: prev?.name ?? "",
     auto: false,
+    baselines: prev?.baselines ?? false,
     k: s(d?.k, "10000"),
     n: s(d?.n, "10"),
     m: s(d?.m, "10"),
@@ -63,6 +64,7 @@ export function toNewRun(v: Values): NewRun {
     lmbda: Number(v.lmbda),
     seed: Number(v.seed),
     auto: v.auto,
+    evaluate_baselines: v.baselines,
   };
 }
 
@@ -172,6 +174,10 @@ export function NewRunForm({ envs, onCreate, onCreated, onCancel }: NewRunFormPr
         </div>
         {env?.simulated_user_description && <small className="muted">{env.simulated_user_description}</small>}
       </fieldset>
+      <label className="check-line">
+        <input type="checkbox" checked={values.baselines} onChange={(e) => set("baselines", e.target.checked)} />
+        Also train the M_env and M_true baselines (k·n steps each) for reference lines in the charts
+      </label>
       <ErrorNote error={error} onDismiss={() => setError(null)} />
       <div className="form-actions">
         <button type="submit" className="btn primary" disabled={busy || (touched && !ok)}>

@@ -9,7 +9,7 @@ function pick(d: Dict | undefined | null, keys: string[]): number | null {
     const v = num(d[k]);
     if (v !== null) return v;
   }
-  for (const nest of ["eval", "evaluation", "metrics", "task"]) {
+  for (const nest of ["eval", "evaluation", "metrics", "task", "feedback"]) {
     const inner = d[nest];
     if (inner && typeof inner === "object") {
       const v = pick(inner as Dict, keys);
@@ -21,7 +21,7 @@ function pick(d: Dict | undefined | null, keys: string[]): number | null {
 
 export const ENV_KEYS = ["env_return", "mean_env_return", "return_env", "r_env", "env_reward"];
 export const TRUE_KEYS = ["true_return", "mean_true_return", "return_true", "r_true", "true_reward"];
-export const MARK_KEYS = ["marks", "n_marks", "marks_count", "num_marks"];
+export const MARK_KEYS = ["n_marks", "marks", "n_marks", "marks_count", "num_marks"];
 
 export interface ConvergenceRow {
   iteration: number;

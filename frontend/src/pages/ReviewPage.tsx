@@ -111,8 +111,8 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
   const trajMarks = marks.filter((m) => traj && m.trajectory_id === traj.id);
   const validateRule = useCallback(
     (rule: string, signal: AbortSignal) =>
-      api.validateRule({ rule, env: run.data?.env ?? "", run_id: runId, iteration, trajectory_id: traj?.id }, signal),
-    [run.data?.env, runId, iteration, traj?.id],
+      api.validateRule({ rule, env: run.data?.env ?? "", run_id: runId, trajectory_id: traj?.id }, signal),
+    [run.data?.env, runId, traj?.id],
   );
   const highlights = d.kind === "rule" && ruleState.state === "valid" ? ruleState.matches ?? [] : [];
   const problem = !selection ? "Select a range first: drag on the timeline or press [ and ]." : draftProblem(d, ruleState);
@@ -127,15 +127,16 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
     setBusy("mark");
     setMarkError(null);
     try {
-      const created = await api.addMark(runId, iteration, {
-        trajectory_id: traj.id,
-        start_step: sel.start,
-        end_step: sel.end,
-        explanation: toExplanation(d),
-      });
-      if (editingMarkId !== null) {
+      const body = { start_step: sel.start, end_step: sel.end, explanation: toExplanation(d) };
+      const editing = editingMarkId !== null ? marks.find((m) => m.id === editingMarkId) : undefined;
+      // an edit of a mark on the same trajectory is a PATCH; moved to another trajectory: add, then remove the old one
+      const created =
+        editing && editing.trajectory_id === traj.id
+          ? await api.updateMark(runId, iteration, editing.id, body)
+          : await api.addMark(runId, iteration, { trajectory_id: traj.id, ...body });
+      if (editing && editing.trajectory_id !== traj.id) {
         try {
-          await api.deleteMark(runId, iteration, editingMarkId);
+          await api.deleteMark(runId, iteration, editing.id);
         } catch (e) {
           setListError(`The updated mark was saved, but the old one could not be removed: ${errorText(e)}`);
         }
@@ -143,7 +144,7 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
       setEditingMarkId(null);
       setSelectedMarkId(created?.id ?? null);
       setSelection(null);
-      setNotice(`Mark added: steps ${sel.start}–${sel.end}, ${describeExplanation(toExplanation(d))}.`);
+      setNotice(`${editing ? "Mark updated" : "Mark added"}: steps ${sel.start}–${sel.end}, ${describeExplanation(toExplanation(d))}.`);
       await marksQ.reload();
     } catch (e) {
       setMarkError(errorText(e)); // selection and explanation stay as they were

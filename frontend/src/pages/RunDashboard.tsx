@@ -24,9 +24,10 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
   const env = envs.find((e) => e.name === r?.env);
   const iterations: Iteration[] = [...(its.data ?? [])].sort((a, b) => a.index - b.index);
   const current = iterations[iterations.length - 1];
-  const liveProgress = live.iteration === current?.index && typeof live.progress === "number" ? live.progress : undefined;
-  const progress = liveProgress ?? current?.progress ?? 0;
-  const itStatus = (live.iteration === current?.index ? live.iterationStatus : undefined) ?? current?.status;
+  const liveIt = current ? live.iterations[current.index] : undefined;
+  const progress = liveIt?.progress ?? current?.progress ?? 0;
+  const itStatus = liveIt?.status ?? current?.status;
+  const stepsDone = liveIt?.steps_done ?? current?.steps_done;
   const rows = convergenceRows(iterations, env?.primary_metric);
   const refs = references(r, iterations, env?.primary_metric);
   const awaiting = iterations.filter((i) => i.status === "awaiting_feedback");
@@ -85,11 +86,11 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
               </span>
               <span className="mono small">
                 {itStatus === "training"
-                  ? `${Math.round(progress * 100)}%${typeof (live.stepsDone ?? current.steps_done) === "number" ? ` · ${fmtSteps(live.stepsDone ?? current.steps_done ?? 0)} / ${fmtSteps(r.k)} steps` : ""}`
+                  ? `${Math.round(progress * 100)}%${typeof stepsDone === "number" ? ` · ${fmtSteps(stepsDone)} / ${fmtSteps(r.k)} steps` : ""}`
                   : ""}
               </span>
             </div>
-            <ProgressBar value={itStatus === "training" ? progress : itStatus === "shaping" ? 1 : 1} label="Current chunk progress" />
+            <ProgressBar value={itStatus === "training" ? progress : 1} label="Current chunk progress" />
           </div>
         )}
         <div className="actions-row">
@@ -122,7 +123,7 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
                     {env?.has_true_reward !== false && ` · R_true ${fmtNum(rows.find((x) => x.iteration === it.index)?.true)}`}
                     {` · marks ${fmtNum(rows.find((x) => x.iteration === it.index)?.marks ?? null)}`}
                   </span>
-                  {it.status === "training" && <ProgressBar value={it.index === current?.index ? progress : it.progress} />}
+                  {(live.iterations[it.index]?.status ?? it.status) === "training" && <ProgressBar value={live.iterations[it.index]?.progress ?? it.progress} />}
                 </span>
               </a>
             </li>

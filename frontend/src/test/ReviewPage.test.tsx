@@ -22,6 +22,7 @@ vi.mock("../api/client", () => ({
       state.marks.push(mark);
       return mark;
     }),
+    updateMark: vi.fn(),
     deleteMark: vi.fn(async (_r: number, _i: number, id: number) => {
       state.marks = state.marks.filter((m) => m.id !== id);
       return null;
