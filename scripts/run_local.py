@@ -66,8 +66,8 @@ class Supervisor:
         alive = {n: p for n, p in self.children.items() if p.poll() is None}
         for name, proc in alive.items():
             log(f"stopping {name} (pid {proc.pid})")
-            try:
-                os.killpg(proc.pid, signal.SIGTERM)
+            try:  # the main process only: uvicorn and celery stop their own children in order
+                os.kill(proc.pid, signal.SIGTERM)
             except ProcessLookupError:
                 pass
         deadline = time.time() + self.grace_s
@@ -175,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         ui = (ROOT / "frontend" / "dist" / "index.html").is_file() or bool(os.environ.get("ITERS_STATIC_DIR"))
         log(f"ITERS Studio is up: {base}/" + ("" if ui else "  (UI not built: API only)"))
-        log(f"API: {base}/api/v1/envs   docs: {base}/docs   Ctrl-C stops everything")
+        log(f"API: {base}/api/v1/envs   docs: {base}/api/v1/docs   Ctrl-C stops everything")
         if cmd:
             log(f"running: {' '.join(cmd)}")
             cenv = dict(env, ITERS_E2E_URL=base)
