@@ -1,0 +1,194 @@
+"""GridWorld end to end with the real core: API (uvicorn thread) + real Redis + real worker processes.
+
+Tiny budgets (k of a few hundred steps, small DQN, B⁽⁰⁾ of 5 episodes) so the whole file takes about
+a minute or two on a loaded 2-core machine.
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from iters.client.rest import ItersClient
+from iters.client.simulate import simulate_run
+from iters.store import iterations as its
+from iters.store.models import Run
+
+from .harness import ApiServer, Worker, flush_redis_db, wait_until, worker_env
+
+REDIS = "redis://127.0.0.1:6379/5"
+pytestmark = [pytest.mark.redis, pytest.mark.slow]
+SMALL_DQN = {"policy_kwargs": {"net_arch": [32, 32]}, "learning_starts": 50, "buffer_size": 5000}
+FAST = {"ITERS_B0_EPISODES": 5, "ITERS_EVAL_EPISODES": 5, "ITERS_SUMMARY_EPISODES": 5}
+
+
+class StatusWatcher:
+    """Polls the store and records every (iteration, status) change it sees, in order."""
+
+    def __init__(self, factory, run_id: int) -> None:
+        self.factory, self.run_id = factory, run_id
+        self.seen: list[tuple[int, str]] = []
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._loop, daemon=True)
+        self._t.start()
+
+    def _loop(self) -> None:
+        last: dict[int, str] = {}
+        while not self._stop.wait(0.05):
+            with self.factory() as s:
+                for it in its.list_iterations(s, self.run_id):
+                    if last.get(it.index) != it.status:
+                        last[it.index] = it.status
+                        self.seen.append((it.index, it.status))
+
+    def stop(self) -> list[tuple[int, str]]:
+        self._stop.set()
+        self._t.join()
+        return self.seen
+
+
+def _checkpoint_meta(artifacts: Path, run_id: int) -> dict[int, dict]:
+    out = {}
+    for meta in (artifacts / f"run_{run_id}" / "ckpt").glob("iter_*/meta.json"):
+        out[int(meta.parent.name.split("_")[1])] = json.loads(meta.read_text())
+    return out
+
+
+def test_two_iterations_scripted_over_rest(store, tmp_path: Path):
+    db_url, factory = store
+    art = tmp_path / "artifacts"
+    flush_redis_db(REDIS)
+    api = ApiServer(db_url, REDIS, art)
+    w = Worker(worker_env(db_url, REDIS, art, **FAST), "w1", tmp_path)
+    try:
+        with ItersClient(api.url) as c:
+            run = c.create_run("gridworld", k=200, n=2, m=3, l=5, p=200, lmbda=0.1, seed=1, dqn=SMALL_DQN)
+            watcher = StatusWatcher(factory, run["id"])
+            t0 = time.monotonic()
+            res = simulate_run(c, run["id"], timeout_s=240, poll_s=0.2)
+            wall = time.monotonic() - t0
+            seen = watcher.stop()
+            assert res.final_status == "done", w.log()[-3000:]
+            assert res.iterations == [1, 2]
+            assert res.marks_posted[1] >= 1  # an untrained GridWorld policy never reaches the goal
+            for i in (1, 2):
+                stored = c.marks(run["id"], i)
+                assert len(stored) == res.marks_posted[i]
+                assert all(m["explanation"] == {"kind": "action"} and m["end_step"] - m["start_step"] == 3
+                           for m in stored)
+            its_api = c.iterations(run["id"])
+            assert [it["status"] for it in its_api] == ["done", "done"]
+            fb1 = its_api[0]["metrics"]["feedback"]
+            # R_s was fitted on the augmented marks: marked windows predicted clearly below unmarked ones
+            assert fb1["marks"] == res.marks_posted[1] and fb1["buffer_size"] > 0
+            assert fb1["rs_marked_mean"] < fb1["rs_unmarked_mean"] - 0.1
+            assert its_api[1]["metrics"]["feedback"]["buffer_size"] >= fb1["buffer_size"]
+            assert (art / f"run_{run['id']}" / "feedback" / "iter_1" / "rs.pt").exists()
+            # status changes, in order, for each iteration (shaping may be too short to be seen)
+            for i in (1, 2):
+                statuses = [st for j, st in seen if j == i]
+                assert statuses[0] == "training" and statuses[-1] == "done"
+                assert "awaiting_feedback" in statuses
+                assert statuses.index("awaiting_feedback") < statuses.index("done")
+            meta = _checkpoint_meta(art, run["id"])
+            assert {i: m["num_timesteps"] for i, m in meta.items()} == {1: 200, 2: 400}
+            timings = {i: it["timings"] for i, it in enumerate(its_api, 1)}
+            print(f"\nwall {wall:.1f}s; timings: {json.dumps(timings[1], default=str)[:1500]}")
+    finally:
+        w.stop()
+        api.stop()
+
+
+def test_sigkill_mid_chunk_resumes_from_checkpoint(store, tmp_path: Path):
+    db_url, factory = store
+    art = tmp_path / "artifacts"
+    flush_redis_db(REDIS)
+    env = worker_env(db_url, REDIS, art, **FAST)
+    api = ApiServer(db_url, REDIS, art)
+    k = 1500
+    w1 = Worker(env, "victim", tmp_path)
+    w2 = None
+    try:
+        with ItersClient(api.url) as c:
+            run = c.create_run("gridworld", k=k, n=2, m=3, l=5, p=200, lmbda=0.1, seed=2, dqn=SMALL_DQN,
+                               auto=True)
+            rid = run["id"]
+
+            def chunk2_midway() -> bool:
+                with factory() as s:
+                    it = its.get_iteration(s, rid, 2)
+                    return it is not None and it.status == "training" and 300 <= it.steps_done < k - 300
+            wait_until(chunk2_midway, 240, "chunk 2 to be half-trained", poll=0.05, workers=[w1])
+            with factory() as s:
+                marks1 = [(m.id, m.start_step, m.end_step) for m in its.marks_for_iteration(s, rid, 1)]
+                steps_at_kill = its.get_iteration(s, rid, 2).steps_done
+            w1.kill()
+            assert marks1, "the simulated user marked iteration 1"
+            assert 2 not in _checkpoint_meta(art, rid)  # chunk 2 had not been checkpointed
+            w2 = Worker(env, "rescuer", tmp_path)
+
+            def finished() -> bool:
+                with factory() as s:
+                    return s.get(Run, rid).status in ("done", "failed")
+            wait_until(finished, 240, "the run to finish after the restart", workers=[w2])
+            with factory() as s:
+                assert s.get(Run, rid).status == "done"
+                rows = its.list_iterations(s, rid)
+                assert [r.status for r in rows] == ["done", "done"]
+                # no mark lost
+                assert [(m.id, m.start_step, m.end_step) for m in its.marks_for_iteration(s, rid, 1)] == marks1
+                train_claims = {r.index: [c for c in r.timings["claims"] if c["phase"] == "train"] for r in rows}
+                # chunk 1 trained once; chunk 2 claimed twice (killed, then resumed by the rescuer)
+                assert len(train_claims[1]) == 1
+                assert [c["worker"].split(":")[0] != "" for c in train_claims[2]] == [True, True]
+                assert len(train_claims[2]) == 2 and train_claims[2][0]["worker"] != train_claims[2][1]["worker"]
+                assert rows[1].steps_done == k
+            meta = _checkpoint_meta(art, rid)
+            # resumed from checkpoint 1: chunk 2 started at k steps, ended at 2k (no step trained twice)
+            assert meta[1]["num_timesteps"] == k and meta[2]["start_steps"] == k
+            assert meta[2]["num_timesteps"] == 2 * k
+            print(f"\nkilled at step {steps_at_kill} of chunk 2; claims: {train_claims[2]}")
+    finally:
+        w1.kill()
+        if w2 is not None:
+            w2.stop()
+        api.stop()
+
+
+def test_two_runs_on_two_workers(store, tmp_path: Path):
+    db_url, factory = store
+    art = tmp_path / "artifacts"
+    flush_redis_db(REDIS)
+    env = worker_env(db_url, REDIS, art, **FAST)
+    api = ApiServer(db_url, REDIS, art)
+    workers = [Worker(env, "wa", tmp_path), Worker(env, "wb", tmp_path)]
+    try:
+        with ItersClient(api.url) as c:
+            ids = [c.create_run("gridworld", k=400, n=2, m=3, l=5, p=200, lmbda=0.1, seed=s, dqn=SMALL_DQN,
+                                auto=True)["id"] for s in (3, 4)]
+
+            def all_done() -> bool:
+                return all(c.run(r)["status"] in ("done", "failed") for r in ids)
+            wait_until(all_done, 300, "both runs to finish", workers=workers)
+        spans: dict[int, list[tuple[float, str]]] = {}
+        with factory() as s:
+            for rid in ids:
+                assert s.get(Run, rid).status == "done"
+                rows = its.list_iterations(s, rid)
+                assert [r.status for r in rows] == ["done", "done"]
+                for r in rows:  # each chunk trained exactly once, by one worker
+                    assert len([c for c in r.timings["claims"] if c["phase"] == "train"]) == 1
+                    assert r.metrics["feedback"]["marks"] >= 0
+                spans[rid] = [(c["at"], c["worker"]) for r in rows for c in r.timings["claims"]]
+        for rid in ids:
+            meta = _checkpoint_meta(art, rid)
+            assert {i: m["num_timesteps"] for i, m in meta.items()} == {1: 400, 2: 800}
+        used = {w for rid in ids for _, w in spans[rid]}
+        assert len(used) == 2, f"both workers did work: {spans}"
+    finally:
+        for w in workers:
+            w.stop()
+        api.stop()
