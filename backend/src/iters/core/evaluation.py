@@ -35,5 +35,5 @@ def evaluate_policy(task: TaskSpec, env_kwargs: dict[str, Any] | None, model: An
                     seed: int, deterministic: bool = True) -> dict[str, float]:
     """Unroll ``episodes`` episodes (fixed seeds from ``seed``) of the model and average them."""
     trajs = unroll(task, env_kwargs, policy_act(model, deterministic), episodes, EVAL_SEED_OFFSET + seed,
-                   record_frames=False)
+                   record_frames=True)
     return evaluate_trajectories(task, trajs)

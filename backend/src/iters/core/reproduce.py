@@ -1,0 +1,237 @@
+"""``iters reproduce``: headless ITERS with the task's simulated user, baselines, metrics and a plot.
+
+Example::
+
+    iters reproduce --env gridworld --lmbda 0.1 --seeds 0 1 2 --out bench/results/repro-gridworld
+
+writes ``metrics.csv`` / ``metrics.json`` (one row per method, λ, seed and iteration), ``summary.json``
+(final figures per method) and ``convergence.png`` (ITERS vs M_env vs M_true, plus the published
+reference curves from ``../shared/reference/original-eval/<env>/`` when present).
+Runs resume: run directories (``--workdir``) and baselines (``--artifacts``) are reused.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parents[4]
+REFERENCE_COLUMNS = {"true_return": "True reward", "goal": "goal", "frequent_orders": "Frequent orders"}
+
+
+def shared_dir() -> Path:
+    return Path(os.environ.get("ITERS_SHARED", REPO_ROOT.parent / "shared"))
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser("reproduce", help="run ITERS headless with the simulated user; metrics + plot",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="gridworld")
+    p.add_argument("--lmbda", type=float, nargs="+", default=None, help="λ values (default: the task's best)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    for name in ("k", "n", "m", "l", "p", "eval-episodes", "summary-episodes", "b0-episodes"):
+        p.add_argument(f"--{name}", type=int, default=None)
+    p.add_argument("--budget-scale", type=float, default=1.0, help="multiply k (steps per iteration) by this")
+    p.add_argument("--no-baselines", action="store_true")
+    p.add_argument("--no-relabel", action="store_true", help="keep stale shaped rewards in the replay buffer")
+    p.add_argument("--jobs", type=int, default=1, help="runs in parallel (processes)")
+    p.add_argument("--out", default=None, help="results directory (default bench/results/repro-<env>)")
+    p.add_argument("--workdir", default=None, help="run directories (default <repo>/runs/reproduce)")
+    p.add_argument("--artifacts", default=None, help="baseline cache (default <repo>/artifacts)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=main)
+
+
+def _tag(env: str, lmbda: float, seed: int, k: int, n: int, relabel: bool) -> str:
+    return f"{env}-l{lmbda:g}-s{seed}-k{k}-n{n}{'' if relabel else '-norelabel'}"
+
+
+def _job(spec: dict[str, Any]) -> list[dict[str, Any]]:
+    """One ITERS run or one baseline (in a worker process)."""
+    from iters.core.envs.registry import get_task
+
+    task = get_task(spec["env"])
+    progress = not spec["quiet"]
+    if spec["kind"] == "iters":
+        from iters.core.loop import RunConfig, run_iters
+        cfg = RunConfig(**spec["cfg"])
+        rows = run_iters(cfg, progress=progress)
+        return [{"method": "ITERS", "lmbda": cfg.lmbda, "seed": cfg.seed, **r} for r in rows]
+    from iters.core.baselines import train_baseline
+    c = spec["cfg"]
+    curve = train_baseline(task, spec["kind"], c["env_kwargs"], c["seed"], c["k"], c["n"], spec["artifacts"],
+                           c["dqn"], c["eval_episodes"])
+    name = "M_env" if spec["kind"] == "env" else "M_true"
+    return [{"method": name, "lmbda": None, "seed": c["seed"], "feedback": 0, **r} for r in curve]
+
+
+def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    from iters.core.envs.registry import get_task
+
+    task = get_task(args.env)
+    d = task.defaults
+    k = int(round((args.k or d["k"]) * args.budget_scale))
+    n = args.n or d["n"]
+    lambdas = args.lmbda or [d["lmbda"]]
+    workdir = Path(args.workdir or REPO_ROOT / "runs" / "reproduce")
+    artifacts = str(args.artifacts or REPO_ROOT / "artifacts")
+    base = {"env": args.env, "k": k, "n": n, "m": args.m, "l": args.l, "p": args.p,
+            "eval_episodes": args.eval_episodes or 100, "summary_episodes": args.summary_episodes or 50,
+            "b0_episodes": args.b0_episodes, "relabel": not args.no_relabel, "artifacts": artifacts}
+    jobs = []
+    if not args.no_baselines:
+        for seed in args.seeds:
+            for kind in ("env", "true") if task.has_true_reward else ("env",):
+                jobs.append({"kind": kind, "env": args.env, "quiet": args.quiet, "artifacts": artifacts,
+                             "cfg": {"env_kwargs": {}, "seed": seed, "k": k, "n": n, "dqn": {},
+                                     "eval_episodes": base["eval_episodes"]}})
+    for lmbda in lambdas:
+        for seed in args.seeds:
+            cfg = {**base, "lmbda": lmbda, "seed": seed,
+                   "workdir": str(workdir / _tag(args.env, lmbda, seed, k, n, base["relabel"]))}
+            jobs.append({"kind": "iters", "env": args.env, "quiet": args.quiet, "cfg": cfg})
+    return jobs, {"k": k, "n": n, "lambdas": lambdas}
+
+
+def write_results(rows: list[dict[str, Any]], out: Path, env: str, meta: dict[str, Any]) -> dict[str, Any]:
+    out.mkdir(parents=True, exist_ok=True)
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    with open(out / "metrics.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    (out / "metrics.json").write_text(json.dumps(rows, indent=1, default=float))
+    summary = summarize_rows(rows)
+    summary["meta"] = meta
+    summary["reference"] = reference_summary(env)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    plot(rows, out / "convergence.png", env, meta)
+    return summary
+
+
+def summarize_rows(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Final-iteration means over seeds per method/λ, plus marks per seed."""
+    groups: dict[str, dict[int, list[dict[str, Any]]]] = {}
+    for r in rows:
+        key = r["method"] if r["method"] != "ITERS" else f"ITERS λ={r['lmbda']:g}"
+        groups.setdefault(key, {}).setdefault(r["seed"], []).append(r)
+    res: dict[str, Any] = {}
+    for key, seeds in groups.items():
+        finals = [max(v, key=lambda r: r["iteration"]) for v in seeds.values()]
+        entry = {"seeds": sorted(seeds), "iterations": [f["iteration"] for f in finals]}
+        for metric in ("true_return", "env_return", "goal", "frequent_orders", "lane_changes_per_window", "collision"):
+            vals = [f[metric] for f in finals if f.get(metric) is not None]
+            if vals:
+                entry[metric] = float(np.mean(vals))
+                entry[f"{metric}_std"] = float(np.std(vals))
+        if key.startswith("ITERS"):
+            entry["marks"] = [int(f.get("total_marks", 0)) for f in finals]
+            entry["marks_mean"] = float(np.mean(entry["marks"]))
+        res[key] = entry
+    return res
+
+
+def reference_frames(env: str) -> dict[str, Any]:
+    import pandas as pd
+
+    root = shared_dir() / "reference" / "original-eval" / env
+    out: dict[str, Any] = {}
+    for name, rel in (("IRS", "best_summary_expl/IRS.csv"), ("M_env", "model_env.csv"), ("M_true", "expert.csv")):
+        path = root / rel
+        if path.exists():
+            out[name] = pd.read_csv(path)
+    return out
+
+
+def reference_summary(env: str) -> dict[str, Any]:
+    res: dict[str, Any] = {}
+    for name, df in reference_frames(env).items():
+        last = df[df["Iteration"] == df["Iteration"].max()]
+        if name == "IRS" and "lmbda" in df:
+            res[name] = {f"λ={lm:g}": {"true_return": float(g["True reward"].mean()),
+                                       "marks_per_seed": float(df[df.lmbda == lm].groupby("seed")["feedback"].sum().mean())}
+                         for lm, g in last.groupby("lmbda")}
+        else:
+            res[name] = {"true_return": float(last["True reward"].mean())}
+    return res
+
+
+def plot(rows: list[dict[str, Any]], path: Path, env: str, meta: dict[str, Any]) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    df = pd.DataFrame(rows)
+    fig, ax = plt.subplots(figsize=(8, 5))
+    colors = {"M_env": "tab:red", "M_true": "tab:green"}
+    for (method, lmbda), g in df.groupby(["method", df["lmbda"].fillna(-1)], sort=False):
+        stats = g.groupby("iteration")["true_return"].agg(["mean", "std"]).fillna(0.0)
+        label = f"ITERS λ={lmbda:g} (ours, {g.seed.nunique()} seeds)" if method == "ITERS" else f"{method} (ours)"
+        line, = ax.plot(stats.index, stats["mean"], label=label, color=colors.get(method))
+        ax.fill_between(stats.index, stats["mean"] - stats["std"], stats["mean"] + stats["std"], alpha=0.15,
+                        color=line.get_color())
+    for name, ref in reference_frames(env).items():
+        ref = ref[ref["Iteration"] <= meta["n"]]
+        if name == "IRS":
+            for lm in meta.get("lambdas", []):
+                sub = ref[np.isclose(ref["lmbda"], lm)]
+                if len(sub):
+                    m = sub.groupby("Iteration")["True reward"].mean()
+                    ax.plot(m.index, m.values, "--", color="black", label=f"published ITERS λ={lm:g}")
+        else:
+            m = ref.groupby("Iteration")["True reward"].mean()
+            ax.plot(m.index, m.values, ":", color=colors[name], label=f"published {name}")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("mean true reward per episode")
+    ax.set_title(f"{env}: k={meta['k']}, n={meta['n']}")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(args: argparse.Namespace) -> int:
+    jobs, meta = plan(args)
+    out = Path(args.out or REPO_ROOT / "bench" / "results" / f"repro-{args.env}")
+    t0 = time.perf_counter()
+    rows: list[dict[str, Any]] = []
+    if args.jobs > 1:
+        import multiprocessing as mp
+        with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as ex:
+            for res in ex.map(_job, jobs):
+                rows += res
+    else:
+        for j in jobs:
+            rows += _job(j)
+    meta.update({"seconds": time.perf_counter() - t0, "seeds": args.seeds, "budget_scale": args.budget_scale,
+                 "relabel": not args.no_relabel, "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+                 "command": "iters reproduce " + " ".join(_argv(args))})
+    summary = write_results(rows, out, args.env, meta)
+    print(json.dumps({k: v for k, v in summary.items() if k != "meta"}, indent=1, default=float))
+    print(f"wrote {out}/metrics.csv, metrics.json, summary.json, convergence.png")
+    return 0
+
+
+def _argv(args: argparse.Namespace) -> list[str]:
+    parts = []
+    for key, val in sorted(vars(args).items()):
+        if key in ("func", "command") or val in (None, False):
+            continue
+        flag = "--" + key.replace("_", "-")
+        if val is True:
+            parts.append(flag)
+        elif isinstance(val, list):
+            parts += [flag, *map(str, val)]
+        else:
+            parts += [flag, str(val)]
+    return parts
