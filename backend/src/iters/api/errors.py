@@ -172,6 +172,7 @@ class _TooLarge(Exception):
 
 
 ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    400: {"model": ErrorOut, "description": "the request could not be read (e.g. a malformed body)"},
     401: {"model": ErrorOut, "description": "missing or invalid bearer token"},
     404: {"model": ErrorOut, "description": "not found (or not yours)"},
     413: {"model": ErrorOut, "description": "request body too large"},

@@ -1,0 +1,128 @@
+"""Store: migrations match the models, the worker's claim is atomic, summaries are idempotent."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+from alembic.autogenerate import compare_metadata
+from alembic.migration import MigrationContext
+from api_support import World
+from sqlalchemy import text
+
+from iters.core.spec import Trajectory
+from iters.store import baselines as bl_repo
+from iters.store import iterations as it_repo
+from iters.store.db import make_engine, make_session_factory
+from iters.store.models import Base, Iteration
+
+API = "/api/v1"
+
+
+def test_migrations_match_the_models(db_url: str) -> None:
+    engine = make_engine(db_url)
+    with engine.connect() as conn:
+        diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
+    engine.dispose()
+    assert diff == []
+
+
+def test_iters_migrate_works_from_any_directory(tmp_path: Path) -> None:
+    db = tmp_path / "sub" / "m.db"
+    env = {**os.environ, "ITERS_DATABASE_URL": f"sqlite:///{db}"}
+    out = subprocess.run([sys.executable, "-c", "from iters.store.migrate import upgrade_db; import os; "
+                          "upgrade_db(os.environ['ITERS_DATABASE_URL'])"],
+                         cwd="/", env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    engine = make_engine(f"sqlite:///{db}")
+    with engine.connect() as c:
+        assert c.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0001"
+        assert c.execute(text("PRAGMA journal_mode")).scalar() == "wal"
+        assert c.execute(text("PRAGMA foreign_keys")).scalar() == 1
+    engine.dispose()
+
+
+def test_claim_is_exclusive_under_concurrency_and_stale_claims_are_taken_over(world: World) -> None:
+    run = world.create_run()
+    with world.sessions() as s:
+        it_repo.ensure_iteration(s, run["id"], 1)
+    wins: list[str] = []
+    barrier = threading.Barrier(6)
+
+    def claim(worker: str) -> None:
+        factory = make_session_factory(world.engine)
+        barrier.wait()
+        with factory() as s:
+            if it_repo.claim_iteration(s, run["id"], 1, "train", worker, stale_after_s=60):
+                wins.append(worker)
+
+    threads = [threading.Thread(target=claim, args=(f"w{i}",)) for i in range(6)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(wins) == 1
+    holder = wins[0]
+    with world.sessions() as s:
+        assert it_repo.claim_iteration(s, run["id"], 1, "train", holder)  # a redelivery to the holder resumes
+        assert not it_repo.claim_iteration(s, run["id"], 1, "train", "other", stale_after_s=60)
+        assert it_repo.set_progress(s, run["id"], 1, 0.3, 30, worker_id=holder)
+        assert not it_repo.set_progress(s, run["id"], 1, 0.9, 90, worker_id="other")
+        # the holder dies: its heartbeat gets old, another worker takes over
+        assert it_repo.claim_iteration(s, run["id"], 1, "train", "other", stale_after_s=0)
+        assert not it_repo.heartbeat(s, run["id"], 1, holder)
+        assert it_repo.heartbeat(s, run["id"], 1, "other")
+        it = s.get(Iteration, it_repo.get_iteration(s, run["id"], 1).id)
+        s.refresh(it)
+        assert it.claimed_by == "other" and it.attempts == 3 and it.progress == 0.3
+        # the feedback phase needs status shaping; training status refuses it
+        assert not it_repo.claim_iteration(s, run["id"], 1, "feedback", "other")
+        assert it_repo.release_claim(s, run["id"], 1, "other")
+        # a stopped run cannot be claimed
+        world.client.post(f"{API}/runs/{run['id']}/stop")
+        assert not it_repo.claim_iteration(s, run["id"], 1, "train", "late")
+
+
+def test_save_summary_is_idempotent_and_keeps_marks(world: World) -> None:
+    run = world.create_run()
+    world.worker_summary(run["id"], 1, m=3, T=6)
+    trajs = world.trajectories(run["id"])
+    mark = world.client.post(f"{API}/runs/{run['id']}/iterations/1/marks", json={
+        "trajectory_id": trajs[0]["id"], "start_step": 0, "end_step": 1, "explanation": {"kind": "action"}})
+    assert mark.status_code == 201
+    states = np.zeros((5, 5), np.float32)
+    t = Trajectory(states=states, actions=np.ones(4, np.int64), env_rewards=np.zeros(4),
+                   true_rewards=np.full(4, np.nan), train_rewards=np.zeros(4))
+    with world.sessions() as s:  # a redelivered summary task saves again (2 trajectories now)
+        it_repo.save_summary(s, run["id"], 1, [t, t])
+    again = world.trajectories(run["id"])
+    assert [x["id"] for x in again] == [trajs[0]["id"], trajs[1]["id"]]
+    assert again[0]["length"] == 4 and again[0]["true_return"] is None and again[0]["steps"][0]["true_reward"] is None
+    assert world.client.get(f"{API}/runs/{run['id']}/iterations/1/marks").json()["total"] == 1
+    with world.sessions() as s:  # R_s shaping per step shows up in the API (cache invalidated)
+        assert it_repo.set_trajectory_shaping(s, run["id"], 1, 0, [-0.5, -0.25, 0.0, float("nan")])
+    steps = world.trajectories(run["id"])[0]["steps"]
+    assert [st["shaping"] for st in steps] == [-0.5, -0.25, 0.0, None]
+
+
+def test_metrics_status_and_baselines(world: World) -> None:
+    run = world.create_run()
+    with world.sessions() as s:
+        it_repo.set_iteration_status(s, run["id"], 1, "training")
+        it_repo.record_metrics(s, run["id"], 1, {"env_return": np.float32(-3.5), "rs": {"loss": 0.1}},
+                               timings={"train_s": 1.5})
+        it_repo.record_metrics(s, run["id"], 1, {"marks": 2})
+        it_repo.set_iteration_status(s, run["id"], 1, "failed", error="boom")
+        h = bl_repo.config_hash({"env": "gridworld", "k": 100})
+        bl_repo.save_baseline(s, "gridworld", h, 0, "m_env", {"env_return": -51.0})
+        bl_repo.save_baseline(s, "gridworld", h, 0, "m_env", {"env_return": -50.0})
+        assert bl_repo.get_baseline(s, "gridworld", h, 0, "m_env").metrics == {"env_return": -50.0}
+        assert len(bl_repo.baselines_for_env(s, "gridworld")) == 1
+    it = world.client.get(f"{API}/runs/{run['id']}/iterations/1").json()
+    assert it["metrics"] == {"env_return": -3.5, "rs": {"loss": 0.1}, "marks": 2}
+    assert it["timings"] == {"train_s": 1.5} and it["status"] == "failed" and it["last_error"] == "boom"
+    r = world.client.get(f"{API}/runs/{run['id']}").json()
+    assert r["status"] == "failed" and r["error"] == "boom" and r["current_iteration"] == 1
