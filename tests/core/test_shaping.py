@@ -121,3 +121,24 @@ def test_shaped_sum_masks_invalid_windows() -> None:
     per = rm.predict(w.reshape(-1, 4)).reshape(3, 2)
     got = shaped_sum(rm, w, np.array([0, 1, 2]))
     np.testing.assert_allclose(got, [0.0, per[1, 0], per[2].sum()], rtol=1e-5, atol=1e-6)
+
+
+def test_refit_model_is_picked_up_by_the_wrapper() -> None:
+    task = get_task("gridworld")
+    codec = WindowCodec(task, L_MAX)
+    rm = RewardModel(codec.size, seed=0)
+    env = ShapedReward(task.make_env(), task, codec, rm, 0.5, seed=0)
+    env.reset(seed=0)
+
+    def check() -> None:
+        _, r, *_, info = env.step(1)
+        n = info["shaping_n"]
+        want = info["r_env"] + 0.5 * rm.predict(info["shaping_windows"][:n]).sum()
+        assert r == pytest.approx(want, abs=1e-5)
+
+    check()
+    before = rm.version
+    rm.fit_arrays(np.random.default_rng(0).random((64, codec.size), dtype=np.float32), -np.ones(64, np.float32))
+    assert rm.version == before + 1
+    check()
+    check()

@@ -2,7 +2,8 @@
 
 ``ShapedReward`` gives r_t = R_env + λ·Σ_{L=1..min(l,t+1)} R_s(window of length L ending at step t).
 The l suffix windows of a step are written into a preallocated (l, size) array by fancy indexing
-into a small rolling history (no per-window Python loop) and scored in one torch forward pass.
+into a small rolling history (no per-window Python loop) and scored in one batched forward pass
+(``RewardModel.fast_forward``: numpy on a snapshot of the torch weights, no autograd).
 
 Window layout (docs/ARCHITECTURE.md): ``[s_0..s_{L-1}, s_L, pad states ×(l-L) | a_0..a_{L-1},
 pad actions ×(l-L) | L]``. Padding is drawn within the feature bounds from a pre-sampled pool.
@@ -17,7 +18,6 @@ from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
-import torch
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from iters.core.encoding import random_states
@@ -118,12 +118,21 @@ class ShapedReward(gym.Wrapper):
         self.l = window_l(codec)
         self.enc = SuffixWindows(task, self.l, seed=seed)
         self.store_windows = store_windows
-        self._x = torch.from_numpy(self.enc.out)  # shares memory with enc.out
         self.set_reward_model(reward_model, lmbda)
 
     def set_reward_model(self, reward_model: RewardModel | None, lmbda: float) -> None:
         self.reward_model = reward_model
         self.lmbda = float(lmbda)
+        self._fwd: Any = None
+        self._fwd_version = -1
+
+    def _shaping(self, n: int) -> float:
+        rm = self.reward_model
+        if rm is None or self.lmbda == 0.0:
+            return 0.0
+        if rm.version != self._fwd_version:  # weights changed (refit): new snapshot
+            self._fwd, self._fwd_version = rm.fast_forward(self.l), rm.version
+        return self.lmbda * float(self._fwd(self.enc.out)[:n].sum())
 
     def _state(self, obs: Any, info: dict[str, Any]) -> np.ndarray:
         st = info.get("state")
@@ -137,11 +146,7 @@ class ShapedReward(gym.Wrapper):
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, r_env, terminated, truncated, info = self.env.step(action)
         n = self.enc.step(int(action), self._state(obs, info))
-        shaping = 0.0
-        if self.reward_model is not None and self.lmbda != 0.0:
-            with torch.inference_mode():
-                r = self.reward_model.net(self._x)
-            shaping = self.lmbda * float(r[:n].sum())
+        shaping = self._shaping(n)
         info["r_env"] = float(r_env)
         info["r_shaping"] = shaping
         if self.store_windows:
