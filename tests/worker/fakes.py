@@ -21,7 +21,9 @@ class FakeSteps:
 
     def __init__(self) -> None:
         self.calls: list[tuple[str, int]] = []
-        self.fail_next: dict[str, int] = {}
+        # FAKE_FAIL=train:1,feedback:2 -> the first n calls of that step raise (in a worker process)
+        self.fail_next: dict[str, int] = {
+            k: int(v) for k, v in (x.split(":") for x in os.environ.get("FAKE_FAIL", "").split(",") if x)}
         self.on_train: Callable[[int], None] | None = None
 
     def _maybe_fail(self, what: str) -> None:

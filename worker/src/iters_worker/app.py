@@ -34,6 +34,7 @@ def _child_init(**_: Any) -> None:
     from iters_worker.db import dispose_engine
 
     dispose_engine()
+    log.info("iters pool child ready: inherited DB connections disposed")
 
 
 def _sweep_loop(stop: threading.Event) -> None:
@@ -54,6 +55,9 @@ _stop_sweep = threading.Event()
 
 @signals.worker_ready.connect
 def _on_ready(**_: Any) -> None:
+    import sys
+
+    log.info("iters worker ready (torch imported in the main process: %s)", "torch" in sys.modules)
     threading.Thread(target=_sweep_loop, args=(_stop_sweep,), daemon=True, name="iters-recovery").start()
 
 
