@@ -68,9 +68,7 @@ reproduce: $(STAMP)
 	$(BIN)/iters reproduce --env $(ENV) $(REPRO_ARGS)
 
 bench: $(STAMP)
-	@set -e; found=0; for f in bench/*.py; do [ -f "$$f" ] || continue; case "$$f" in bench/_*|bench/common*) continue;; esac; \
-	  found=1; echo "== $$f $(BENCH_FLAGS)"; $(BIN)/python "$$f" $(BENCH_FLAGS); done; \
-	  [ $$found = 1 ] || echo "no benchmarks in bench/ yet"
+	BENCH_FLAGS="$(BENCH_FLAGS)" bash scripts/bench.sh
 
 # ---- Test -------------------------------------------------------------------------------------------
 # Stages run in order; each runs only when its part exists; any failing stage fails `make test`.

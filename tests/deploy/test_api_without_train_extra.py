@@ -72,3 +72,31 @@ def test_api_serves_without_the_train_extra(tmp_path: Path) -> None:
         proc.terminate()
         out, _ = proc.communicate(timeout=30)
     assert "Traceback" not in out, out
+
+
+def test_cold_start_concurrent_first_requests(tmp_path: Path) -> None:
+    """The browser loads several things at once right after `make run`: no first request may fail
+    (regression: the task registry built specs lazily without a lock -> 500 'unknown task')."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    port = free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ITERS_")}
+    env.update(ITERS_DATABASE_URL=f"sqlite:///{tmp_path / 'iters.db'}",
+               ITERS_BROKER_URL=f"sqla+sqlite:///{tmp_path / 'broker.db'}",
+               ITERS_ARTIFACTS_DIR=str(tmp_path / "artifacts"))
+    proc = subprocess.Popen([sys.executable, "-m", "iters.cli", "serve", "--port", str(port), "--no-ui"],
+                            env=env, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.time() + 90
+        while time.time() < deadline and proc.poll() is None:
+            try:  # wait for the socket only: no request may warm the registry before the burst
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                time.sleep(0.1)
+        with ThreadPoolExecutor(8) as ex:
+            results = list(ex.map(lambda _: request(f"http://127.0.0.1:{port}/api/v1/envs")[0], range(8)))
+        assert results == [200] * 8
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=30)

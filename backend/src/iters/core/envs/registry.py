@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import threading
 from typing import Callable
 
 import gymnasium as gym
@@ -70,12 +71,17 @@ def _names() -> list[str]:
     return list(_ORDER)
 
 
+_LOCK = threading.RLock()  # the API resolves tasks from several threads; build each spec once
+
+
 def _resolve(name: str) -> TaskSpec:
-    if name not in _TASKS:
-        if name not in _FACTORIES:
-            raise UnknownTaskError(f"unknown task {name!r}; known tasks: {', '.join(sorted(_names()))}")
-        _TASKS[name] = _FACTORIES.pop(name)()
-    return _TASKS[name]
+    with _LOCK:
+        if name not in _TASKS:
+            if name not in _FACTORIES:
+                raise UnknownTaskError(f"unknown task {name!r}; known tasks: {', '.join(sorted(_names()))}")
+            _TASKS[name] = _FACTORIES[name]()
+            _FACTORIES.pop(name, None)
+        return _TASKS[name]
 
 
 def _copy(spec: TaskSpec) -> TaskSpec:
