@@ -1,4 +1,4 @@
-import { api } from "./api/client";
+import { api, getToken, setToken } from "./api/client";
 import { ErrorNote } from "./components/StatusBadge";
 import { ReviewPage } from "./pages/ReviewPage";
 import { RunDashboard } from "./pages/RunDashboard";
@@ -26,6 +26,20 @@ export function App() {
           </a>
         </nav>
         <span className="tagline muted small">Iterative reward shaping from human feedback</span>
+        <button
+          type="button"
+          className="btn ghost small token-btn"
+          title="API token (only needed when the server is not in local single-user mode)"
+          onClick={() => {
+            const t = window.prompt("API token (leave empty for local mode):", getToken() ?? "");
+            if (t !== null) {
+              setToken(t.trim() || null);
+              window.location.reload();
+            }
+          }}
+        >
+          {getToken() ? "Token set" : "Token"}
+        </button>
       </header>
       <main>
         {envs.error && (

@@ -10,6 +10,9 @@ type S = components["schemas"];
 export const API_BASE = "/api/v1";
 
 let token: string | null = typeof localStorage !== "undefined" ? localStorage.getItem("iters.token") : null;
+export function getToken(): string | null {
+  return token;
+}
 export function setToken(t: string | null) {
   token = t;
   if (typeof localStorage !== "undefined") {
@@ -85,6 +88,8 @@ export const api = {
   validateRule: async (body: { rule: string; env?: string; run_id?: number; trajectory_id?: number }, signal?: AbortSignal) =>
     toRule(await call(client.POST("/api/v1/rules/validate", { body, signal }))),
   eventsUrl: (id: number) => `${API_BASE}/runs/${id}/events`,
+  exportUrl: (id: number, format: "json" | "csv", table?: "marks" | "iterations") =>
+    `${API_BASE}/runs/${id}/export?format=${format}${table ? `&table=${table}` : ""}`,
 };
 
 export type Api = typeof api;

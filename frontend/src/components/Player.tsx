@@ -4,6 +4,20 @@ import { HighwayView } from "../players/HighwayView";
 import { InventoryView } from "../players/InventoryView";
 import { FeatureTable } from "../players/FeatureTable";
 
+const Icon = ({ d }: { d: string }) => (
+  <svg width="14" height="14" viewBox="0 0 16 16" aria-hidden="true" fill="currentColor">
+    <path d={d} />
+  </svg>
+);
+const ICONS = {
+  first: "M3 2h2v12H3zM14 2v12L6 8z",
+  prev: "M12 2v12L4 8z",
+  play: "M4 2l10 6-10 6z",
+  pause: "M3 2h4v12H3zM9 2h4v12H9z",
+  next: "M4 2v12l8-6z",
+  last: "M11 2h2v12h-2zM2 2v12l8-6z",
+};
+
 export interface PlayerProps {
   env: EnvInfo;
   trajectory: Trajectory;
@@ -37,16 +51,19 @@ export function Player({ env, trajectory, current, playing, onTogglePlay, onSeek
       <div className={"stage stage-" + kind}>{view}</div>
       <div className="controls">
         <button type="button" className="btn icon" onClick={() => onSeek(0)} aria-label="First step" title="First step">
-          ⏮
+          <Icon d={ICONS.first} />
         </button>
         <button type="button" className="btn icon" onClick={() => onSeek(current - 1)} aria-label="Previous step" title="Previous step (←)">
-          ◀
+          <Icon d={ICONS.prev} />
         </button>
         <button type="button" className="btn icon primary" onClick={onTogglePlay} aria-label={playing ? "Pause" : "Play"} title="Play / pause (space)">
-          {playing ? "❚❚" : "▶"}
+          <Icon d={playing ? ICONS.pause : ICONS.play} />
         </button>
         <button type="button" className="btn icon" onClick={() => onSeek(current + 1)} aria-label="Next step" title="Next step (→)">
-          ▶|
+          <Icon d={ICONS.next} />
+        </button>
+        <button type="button" className="btn icon" onClick={() => onSeek(last)} aria-label="Last step" title="Last step">
+          <Icon d={ICONS.last} />
         </button>
         <input
           type="range"

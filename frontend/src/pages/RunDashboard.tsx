@@ -99,6 +99,16 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
               Review iteration {i.index}
             </a>
           ))}
+          <span className="spacer" />
+          <a className="btn ghost small" href={api.exportUrl(r.id, "json")} download={`run-${r.id}.json`}>
+            Export JSON
+          </a>
+          <a className="btn ghost small" href={api.exportUrl(r.id, "csv", "marks")} download={`run-${r.id}-marks.csv`}>
+            Marks CSV
+          </a>
+          <a className="btn ghost small" href={api.exportUrl(r.id, "csv", "iterations")} download={`run-${r.id}-iterations.csv`}>
+            Metrics CSV
+          </a>
           {!terminal && (
             <button type="button" className="btn danger-ghost" onClick={stop} disabled={stopping}>
               {stopping ? "Stopping…" : "Stop run"}
