@@ -133,13 +133,14 @@ def main(argv: list[str] | None = None) -> int:
         env["ITERS_ARTIFACTS_DIR"] = str(var_dir / "artifacts")
     env["ITERS_HOST"], env["ITERS_PORT"] = args.host, str(args.port)
 
-    iters = [sys.executable, "-m", "iters.cli"]
-    log("migrating the database")
-    rc = subprocess.call(iters + ["migrate"], env=env, cwd=ROOT)
-    if rc != 0:
-        log(f"migration failed (exit {rc})")
-        return rc
+    import socket
 
+    with socket.socket() as probe:
+        if probe.connect_ex((args.host, args.port)) == 0:
+            log(f"port {args.port} on {args.host} is already in use: stop that server or pick another port "
+                f"(make run PORT=8001, or --port)")
+            return 1
+    iters = [sys.executable, "-m", "iters.cli"]
     sup = Supervisor(args.grace)
     stop_signal: list[int] = []
 
@@ -149,7 +150,9 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
 
-    serve = iters + ["serve", "--no-migrate"] + (["--reload"] if args.reload else [])
+    # `iters serve` migrates the database before it binds; the worker starts meanwhile (it touches the
+    # database only when a task arrives, and that needs the API, hence the migrated schema).
+    serve = iters + ["serve"] + (["--reload"] if args.reload else [])
     sup.start("api", serve, env)
     if not args.no_worker:
         if importlib.util.find_spec("iters_worker.app") is None:

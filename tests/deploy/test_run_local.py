@@ -88,3 +88,14 @@ def test_api_that_cannot_start_fails_fast(tmp_path: Path) -> None:
     assert proc.returncode != 0
     assert time.time() - t0 < 50
     assert "did not come up" in proc.stdout
+
+
+def test_port_in_use_is_refused() -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        proc = subprocess.run([sys.executable, str(SCRIPT), "--temp", "--port", str(port), "--no-worker"],
+                              env=env_with_stub(), capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1
+    assert "already in use" in proc.stdout
