@@ -93,3 +93,24 @@ def test_stop_over_rest_ends_training_at_next_safe_point(store, tmp_path: Path):
     finally:
         w.stop()
         api.stop()
+
+
+def test_iters_simulate_command(store, tmp_path: Path):
+    import subprocess
+
+    from .harness import VENV_BIN
+
+    db_url, _ = store
+    flush_redis_db(REDIS)
+    api = ApiServer(db_url, REDIS, tmp_path / "artifacts")
+    w = Worker(worker_env(db_url, REDIS, tmp_path / "artifacts", ITERS_STEPS="fakes:FakeSteps"), "cli", tmp_path)
+    try:
+        with ItersClient(api.url) as c:
+            run = c.create_run("gridworld", k=300, n=2, m=3, l=5, p=50, lmbda=0.1, seed=0)
+        out = subprocess.run([str(VENV_BIN / "iters"), "simulate", "--api", api.url, "--run", str(run["id"]),
+                              "--timeout", "60"], capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert f"run {run['id']}: done; iterations [1, 2]; marks 2" in out.stdout
+    finally:
+        w.stop()
+        api.stop()
