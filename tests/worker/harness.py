@@ -21,6 +21,7 @@ def worker_env(db_url: str, broker_url: str, artifacts: Path, **extra: Any) -> d
         "ITERS_ARTIFACTS_DIR": str(artifacts),
         "ITERS_HEARTBEAT_S": "0.5",
         "ITERS_STALE_AFTER_S": "4",
+        "ITERS_REQUEUE_AFTER_S": "10",
         "ITERS_RECOVERY_INTERVAL_S": "2",
         "ITERS_PROGRESS_INTERVAL_S": "0.2",
         "OMP_NUM_THREADS": "1",

@@ -185,9 +185,26 @@ def test_recover_finds_abandoned_work(store, settings):
     assert pipeline.recover(ctx) == []  # heartbeat still fresh
     settings.stale_after_s = 0.0
     assert pipeline.recover(ctx) == [("train_iteration", {"run_id": run_id, "iteration": 1})]
+    assert pipeline.recover(ctx) == []  # re-enqueued once per requeue period, not on every sweep
     assert pipeline.train_iteration(ctx, run_id, 1) == []
     with factory() as s:
         it = its.get_iteration(s, run_id, 1)
         assert it.status == "awaiting_feedback"
         assert [c["attempt"] for c in it.timings["claims"] if c["phase"] == "train"] == [1, 2]
     assert pipeline.recover(ctx) == []  # waiting for the user is not abandoned
+
+
+def test_recover_lost_follow_up(store, settings):
+    """A worker died between committing iteration 1's feedback and enqueueing chunk 2."""
+    _, factory = store
+    ctx = ctx_for(factory, settings, FakeSteps())
+    run_id = new_run(factory, auto=True, n=2)
+    pipeline.start_run(ctx, run_id)
+    assert pipeline.train_iteration(ctx, run_id, 1)  # -> apply_feedback, which we "lose"
+    pipeline.apply_feedback(ctx, run_id, 1)  # its follow-up train_iteration(2) is "lost" too
+    assert pipeline.recover(ctx) == []  # not quiet for requeue_after_s yet
+    settings.requeue_after_s = 0.0
+    assert pipeline.recover(ctx) == [("train_iteration", {"run_id": run_id, "iteration": 2})]
+    # a run created whose start_run message was lost
+    run2 = new_run(factory)
+    assert ("start_run", {"run_id": run2}) in pipeline.recover(ctx)

@@ -15,6 +15,8 @@ class WorkerSettings(Settings):
     # A claim whose heartbeat is older than this is considered abandoned (worker died).
     stale_after_s: float = 60.0
     heartbeat_s: float = 5.0
+    # Unclaimed work that did not move for this long is re-enqueued (at most once per period).
+    requeue_after_s: float = 600.0
     # Claims per (iteration, phase) before the iteration (and the run) is marked failed.
     max_attempts: int = 3
     # The core reports progress every progress_every steps; at most one store write per interval.

@@ -308,7 +308,7 @@ def apply_feedback(ctx: Context, run_id: int, i: int) -> list[NextTask]:
 def recover(ctx: Context) -> list[NextTask]:
     """Follow-up tasks for abandoned work (dead workers, lost messages); duplicates are no-ops."""
     with _session(ctx) as s:
-        found = ops.abandoned_work(s, ctx.settings.stale_after_s)
+        found = ops.abandoned_work(s, ctx.settings.stale_after_s, ctx.settings.requeue_after_s)
     out: list[NextTask] = []
     for name, run_id, i in found:
         kw: dict[str, Any] = {"run_id": run_id}

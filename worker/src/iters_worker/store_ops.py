@@ -10,7 +10,7 @@ Per phase, every claim is logged in ``timings["claims"]``; the attempt count com
 from __future__ import annotations
 
 from dataclasses import dataclass
-from datetime import timedelta, timezone
+from datetime import datetime, timedelta, timezone
 from typing import Any
 
 from sqlalchemy import select
@@ -175,33 +175,52 @@ def add_auto_marks(session: Session, c: Claim, marks: list[dict[str, Any]]) -> i
     return len(marks)
 
 
-def abandoned_work(session: Session, stale_after_s: float) -> list[tuple[str, int, int]]:
-    """(task, run_id, iteration) for active runs whose current step nobody holds and did not move.
+def abandoned_work(session: Session, stale_after_s: float, requeue_after_s: float) -> list[tuple[str, int, int]]:
+    """(task, run_id, iteration) for active runs whose current step nobody is doing.
 
-    Covers a worker killed mid-task (its claim's heartbeat is stale) and a follow-up task lost between
-    a commit and its enqueue. A duplicate is harmless: the second delivery finds the claim taken or
-    the phase done. Iterations awaiting feedback (not submitted) are left alone.
+    - a claim whose heartbeat is older than ``stale_after_s``: its worker died mid-task (with Redis
+      the unacked message would only come back after the visibility timeout; the SQLAlchemy
+      transport never redelivers it);
+    - unclaimed work that did not move for ``requeue_after_s``: a follow-up task lost between a commit
+      and its enqueue (or still waiting behind long chunks in the queue: then the copy is a no-op).
+    Each item is re-enqueued at most once per ``requeue_after_s`` (noted in ``timings.requeued_at``),
+    so busy workers do not collect duplicates. Iterations awaiting feedback are left alone.
     """
-    cutoff = utcnow() - timedelta(seconds=stale_after_s)
+    now = utcnow()
+    stale_cut = now - timedelta(seconds=stale_after_s)
+    quiet_cut = now - timedelta(seconds=requeue_after_s)
     out: list[tuple[str, int, int]] = []
     for run in session.scalars(select(Run).where(Run.status.not_in(RUN_TERMINAL))).all():
         rows = its.list_iterations(session, run.id)
         if not rows:
-            if _aware(run.updated_at) < cutoff:
+            if _aware(run.updated_at) < quiet_cut:
                 out.append(("start_run", run.id, 0))
+                run.updated_at = now
+                session.commit()
             continue
         last = rows[-1]
-        moved = _aware(last.heartbeat_at) or _aware(last.updated_at)
-        if moved is not None and moved >= cutoff:
+        if last.status in ("awaiting_feedback", "failed"):
+            continue
+        if last.claimed_by is not None:
+            beat = _aware(last.heartbeat_at) or _aware(last.claimed_at)
+            if beat is not None and beat >= stale_cut:
+                continue  # a live worker is on it
+        elif (_aware(last.updated_at) or now) >= quiet_cut:
+            continue
+        requeued = (last.timings or {}).get("requeued_at")
+        if requeued and datetime.fromisoformat(requeued) >= quiet_cut:
             continue
         if last.status == "training":
             init_done = "init" in _phases_done(rows[0])
-            out.append(("train_iteration", run.id, last.index) if init_done or last.index > 1
-                       else ("start_run", run.id, 0))
+            item = ("train_iteration", run.id, last.index) if init_done or last.index > 1 \
+                else ("start_run", run.id, 0)
         elif last.status == "shaping":
-            out.append(("apply_feedback", run.id, last.index))
+            item = ("apply_feedback", run.id, last.index)
         elif last.status == "done" and last.index < run.n:
-            out.append(("train_iteration", run.id, last.index + 1))
-        elif last.status == "done":
+            item = ("train_iteration", run.id, last.index + 1)
+        else:  # the last iteration is done: the run is finished
             runs_repo.set_run_status(session, run.id, "done")
+            continue
+        out.append(item)
+        its.record_metrics(session, run.id, last.index, timings={"requeued_at": now.isoformat()})
     return out

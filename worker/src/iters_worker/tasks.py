@@ -13,6 +13,7 @@ from functools import lru_cache
 from typing import Any, Callable
 
 from celery import Task
+from sqlalchemy.exc import OperationalError
 
 from iters.queue import APPLY_FEEDBACK, START_RUN, TRAIN_ITERATION, TRAINING_QUEUE
 from iters_worker import pipeline
@@ -61,7 +62,9 @@ def _execute(task: Task, fn: Callable[..., list[pipeline.NextTask]], *args: Any)
     return "ok"
 
 
-_opts: dict[str, Any] = {"bind": True, "acks_late": True, "reject_on_worker_lost": True}
+# A store that is briefly unreachable (before any claim is taken) retries with backoff.
+_opts: dict[str, Any] = {"bind": True, "acks_late": True, "reject_on_worker_lost": True,
+                         "autoretry_for": (OperationalError,), "retry_backoff": True, "max_retries": 5}
 
 
 @app.task(name=START_RUN, **_opts)
