@@ -68,7 +68,7 @@ case "$WHAT" in all|py|e2e) ensure_tools ;; esac
 case "$WHAT" in all|py) bash scripts/ensure-services.sh ;; esac
 
 if [ "$WHAT" = all ] || [ "$WHAT" = py ]; then
-  if ls tests/*/test_*.py tests/test_*.py >/dev/null 2>&1; then stage "python (pytest tests/)" py_tests
+  if [ -n "$(find tests -name 'test_*.py' -print -quit 2>/dev/null)" ]; then stage "python (pytest tests/)" py_tests
   else skip "python" "no test files under tests/ yet"; fi
 fi
 if [ "$WHAT" = all ] || [ "$WHAT" = ui ]; then

@@ -35,3 +35,23 @@ def test_make_targets_in_readme_exist() -> None:
     makefile = (ROOT / "Makefile").read_text()
     for target in set(re.findall(r"`make ([a-z][\w-]*)", README)):
         assert re.search(rf"^{target}:", makefile, re.M), f"README.md mentions `make {target}`"
+
+
+def test_scripted_feedback_example_matches_its_doc() -> None:
+    doc = (ROOT / "docs" / "scripted-feedback.md").read_text().strip()
+    block = README.split("<!-- scripted-feedback:start", 1)[1].split("-->", 1)[1]
+    block = block.split("<!-- scripted-feedback:end -->", 1)[0].strip()
+    assert block == doc, "copy docs/scripted-feedback.md into README.md between the scripted-feedback markers"
+
+
+def test_scripted_feedback_example_uses_the_real_client() -> None:
+    import inspect
+
+    from iters.client.rest import ItersClient
+
+    code = README.split("```python", 1)[1].split("```", 1)[0]
+    compile(code, "README.md", "exec")
+    for method in set(re.findall(r"api\.(\w+)\(", code)):
+        assert hasattr(ItersClient, method), f"README example calls ItersClient.{method}, which does not exist"
+    assert "iters simulate --api" in README
+    assert "--api" in inspect.getsource(__import__("iters.client.simulate", fromlist=["register"]).register)
