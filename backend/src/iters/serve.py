@@ -131,6 +131,41 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_user(args: argparse.Namespace) -> int:
+    """Create a user (or give one a new token) and print the token once: the compose deployment
+    requires bearer tokens, e.g. ``docker-compose exec api iters user create alice``."""
+    _apply_overrides(args)
+    from sqlalchemy import select
+
+    from iters.settings import get_settings
+    from iters.store import users as users_repo
+    from iters.store.db import make_engine, make_session_factory, session_scope
+    from iters.store.models import User
+
+    settings = get_settings()
+    migrate(settings.database_url)
+    engine = make_engine(settings.database_url)
+    try:
+        with session_scope(make_session_factory(engine)) as session:
+            user = session.scalars(select(User).where(User.name == args.name)).first()
+            if args.action == "create":
+                if user is not None:
+                    print(f"iters: user {args.name!r} exists (use `iters user token {args.name}`)", file=sys.stderr)
+                    return 1
+                user, token = users_repo.create_user(session, args.name, settings.secret_key)
+            else:
+                if user is None:
+                    print(f"iters: no user {args.name!r} (use `iters user create {args.name}`)", file=sys.stderr)
+                    return 1
+                token = users_repo.rotate_token(session, user, settings.secret_key)
+    finally:
+        engine.dispose()
+    print(token)
+    print(f"iters: bearer token of {args.name!r} (shown once; send it as 'Authorization: Bearer ...')",
+          file=sys.stderr)
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("serve", help="migrate the database, then serve the API (and the built UI)")
     p.add_argument("--host", default=None, help="bind address (default: ITERS_HOST, 127.0.0.1)")
@@ -147,3 +182,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     m = subparsers.add_parser("migrate", help="bring the database schema up to date")
     m.add_argument("--database-url", default=None, help="overrides ITERS_DATABASE_URL")
     m.set_defaults(func=cmd_migrate)
+
+    u = subparsers.add_parser("user", help="create a user or give one a new bearer token (printed once)")
+    u.add_argument("action", choices=("create", "token"))
+    u.add_argument("name")
+    u.add_argument("--database-url", default=None, help="overrides ITERS_DATABASE_URL")
+    u.set_defaults(func=cmd_user)
