@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 from collections import OrderedDict
-from collections.abc import Iterator
+import time
+from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from threading import Lock
 from typing import Annotated
 
 from fastapi import Depends, Request
+from starlette.concurrency import run_in_threadpool
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -54,17 +56,20 @@ class AppState:
     catalog: TaskCatalog
     trajectory_cache: BytesCache = field(default_factory=BytesCache)
     local_user_id: int | None = None
+    token_cache: dict[str, tuple["CurrentUser", float]] = field(default_factory=dict)
     events_poll_s: float = 0.5
 
 
-def get_state(request: Request) -> AppState:
+# Dependencies are ``async`` and do no blocking I/O (a Session connects lazily, inside the route's
+# single worker-thread call), so a request costs one threadpool hop, not one per dependency.
+async def get_state(request: Request) -> AppState:
     return request.app.state.iters
 
 
 State = Annotated[AppState, Depends(get_state)]
 
 
-def get_session(state: State) -> Iterator[Session]:
+async def get_session(state: State) -> AsyncIterator[Session]:
     """A read-write session (committed by the route), closed after the request."""
     session = state.sessions()
     try:
@@ -73,7 +78,7 @@ def get_session(state: State) -> Iterator[Session]:
         session.close()
 
 
-def get_read_session(state: State) -> Iterator[Session]:
+async def get_read_session(state: State) -> AsyncIterator[Session]:
     """A read-only session (plain BEGIN on SQLite: readers never wait for each other)."""
     session = state.read_sessions()
     try:
@@ -104,25 +109,50 @@ def _bearer(request: Request) -> str | None:
     return request.query_params.get("access_token") or None
 
 
-def get_current_user(request: Request, state: State) -> CurrentUser:
-    """The user of a request: bearer token; without one, the local user when auth is not required."""
+TOKEN_CACHE_S = 30.0
+
+
+def _user_for_token(state: AppState, token: str) -> CurrentUser | None:
+    digest = users_repo.hash_token(token, state.settings.secret_key)
+    hit = state.token_cache.get(digest)
+    now = time.monotonic()
+    if hit is not None and now - hit[1] < TOKEN_CACHE_S:
+        return hit[0]
+    with state.read_sessions() as session:
+        user: User | None = users_repo.user_by_token(session, token, state.settings.secret_key)
+        found = CurrentUser(user.id, user.name) if user is not None else None
+    if found is not None:
+        if len(state.token_cache) > 10_000:
+            state.token_cache.clear()
+        state.token_cache[digest] = (found, now)
+    return found
+
+
+async def get_current_user(request: Request, state: State) -> CurrentUser:
+    """The user of a request: bearer token; without one, the local user when auth is not required.
+
+    Known tokens are cached for 30 s (a revoked token stops working within that time).
+    """
     token = _bearer(request)
     if token is not None:
-        with state.read_sessions() as session:
-            user: User | None = users_repo.user_by_token(session, token, state.settings.secret_key)
-            if user is None:
-                raise ApiError(401, "unauthorized", "unknown or revoked token",
-                               headers={"WWW-Authenticate": "Bearer"})
-            return CurrentUser(user.id, user.name)
+        found = await run_in_threadpool(_user_for_token, state, token)
+        if found is None:
+            raise ApiError(401, "unauthorized", "unknown or revoked token",
+                           headers={"WWW-Authenticate": "Bearer"})
+        return found
     if state.settings.auth_required:
         raise ApiError(401, "unauthorized", "this server needs a token: send 'Authorization: Bearer <token>'",
                        headers={"WWW-Authenticate": "Bearer"})
     if state.local_user_id is None:
-        with state.sessions() as session:
-            local = users_repo.ensure_local_user(session)
-            session.commit()
-            state.local_user_id = local.id
+        state.local_user_id = await run_in_threadpool(_local_user_id, state)
     return CurrentUser(state.local_user_id, users_repo.LOCAL_USER)
+
+
+def _local_user_id(state: AppState) -> int:
+    with state.sessions() as session:
+        local = users_repo.ensure_local_user(session)
+        session.commit()
+        return local.id
 
 
 UserDep = Annotated[CurrentUser, Depends(get_current_user)]

@@ -28,12 +28,22 @@ def owned_run(session: Session, run_id: int, owner_id: int) -> Run:
     return run
 
 
-def owned_iteration(session: Session, run_id: int, index: int, owner_id: int) -> tuple[Run, Iteration]:
-    run = owned_run(session, run_id, owner_id)
-    it = it_repo.get_iteration(session, run_id, index)
-    if it is None:
+def owned_iteration(session: Session, run_id: int, index: int, owner_id: int,
+                    lock: bool = False) -> tuple[Run, Iteration]:
+    """The run and its iteration in one query (404 unless both exist and the run is the owner's).
+
+    ``lock=True`` takes a row lock on the iteration (``FOR UPDATE`` on PostgreSQL; SQLite write
+    sessions hold the database lock already), which serialises mark changes with the submit.
+    """
+    stmt = (select(Run, Iteration).join(Iteration, Iteration.run_id == Run.id)
+            .where(Run.id == run_id, Run.owner_id == owner_id, Iteration.index == index))
+    if lock:
+        stmt = stmt.with_for_update(of=Iteration).execution_options(populate_existing=True)
+    row = session.execute(stmt).first()
+    if row is None:
+        owned_run(session, run_id, owner_id)  # 404 for the run itself, if that is what is missing
         raise not_found(f"iteration {index} of run {run_id}")
-    return run, it
+    return row[0], row[1]
 
 
 def run_out(run: Run) -> RunOut:
@@ -60,10 +70,12 @@ def mark_counts(session: Session, run_id: int) -> dict[int, int]:
     return {int(i): int(c) for i, c in rows}
 
 
-def mark_out(session: Session, mark: Mark, index: int, rank: int | None = None) -> MarkOut:
+def mark_out(session: Session, mark: Mark, index: int, rank: int | None = None,
+             author: str | None = None) -> MarkOut:
     if rank is None:
         rank = int(session.scalar(select(TrajectoryRow.rank).where(TrajectoryRow.id == mark.trajectory_id)) or 0)
-    author = session.get(User, mark.author_id).name if mark.author_id else None  # type: ignore[union-attr]
+    if author is None and mark.author_id:
+        author = session.scalar(select(User.name).where(User.id == mark.author_id))
     return MarkOut(id=mark.id, iteration=index, trajectory_id=mark.trajectory_id, trajectory_rank=rank,
                    start_step=mark.start_step, end_step=mark.end_step, explanation=mark.explanation,
                    author=author, created_at=mark.created_at, updated_at=mark.updated_at)

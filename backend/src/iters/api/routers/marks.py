@@ -1,9 +1,11 @@
 """Marks: add, list, edit and remove marked step ranges with explanations (rules of the game)."""
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 from fastapi import APIRouter, Response
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from iters.api.deps import DbSession, ReadSession, State, UserDep
@@ -13,7 +15,6 @@ from iters.api.schemas import MarkIn, MarkList, MarkOut, MarkPatch
 from iters.core.spec import TaskSpec
 from iters.store import marks as marks_repo
 from iters.store.models import RUN_TERMINAL, Iteration, Run, TrajectoryRow
-from iters.store.iterations import trajectories_of
 
 router = APIRouter(tags=["marks"])
 
@@ -41,7 +42,14 @@ def check_explanation(task: TaskSpec | None, explanation: dict[str, Any]) -> Non
                           location={"line": exc.line, "column": exc.column, "pos": exc.pos}) from None
 
 
-def check_range(run: Run, traj: TrajectoryRow, start: int, end: int) -> None:
+@dataclass(frozen=True)
+class TrajectoryRef:
+    id: int
+    rank: int
+    length: int
+
+
+def check_range(run: Run, traj: TrajectoryRef, start: int, end: int) -> None:
     """The range lies inside the trajectory and spans at most l steps."""
     if traj.length < 1:
         raise invalid(f"trajectory {traj.id} has no steps to mark", field="trajectory_id")
@@ -56,30 +64,33 @@ def check_range(run: Run, traj: TrajectoryRow, start: int, end: int) -> None:
                       f"Mark at most {run.l} consecutive steps", field="end_step")
 
 
-def _open_iteration(session: Session, run: Run, it: Iteration) -> Iteration:
-    """Lock the iteration and require that it awaits feedback (409 otherwise)."""
-    locked = marks_repo.lock_iteration(session, it.id)
-    assert locked is not None
+def _require_open(run: Run, it: Iteration) -> None:
+    """Marks change only while the iteration awaits feedback and the run goes on (409 otherwise)."""
     if run.status in RUN_TERMINAL:
         raise conflict(f"run {run.id} is {run.status}; marks can no longer change")
-    if locked.status != "awaiting_feedback":
-        raise conflict(f"iteration {it.index} is {locked.status}; marks can only change while it awaits feedback")
-    return locked
+    if it.status != "awaiting_feedback":
+        raise conflict(f"iteration {it.index} is {it.status}; marks can only change while it awaits feedback")
 
 
-def _trajectory(session: Session, it: Iteration, trajectory_id: int) -> TrajectoryRow:
-    traj = session.get(TrajectoryRow, trajectory_id)
-    if traj is None or traj.iteration_id != it.id:
-        ids = ", ".join(str(t.id) for t in trajectories_of(session, it.id)) or "none"
+def _trajectory(session: Session, it: Iteration, trajectory_id: int) -> TrajectoryRef:
+    """Id, rank and length of one of the iteration's trajectories (its steps are not loaded)."""
+    row = session.execute(
+        select(TrajectoryRow.id, TrajectoryRow.rank, TrajectoryRow.length)
+        .where(TrajectoryRow.id == trajectory_id, TrajectoryRow.iteration_id == it.id)
+    ).first()
+    if row is None:
+        ids = ", ".join(str(i) for i in session.scalars(
+            select(TrajectoryRow.id).where(TrajectoryRow.iteration_id == it.id).order_by(TrajectoryRow.rank))) or "none"
         raise invalid(f"trajectory {trajectory_id} is not one of iteration {it.index}'s trajectories "
                       f"(ids: {ids})", field="trajectory_id")
-    return traj
+    return TrajectoryRef(int(row[0]), int(row[1]), int(row[2]))
 
 
 @router.get("/runs/{run_id}/iterations/{index}/marks", response_model=MarkList, responses=responses())
 def list_marks(run_id: RunId, index: IterIndex, session: ReadSession, user: UserDep) -> MarkList:
     _, it = owned_iteration(session, run_id, index, user.id)
-    ranks = {t.id: t.rank for t in trajectories_of(session, it.id)}
+    ranks = {int(i): int(r) for i, r in session.execute(
+        select(TrajectoryRow.id, TrajectoryRow.rank).where(TrajectoryRow.iteration_id == it.id))}
     items = [mark_out(session, m, index, ranks.get(m.trajectory_id, 0)) for m in marks_repo.list_marks(session, it.id)]
     return MarkList(items=items, total=len(items))
 
@@ -89,14 +100,14 @@ def list_marks(run_id: RunId, index: IterIndex, session: ReadSession, user: User
 def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, session: DbSession,
              user: UserDep) -> MarkOut:
     """Mark steps start_step..end_step (inclusive, at most l) of one trajectory and explain why."""
-    run, it = owned_iteration(session, run_id, index, user.id)
-    it = _open_iteration(session, run, it)
+    run, it = owned_iteration(session, run_id, index, user.id, lock=True)
+    _require_open(run, it)
     traj = _trajectory(session, it, body.trajectory_id)
     check_range(run, traj, body.start_step, body.end_step)
     explanation = body.explanation.model_dump()
     check_explanation(state.catalog.get_task(run.env), explanation)
     mark = marks_repo.add_mark(session, it.id, traj.id, body.start_step, body.end_step, explanation, user.id)
-    out = mark_out(session, mark, index, traj.rank)
+    out = mark_out(session, mark, index, traj.rank, author=user.name)
     session.commit()
     return out
 
@@ -106,13 +117,12 @@ def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, sessio
 def edit_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, body: MarkPatch, state: State,
               session: DbSession, user: UserDep) -> MarkOut:
     """Change a mark's range or explanation while the iteration awaits feedback."""
-    run, it = owned_iteration(session, run_id, index, user.id)
+    run, it = owned_iteration(session, run_id, index, user.id, lock=True)
     mark = marks_repo.get_mark(session, it.id, mark_id)
     if mark is None:
         raise not_found(f"mark {mark_id} of iteration {index}")
-    it = _open_iteration(session, run, it)
-    traj = session.get(TrajectoryRow, mark.trajectory_id)
-    assert traj is not None
+    _require_open(run, it)
+    traj = _trajectory(session, it, mark.trajectory_id)
     start = mark.start_step if body.start_step is None else body.start_step
     end = mark.end_step if body.end_step is None else body.end_step
     check_range(run, traj, start, end)
@@ -129,11 +139,11 @@ def edit_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, body: MarkPatch, 
                responses=responses(409))
 def delete_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, session: DbSession, user: UserDep) -> Response:
     """Remove a mark while the iteration awaits feedback."""
-    run, it = owned_iteration(session, run_id, index, user.id)
+    run, it = owned_iteration(session, run_id, index, user.id, lock=True)
     mark = marks_repo.get_mark(session, it.id, mark_id)
     if mark is None:
         raise not_found(f"mark {mark_id} of iteration {index}")
-    _open_iteration(session, run, it)
+    _require_open(run, it)
     marks_repo.delete_mark(session, mark)
     session.commit()
     return Response(status_code=204)

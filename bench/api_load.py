@@ -1,0 +1,274 @@
+"""Load benchmark of the REST API on loopback: GET .../trajectories and POST .../marks, 50 clients.
+
+Seeds a database with one run whose iteration awaits feedback with m=10 trajectories of 50 steps
+(GridWorld features and frames), starts ``uvicorn iters.api.app:create_app`` on 127.0.0.1 in a
+subprocess, and drives it with 50 concurrent keep-alive HTTP/1.1 connections (a minimal asyncio
+client, so the load generator costs little CPU on this 2-core machine). Two phases per endpoint:
+
+* ``open``: a fixed offered load (``--rate`` requests/s in total, spread over the 50 clients); the
+  latency percentiles at that rate are what a user sees. Latency is measured from the scheduled send
+  time, so a server that falls behind is charged for the queueing (no coordinated omission).
+* ``closed``: every client sends its next request as soon as the previous answer arrived; this gives
+  the saturation throughput (latency then equals queueing: 50 / throughput).
+
+Bounded: each phase stops after ``--seconds`` or ``--max-requests``, whichever comes first.
+Usage: ``python bench/api_load.py [--seconds 10] [--rate 300] [--workers 1] [--db-url URL]``.
+Writes ``bench/results/api_load.json`` (and prints a Markdown table).
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import platform
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+CLIENTS = 50
+
+
+def seed(url: str, m: int = 10, T: int = 50) -> tuple[int, list[int]]:
+    """Create the local user, a GridWorld run and iteration 1 awaiting feedback with m trajectories."""
+    from iters.core.spec import Trajectory
+    from iters.store import iterations as it_repo
+    from iters.store import runs as runs_repo
+    from iters.store import users as users_repo
+    from iters.store.db import make_engine, make_session_factory
+    from iters.store.migrate import upgrade_db
+
+    upgrade_db(url)
+    engine = make_engine(url)
+    rng = np.random.default_rng(0)
+    with make_session_factory(engine)() as s:
+        user = users_repo.ensure_local_user(s)
+        s.commit()
+        run = runs_repo.create_run(s, user.id, env="gridworld", env_kwargs={}, k=20000, n=50, m=m, l=5,
+                                   p=10000, lmbda=0.1, dqn={})
+        s.commit()
+        trajs = []
+        for _ in range(m):
+            states = rng.integers(0, 5, size=(T + 1, 5)).astype(np.float32)
+            trajs.append(Trajectory(
+                states=states, actions=rng.integers(0, 2, size=T), env_rewards=-np.ones(T),
+                true_rewards=-np.ones(T), train_rewards=-np.ones(T) + rng.normal(0, 0.01, T),
+                frames=[{"agent": [int(x[0]), int(x[1])], "goal": [int(x[2]), int(x[3])],
+                         "orient": int(x[4]), "size": 5} for x in states]))
+        rows = it_repo.save_summary(s, run.id, 1, trajs)
+        it_repo.set_iteration_status(s, run.id, 1, "awaiting_feedback")
+        ids = [r.id for r in rows]
+        run_id = run.id
+    engine.dispose()
+    return run_id, ids
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+class Conn:
+    """One keep-alive HTTP/1.1 connection (Content-Length bodies only, as uvicorn answers)."""
+
+    def __init__(self, port: int) -> None:
+        self.port = port
+        self.reader: asyncio.StreamReader | None = None
+        self.writer: asyncio.StreamWriter | None = None
+
+    async def open(self) -> None:
+        self.reader, self.writer = await asyncio.open_connection("127.0.0.1", self.port, limit=1 << 22)
+
+    async def request(self, method: str, path: str, body: bytes = b"") -> tuple[int, int]:
+        assert self.reader is not None and self.writer is not None
+        head = (f"{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: {len(body)}\r\n"
+                "Content-Type: application/json\r\n\r\n").encode()
+        self.writer.write(head + body)
+        await self.writer.drain()
+        status_line = await self.reader.readline()
+        status = int(status_line.split()[1])
+        length = 0
+        while True:
+            line = await self.reader.readline()
+            if line in (b"\r\n", b""):
+                break
+            if line[:15].lower() == b"content-length:":
+                length = int(line[15:])
+        await self.reader.readexactly(length)
+        return status, length
+
+    async def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            try:
+                await self.writer.wait_closed()
+            except Exception:
+                pass
+
+
+def percentiles(lat_ms: list[float]) -> dict[str, float]:
+    a = np.asarray(lat_ms)
+    return {"p50_ms": float(np.percentile(a, 50)), "p95_ms": float(np.percentile(a, 95)),
+            "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()), "mean_ms": float(a.mean())}
+
+
+async def phase(port: int, make_request: Any, mode: str, seconds: float, max_requests: int,
+                rate: float) -> dict[str, Any]:
+    """Run one phase with CLIENTS connections; returns throughput, latency percentiles, errors."""
+    conns = [Conn(port) for _ in range(CLIENTS)]
+    await asyncio.gather(*(c.open() for c in conns))
+    lat: list[float] = []
+    statuses: dict[int, int] = {}
+    sizes: list[int] = []
+    issued = 0
+    start = time.perf_counter()
+    deadline = start + seconds
+    interval = CLIENTS / rate if mode == "open" else 0.0
+
+    async def client(i: int, conn: Conn) -> None:
+        nonlocal issued
+        k = 0
+        while True:
+            if mode == "open":
+                scheduled = start + (i / CLIENTS) * interval + k * interval
+                if scheduled >= deadline:
+                    return
+                delay = scheduled - time.perf_counter()
+                if delay > 0:
+                    await asyncio.sleep(delay)
+            else:
+                scheduled = time.perf_counter()
+                if scheduled >= deadline:
+                    return
+            if issued >= max_requests:
+                return
+            issued += 1
+            method, path, body = make_request(i, k)
+            status, size = await conn.request(method, path, body)
+            done = time.perf_counter()
+            lat.append((done - scheduled) * 1000)
+            statuses[status] = statuses.get(status, 0) + 1
+            sizes.append(size)
+            k += 1
+
+    await asyncio.gather(*(client(i, c) for i, c in enumerate(conns)))
+    elapsed = time.perf_counter() - start
+    await asyncio.gather(*(c.close() for c in conns))
+    return {"mode": mode, "clients": CLIENTS, "offered_rps": rate if mode == "open" else None,
+            "requests": len(lat), "seconds": round(elapsed, 3), "throughput_rps": len(lat) / elapsed,
+            "statuses": {str(k): v for k, v in sorted(statuses.items())},
+            "response_bytes": int(statistics.mean(sizes)) if sizes else 0, **percentiles(lat)}
+
+
+def start_server(url: str, port: int, workers: int) -> subprocess.Popen[bytes]:
+    env = {**os.environ, "ITERS_DATABASE_URL": url, "ITERS_HOST": "127.0.0.1", "ITERS_AUTH_REQUIRED": "false"}
+    env.pop("ITERS_STATIC_DIR", None)
+    cmd = [sys.executable, "-m", "uvicorn", "iters.api.app:create_app", "--factory", "--host", "127.0.0.1",
+           "--port", str(port), "--workers", str(workers), "--log-level", "warning", "--no-access-log"]
+    proc = subprocess.Popen(cmd, env=env, cwd=str(ROOT))
+    for _ in range(300):
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return proc
+        except OSError:
+            time.sleep(0.1)
+    proc.kill()
+    raise RuntimeError("uvicorn did not start")
+
+
+def machine() -> dict[str, Any]:
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
+            "platform": platform.platform(), "loadavg_before": os.getloadavg()}
+
+
+async def main_async(args: argparse.Namespace) -> dict[str, Any]:
+    tmp = Path(tempfile.mkdtemp(prefix="iters-bench-"))
+    url = args.db_url or f"sqlite:///{tmp / 'bench.db'}"
+    run_id, traj_ids = seed(url)
+    port = free_port()
+    proc = start_server(url, port, args.workers)
+    results: dict[str, Any] = {"date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                               "machine": machine(), "database": url.split(":", 1)[0],
+                               "uvicorn_workers": args.workers, "phases": {}}
+    try:
+        get_path = f"/api/v1/runs/{run_id}/iterations/1/trajectories"
+
+        def get_req(i: int, k: int) -> tuple[str, str, bytes]:
+            return "GET", get_path, b""
+
+        mark_path = f"/api/v1/runs/{run_id}/iterations/1/marks"
+
+        def mark_req(i: int, k: int) -> tuple[str, str, bytes]:
+            start = (i + k) % 45
+            kind = ({"kind": "action"}, {"kind": "feature", "features": ["agent_x", "orient"]},
+                    {"kind": "rule", "rule": "COUNT(action > 0) > 2"})[(i + k) % 3]
+            body = {"trajectory_id": traj_ids[i % len(traj_ids)], "start_step": start,
+                    "end_step": start + (k % 5), "explanation": kind}
+            return "POST", mark_path, json.dumps(body).encode()
+
+        # warm-up (fills the trajectory cache, JIT-free but imports/pools warm)
+        await phase(port, get_req, "closed", 1.0, 200, args.rate)
+        await phase(port, mark_req, "closed", 1.0, 100, args.rate)
+        for name, fn in (("get_trajectories", get_req), ("post_marks", mark_req)):
+            for mode in ("open", "closed"):
+                res = await phase(port, fn, mode, args.seconds, args.max_requests, args.rate)
+                results["phases"][f"{name}/{mode}"] = res
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return results
+
+
+def to_markdown(res: dict[str, Any]) -> str:
+    m = res["machine"]
+    lines = [f"{res['date']} · {m['cpu']} · {m['cores']} cores · Python {m['python']} · "
+             f"{res['database']} · uvicorn workers {res['uvicorn_workers']} · 50 clients",
+             "", "| endpoint / load | requests | throughput req/s | p50 ms | p95 ms | p99 ms | statuses |",
+             "|---|---|---|---|---|---|---|"]
+    for name, p in res["phases"].items():
+        load = f"open {p['offered_rps']:.0f} req/s" if p["mode"] == "open" else "closed loop"
+        lines.append(f"| {name.split('/')[0]} ({load}) | {p['requests']} | {p['throughput_rps']:.0f} | "
+                     f"{p['p50_ms']:.1f} | {p['p95_ms']:.1f} | {p['p99_ms']:.1f} | {p['statuses']} |")
+    return "\n".join(lines)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=10.0, help="per phase (default %(default)s)")
+    ap.add_argument("--max-requests", type=int, default=20000, help="per phase (default %(default)s)")
+    ap.add_argument("--rate", type=float, default=300.0, help="offered load of the open phases, req/s")
+    ap.add_argument("--workers", type=int, default=1, help="uvicorn worker processes")
+    ap.add_argument("--db-url", default=None, help="database (default: a fresh SQLite file)")
+    ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "api_load.json"))
+    args = ap.parse_args()
+    res = asyncio.run(main_async(args))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=2) + "\n")
+    print(to_markdown(res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
