@@ -164,7 +164,8 @@ def main(argv: list[str] | None = None) -> int:
                                  "--loglevel=INFO", f"--concurrency={args.concurrency}",
                                  f"--hostname={name}@%h", "-Q", "training"], env)
     if args.vite and (ROOT / "frontend" / "package.json").is_file():
-        sup.start("vite", ["npm", "run", "dev"], env, cwd=ROOT / "frontend")
+        sup.start("vite", ["npm", "run", "dev", "--", "--host", "127.0.0.1", "--port", "5173", "--strictPort"],
+                  dict(env, ITERS_API_URL=f"http://{args.host}:{args.port}"), cwd=ROOT / "frontend")
 
     base = f"http://{args.host}:{args.port}"
     rc = 0
@@ -179,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
         ui = (ROOT / "frontend" / "dist" / "index.html").is_file() or bool(os.environ.get("ITERS_STATIC_DIR"))
         log(f"ITERS Studio is up: {base}/" + ("" if ui else "  (UI not built: API only)"))
         log(f"API: {base}/api/v1/envs   docs: {base}/api/v1/docs   Ctrl-C stops everything")
+        if "vite" in sup.children:
+            log("UI with hot reload (Vite dev server, proxies /api here): http://127.0.0.1:5173/")
         if cmd:
             log(f"running: {' '.join(cmd)}")
             cenv = dict(env, ITERS_E2E_URL=base)
