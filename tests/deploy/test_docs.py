@@ -9,7 +9,7 @@ from iters.settings import Settings
 
 ROOT = Path(__file__).resolve().parents[2]
 README = (ROOT / "README.md").read_text()
-PRODUCED_LATER = {"frontend/e2e/screenshots/review.png", "bench/README.md", "docs/scripted-feedback.md"}
+PRODUCED_LATER = {"bench/README.md"}  # written by `make bench`
 
 
 def test_every_setting_is_in_the_configuration_reference() -> None:
