@@ -4,7 +4,10 @@ PY ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.iters-installed
-PIP_INSTALL := $(BIN)/pip install -q -c requirements/constraints.txt
+# TORCH_INDEX=https://download.pytorch.org/whl/cpu installs the CPU build of torch (smaller, no CUDA)
+# where no local torch wheel is configured; empty by default (this machine has the CPU wheel on disk).
+TORCH_INDEX ?=
+PIP_INSTALL := $(BIN)/pip install -q -c requirements/constraints.txt $(if $(TORCH_INDEX),--extra-index-url $(TORCH_INDEX))
 HOST ?= 127.0.0.1
 PORT ?= 8000
 ENV ?= gridworld
