@@ -19,6 +19,7 @@ export interface EnvDefaults {
   p: number;
   lmbda: number;
   lambdas_tried?: number[];
+  lambdas?: number[];
   [key: string]: unknown;
 }
 

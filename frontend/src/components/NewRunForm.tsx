@@ -90,6 +90,7 @@ export function NewRunForm({ envs, onCreate, onCreated, onCancel }: NewRunFormPr
   const errs = validateRun(values);
   const ok = Object.keys(errs).length === 0;
   const canAuto = env?.has_simulated_user !== false;
+  const lambdas = ((env?.defaults.lambdas ?? env?.defaults.lambdas_tried ?? []) as unknown[]).filter((x): x is number => typeof x === "number");
 
   const set = (k: keyof Values, v: string | boolean) => setValues((s) => ({ ...s, [k]: v }));
   const pickEnv = (name: string) => setValues((s) => defaultsFor(envs.find((e) => e.name === name), s));
@@ -157,9 +158,14 @@ export function NewRunForm({ envs, onCreate, onCreated, onCancel }: NewRunFormPr
           );
         })}
       </div>
-      {env?.defaults.lambdas_tried && (
+      {lambdas.length > 0 && (
         <p className="muted small">
-          λ values tried in the paper for this environment: {env.defaults.lambdas_tried.join(", ")}
+          λ values tried in the paper for this environment:{" "}
+          {lambdas.map((x) => (
+            <button type="button" key={x} className="chip" onClick={() => set("lmbda", String(x))}>
+              {x}
+            </button>
+          ))}
         </p>
       )}
       <fieldset className="field">

@@ -364,7 +364,7 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
           </section>
 
           <aside className="side">
-            <section className="card mark-editor" aria-label="Mark editor">
+            {editable && <section className="card mark-editor" aria-label="Mark editor">
               <h3>{editingMarkId !== null ? "Edit mark" : "New mark"}</h3>
               <p className="mono small" data-testid="mark-range">
                 {selection ? `Trajectory #${traj.rank + 1}, steps ${selection.start}–${selection.end} (${rangeLength(selection)} of ≤ ${l})` : "No range selected"}
@@ -391,7 +391,7 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
                 {problem && editable && <span className="hint">{problem}</span>}
               </div>
               {notice && <p className="notice" role="status">{notice}</p>}
-            </section>
+            </section>}
             <section className="card marks-list" aria-label="Marks">
               <h3>Marks ({marks.length})</h3>
               <ErrorNote error={listError || marksQ.error} onDismiss={() => setListError(null)} />

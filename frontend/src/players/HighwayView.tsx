@@ -21,8 +21,8 @@ export function HighwayView({ frame }: { frame: Frame }) {
   const lanes = typeof f.lanes_count === "number" ? f.lanes_count : 4;
   const laneW = typeof f.lane_width === "number" ? f.lane_width : 4;
   const ex = ego?.x ?? (typeof f.ego_x === "number" ? f.ego_x : 0);
-  const behind = 30;
-  const ahead = 90;
+  const behind = 20;
+  const ahead = 65;
   const top = -laneW / 2;
   const height = lanes * laneW;
   const scale = 8; // px per metre

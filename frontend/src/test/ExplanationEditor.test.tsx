@@ -33,7 +33,7 @@ function Harness({ validate, onDraft, onRule }: { validate: (r: string, s: Abort
 
 describe("ExplanationEditor", () => {
   it("offers the env's features and builds a feature explanation", async () => {
-    const user = userEvent.setup();
+    const user = userEvent.setup({ delay: null });
     let last: ExplanationDraft | null = null;
     render(<Harness validate={vi.fn()} onDraft={(d) => (last = d)} />);
     for (const f of gridEnv.features) expect(screen.getByLabelText(f.name)).toBeInTheDocument();
@@ -46,7 +46,7 @@ describe("ExplanationEditor", () => {
   });
 
   it("shows the selected actions for an action explanation", async () => {
-    const user = userEvent.setup();
+    const user = userEvent.setup({ delay: null });
     let last: ExplanationDraft | null = null;
     render(<Harness validate={vi.fn()} onDraft={(d) => (last = d)} />);
     await user.click(screen.getByLabelText("The actions"));
@@ -55,7 +55,7 @@ describe("ExplanationEditor", () => {
   });
 
   it("keeps what was typed when switching kinds", async () => {
-    const user = userEvent.setup();
+    const user = userEvent.setup({ delay: null });
     const validate = vi.fn(async () => ({ valid: true, matching_steps: [3] }));
     render(<Harness validate={validate} />);
     await user.click(screen.getByLabelText("agent_x"));
@@ -68,7 +68,7 @@ describe("ExplanationEditor", () => {
   });
 
   it("validates a rule live (debounced) and reports matching steps", async () => {
-    const user = userEvent.setup();
+    const user = userEvent.setup({ delay: null });
     const validate = vi.fn(async (rule: string) =>
       rule.endsWith("3") ? { valid: true, matching_steps: [4, 5, 6] } : { valid: false, error: { message: "unexpected end", column: rule.length + 1 } },
     );

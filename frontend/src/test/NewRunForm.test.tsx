@@ -15,7 +15,7 @@ const inventory = {
 
 describe("NewRunForm", () => {
   it("fills each environment's defaults, validates before sending, keeps input on an API error", async () => {
-    const user = userEvent.setup();
+    const user = userEvent.setup({ delay: null });
     const onCreate = vi.fn().mockRejectedValueOnce(new ApiError(422, "k: must be at least 10")).mockResolvedValueOnce({ id: 3 });
     const onCreated = vi.fn();
     render(<NewRunForm envs={[gridEnv, inventory]} onCreate={onCreate} onCreated={onCreated} />);

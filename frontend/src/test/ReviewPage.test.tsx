@@ -53,7 +53,7 @@ describe("ReviewPage marking", () => {
   });
 
   it("sets a range with ← → [ ] (at most l) and adds it with Enter", async () => {
-    const user = userEvent.setup();
+    const user = userEvent.setup({ delay: null });
     await renderPage();
     await user.click(screen.getByLabelText("orient"));
     (document.activeElement as HTMLElement).blur();
@@ -83,7 +83,7 @@ describe("ReviewPage marking", () => {
   });
 
   it("keeps the range and explanation when the API refuses a mark", async () => {
-    const user = userEvent.setup();
+    const user = userEvent.setup({ delay: null });
     await renderPage();
     await user.click(screen.getByLabelText("A rule"));
     await user.type(screen.getByLabelText("Rule"), "COUNT(action = 1) > 1");
