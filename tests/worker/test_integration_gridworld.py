@@ -87,6 +87,12 @@ def test_two_iterations_scripted_over_rest(store, tmp_path: Path):
             assert fb1["rs_marked_mean"] < fb1["rs_unmarked_mean"] - 0.1
             assert its_api[1]["metrics"]["feedback"]["buffer_size"] >= fb1["buffer_size"]
             assert (art / f"run_{run['id']}" / "feedback" / "iter_1" / "rs.pt").exists()
+            # what R_s learned, per step of the reviewed trajectories: marked steps penalised most
+            trajs1 = {t["id"]: t for t in c.trajectories(run["id"], 1)}
+            m0 = c.marks(run["id"], 1)[0]
+            pen = [st["shaping"] for st in trajs1[m0["trajectory_id"]]["steps"]]
+            assert all(p is not None for p in pen) and min(pen) < 0
+            assert min(pen[m0["start_step"]:m0["end_step"] + 1]) <= min(pen[:m0["start_step"]] or [0.0])
             # status changes, in order, for each iteration (shaping may be too short to be seen)
             for i in (1, 2):
                 statuses = [st for j, st in seen if j == i]

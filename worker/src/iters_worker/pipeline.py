@@ -290,13 +290,20 @@ def apply_feedback(ctx: Context, run_id: int, i: int) -> list[NextTask]:
         t0 = time.perf_counter()
         stats = ctx.steps.apply_feedback(cfg, i, ctx.steps.make_marks(trajs, specs)) or {}
         t_fb = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        shaping_fn = getattr(ctx.steps, "shaping", None)
+        penalties = shaping_fn(cfg, i, trajs) if shaping_fn is not None else None
+        t_shaping = time.perf_counter() - t0
         _check_active(ctx, claim, hb)
         finished = i >= run.n
         t0 = time.perf_counter()
         with _session(ctx) as s:
+            for rank, pen in enumerate(penalties or []):
+                its.set_trajectory_shaping(s, run_id, i, rank, pen, commit=False)
             ops.record(s, claim, status="done",
                        metrics={"feedback": {**_jsonable(stats), "marks": len(specs), "author_ids": authors}},
-                       timings={"feedback_s": t_fb, "store_read_s": t_read}, phase_done=True)
+                       timings={"feedback_s": t_fb, "shaping_preview_s": t_shaping, "store_read_s": t_read},
+                       phase_done=True)
             if finished:
                 runs_repo.set_run_status(s, run_id, "done")
             else:
