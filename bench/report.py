@@ -117,7 +117,8 @@ def bench_args(description: str, argv: Sequence[str] | None = None,
     ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--budget", choices=BUDGETS, default="reduced")
     ap.add_argument("--quick", action="store_true", help="same as --budget reduced")
-    ap.add_argument("--out", default=str(RESULTS_DIR), help="results directory (default bench/results)")
+    ap.add_argument("--out", default=os.environ.get("ITERS_BENCH_OUT") or str(RESULTS_DIR),
+                    help="results directory (default $ITERS_BENCH_OUT or bench/results)")
     if extra is not None:
         extra(ap)
     a = ap.parse_args(argv)
@@ -126,17 +127,31 @@ def bench_args(description: str, argv: Sequence[str] | None = None,
     return a
 
 
-def write_result(name: str, payload: dict[str, Any], out: str | Path = RESULTS_DIR) -> Path:
-    """Write ``<out>/<name>.json`` atomically (adds name and machine if missing)."""
-    out = Path(out)
+def write_result(name: str, payload: dict[str, Any], out: str | Path | None = None) -> Path:
+    """Write ``<out>/<name>.json`` atomically (adds name and machine if missing).
+
+    ``out`` defaults to $ITERS_BENCH_OUT (set by run_all.py for the benches it starts) or bench/results.
+    """
+    out = Path(out if out is not None else os.environ.get("ITERS_BENCH_OUT") or RESULTS_DIR)
     out.mkdir(parents=True, exist_ok=True)
     payload = {"name": name, **payload}
     payload.setdefault("machine", machine_info())
     path = out / f"{name}.json"
     tmp = path.with_suffix(f".json.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(payload, indent=1, default=_default, allow_nan=True))
+    tmp.write_text(json.dumps(_finite(json.loads(json.dumps(payload, default=_default))), indent=1, allow_nan=False))
     os.replace(tmp, path)
     return path
+
+
+def _finite(o: Any) -> Any:
+    """NaN/±inf -> None, recursively, so that the file is strict JSON."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, list):
+        return [_finite(v) for v in o]
+    return o
 
 
 def _default(o: Any) -> Any:
@@ -230,7 +245,7 @@ def _cell(v: Any) -> str:
 
 
 def _table(columns: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[str]:
-    out = ["| " + " | ".join(map(str, columns)) + " |", "|" + "---|" * len(columns)]
+    out = ["| " + " | ".join(str(c).replace("|", "\\|") for c in columns) + " |", "|" + "---|" * len(columns)]
     out += ["| " + " | ".join(_cell(c) for c in r) + " |" for r in rows]
     return out
 

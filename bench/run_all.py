@@ -1,0 +1,223 @@
+"""The benchmark suite's single entry point (issue 7): runs every bench, then regenerates bench/README.md.
+
+    python bench/run_all.py --budget reduced     # `make bench`; bounded, < 30 min on the 2-core machine
+    python bench/run_all.py --budget full        # the paper's budgets where it matters (hours)
+    python bench/run_all.py --only highway_sampling iteration_overhead
+
+Each bench runs in its own process (``python bench/<name>.py --budget B --out DIR``) with a time limit,
+so one failing or slow bench does not stop the others; the exit code is 1 if any failed. Results go
+to ``DIR/<name>.json`` (default bench/results), the run's own record to ``DIR/_run_all.json``.
+
+Item 5 (API under load while a worker trains): bench/api_load.py runs twice, alone and while a
+background process trains a DQN (chunked, as the worker does, on GridWorld); ``api_under_training``
+puts the two side by side.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import report  # noqa: E402
+
+BENCH = Path(__file__).resolve().parent
+ROOT = BENCH.parent
+
+# (name, script, per-budget extra args, per-budget time limit in seconds)
+STEPS: list[tuple[str, str, dict[str, list[str]], dict[str, int]]] = [
+    ("shaping_overhead", "shaping_overhead.py", {}, {"smoke": 300, "reduced": 480, "full": 3600}),
+    ("feedback_processing", "feedback_processing.py", {}, {"smoke": 300, "reduced": 300, "full": 1800}),
+    ("feedback_scaling", "feedback_scaling.py", {}, {"smoke": 300, "reduced": 420, "full": 3600}),
+    ("highway_sampling", "highway_sampling.py", {}, {"smoke": 300, "reduced": 300, "full": 1800}),
+    ("iteration_overhead", "iteration_overhead.py", {}, {"smoke": 300, "reduced": 540, "full": 7200}),
+    ("human_effort", "human_effort.py", {}, {"smoke": 300, "reduced": 540, "full": 12 * 3600}),
+    ("api_load", "api_load.py", {}, {"smoke": 120, "reduced": 150, "full": 600}),
+    ("api_under_training", "api_load.py", {}, {"smoke": 120, "reduced": 150, "full": 600}),
+]
+API_SECONDS = {"smoke": 1.0, "reduced": 5.0, "full": 10.0}
+
+TRAINER = r"""
+import sys, time
+from stable_baselines3.common.monitor import Monitor
+from iters.core.envs.registry import get_task
+from iters.core.training import build_model, train_chunk
+from iters.core.reward_model import configure_torch_threads
+configure_torch_threads(1)
+deadline = time.monotonic() + float(sys.argv[1])
+task = get_task("gridworld")
+model = build_model(task, Monitor(task.make_env()), 0)
+i, steps = 0, 0
+print("trainer: started", flush=True)
+while time.monotonic() < deadline:
+    i += 1
+    t0 = time.perf_counter()
+    train_chunk(model, 500, i)
+    steps += 500
+    print(f"trainer: chunk {i} {500 / (time.perf_counter() - t0):.0f} steps/s", flush=True)
+"""
+
+
+def _python() -> str:
+    venv = ROOT / ".venv" / "bin" / "python"
+    return str(venv) if venv.exists() else sys.executable
+
+
+def _run(cmd: list[str], timeout: int, log: Path) -> tuple[str, float]:
+    t0 = time.perf_counter()
+    with log.open("w") as f:
+        f.write("$ " + shlex.join(cmd) + "\n")
+        f.flush()
+        p = subprocess.Popen(cmd, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT, start_new_session=True,
+                             env={**os.environ, "ITERS_BENCH_OUT": str(log.parent.parent)})
+        try:
+            rc = p.wait(timeout=timeout)
+            status = "ok" if rc == 0 else f"failed (exit {rc})"
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGTERM)  # its own session: the bench and the processes it started
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+            status = f"timeout ({timeout} s)"
+    return status, time.perf_counter() - t0
+
+
+def _api_summary(plain: dict[str, Any] | None, loaded: dict[str, Any] | None, trainer_log: str) -> dict[str, Any]:
+    rows = []
+    for phase in sorted(set((plain or {}).get("phases", {})) | set((loaded or {}).get("phases", {}))):
+        a = (plain or {}).get("phases", {}).get(phase, {})
+        b = (loaded or {}).get("phases", {}).get(phase, {})
+        rows.append([phase, a.get("throughput_rps"), b.get("throughput_rps"), a.get("p50_ms"), b.get("p50_ms"),
+                     a.get("p95_ms"), b.get("p95_ms"), a.get("p99_ms"), b.get("p99_ms"), b.get("statuses")])
+    speeds = [float(x.split()[-2]) for x in trainer_log.splitlines() if x.startswith("trainer: chunk")]
+    return {"title": "Item 5 — API under load (50 clients, loopback), alone and while a worker trains",
+            "phases_training": (loaded or {}).get("phases"),
+            "tables": [{"title": "alone → while a DQN trains in another process (GridWorld chunks of 500 steps)",
+                        "columns": ["phase", "req/s alone", "req/s training", "p50 ms alone", "p50 ms training",
+                                    "p95 ms alone", "p95 ms training", "p99 ms alone", "p99 ms training",
+                                    "statuses (training)"], "rows": rows},
+                       {"title": "background trainer", "columns": ["chunks", "steps/s"],
+                        "rows": [[len(speeds), report.spread(speeds)]]}],
+            "notes": ["The trainer is a separate process running iters.core.training chunks (what a worker does) "
+                      "for the whole api_load run; on 2 cores it takes one core from the API and the load generator.",
+                      "Full per-phase figures of the run alone are in api_load.json."]}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--budget", choices=report.BUDGETS, default="reduced")
+    ap.add_argument("--quick", action="store_true", help="same as --budget reduced (what `make bench` passes)")
+    ap.add_argument("--out", default=str(report.RESULTS_DIR))
+    ap.add_argument("--only", nargs="+", default=None, help="names of the benches to run")
+    ap.add_argument("--skip", nargs="+", default=[], help="names of the benches to skip")
+    ap.add_argument("--no-readme", action="store_true", help="do not regenerate bench/README.md")
+    ap.add_argument("--max-minutes", type=float, default=None,
+                    help="wall-clock cap of the whole suite (default: 29 for reduced, none otherwise); "
+                         "each bench's limit is cut to what is left, and benches are skipped when < 1 min is left")
+    a = ap.parse_args(argv)
+    if a.quick:
+        a.budget = "reduced"
+    cap = a.max_minutes if a.max_minutes is not None else (29.0 if a.budget == "reduced" else None)
+    out = Path(a.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    logs = out / "logs"
+    logs.mkdir(exist_ok=True)
+    py = _python()
+    machine = report.machine_info()
+    t_all = time.perf_counter()
+    steps: list[dict[str, Any]] = []
+    failed = False
+    cmd_line = "python bench/run_all.py --budget " + a.budget + (f" --out {a.out}" if a.out != str(report.RESULTS_DIR) else "")
+    for name, script, extra, limits in STEPS:
+        if (a.only and name not in a.only) or name in a.skip:
+            continue
+        path = BENCH / script
+        if not path.exists():
+            steps.append({"name": name, "status": f"missing ({script} not in bench/)", "seconds": 0.0})
+            print(f"== {name}: missing {script}", flush=True)
+            continue
+        limit = limits[a.budget]
+        if cap is not None:
+            left = cap * 60 - (time.perf_counter() - t_all) - 30  # 30 s for the README
+            if left < 60:
+                steps.append({"name": name, "status": f"skipped (suite cap {cap:g} min reached)", "seconds": 0.0})
+                print(f"== {name}: skipped, suite cap reached", flush=True)
+                failed = True
+                continue
+            limit = int(min(limit, left))
+        if script == "api_load.py":
+            cmd = [py, str(path), "--seconds", str(API_SECONDS[a.budget]), "--out", str(out / f"{name}.json")]
+        else:
+            cmd = [py, str(path), "--budget", a.budget, "--out", str(out)] + extra.get(a.budget, [])
+        print(f"== {name}: {shlex.join(cmd[1:])} (limit {limit} s)", flush=True)
+        trainer = None
+        tlog = logs / "trainer.log"
+        if name == "api_under_training":
+            tf = tlog.open("w")
+            trainer = subprocess.Popen([py, "-c", TRAINER, str(limit)], cwd=ROOT, stdout=tf, stderr=subprocess.STDOUT)
+            time.sleep(8.0)  # let it import torch/SB3 and start training before the load begins
+        try:
+            status, secs = _run(cmd, limit, logs / f"{name}.log")
+        finally:
+            if trainer is not None:
+                trainer.terminate()
+                try:
+                    trainer.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    trainer.kill()
+                    trainer.wait()
+        if name == "api_under_training" and status == "ok":
+            try:
+                plain = json.loads((out / "api_load.json").read_text()) if (out / "api_load.json").exists() else None
+                loaded = json.loads((out / f"{name}.json").read_text())
+                summary = _api_summary(plain, loaded, tlog.read_text())
+                summary.update({"budget": a.budget, "machine": loaded.get("machine") or machine, "seconds": secs,
+                                "command": f"python bench/api_load.py --seconds {API_SECONDS[a.budget]} "
+                                           "(with a DQN training in the background)"})
+                report.write_result(name, summary, out)
+            except Exception as e:  # noqa: BLE001
+                status = f"failed to summarise: {e}"
+        if name == "api_load" and status == "ok":  # give H4's result a title and the budget for the README
+            try:
+                d = json.loads((out / "api_load.json").read_text())
+                d.setdefault("title", "Item 5 — API under load (bench/api_load.py, 50 clients, loopback)")
+                d.setdefault("budget", a.budget)
+                d.setdefault("seconds", secs)
+                if "tables" not in d and isinstance(d.get("phases"), dict):
+                    d["tables"] = [{"title": "per phase", "columns": ["phase", "requests", "req/s", "p50 ms", "p95 ms",
+                                                                    "p99 ms", "statuses"],
+                                    "rows": [[k, v.get("requests"), v.get("throughput_rps"), v.get("p50_ms"),
+                                              v.get("p95_ms"), v.get("p99_ms"), v.get("statuses")]
+                                             for k, v in d["phases"].items()]}]
+                (out / "api_load.json").write_text(json.dumps(d, indent=1, default=str))
+            except Exception as e:  # noqa: BLE001
+                status = f"ok (could not annotate: {e})"
+        failed |= not status.startswith("ok")
+        steps.append({"name": name, "status": status, "seconds": round(secs, 1), "log": f"logs/{name}.log"})
+        print(f"== {name}: {status} in {secs:.0f} s", flush=True)
+        (out / "_run_all.json").write_text(json.dumps({
+            "command": cmd_line, "budget": a.budget, "machine": machine, "steps": steps,
+            "seconds": time.perf_counter() - t_all, "finished": False}, indent=1))
+    total = time.perf_counter() - t_all
+    (out / "_run_all.json").write_text(json.dumps({
+        "command": cmd_line, "budget": a.budget, "machine": machine, "steps": steps, "seconds": total,
+        "finished": True, "loadavg_end": list(os.getloadavg())}, indent=1))
+    if not a.no_readme:
+        readme = report.README if out == report.RESULTS_DIR.resolve() else out / "README.md"
+        report.update_readme(out, readme)
+        print(f"wrote {readme}")
+    print(f"suite: {len(steps)} benches in {total / 60:.1f} min; " + ("some FAILED" if failed else "all ok"), flush=True)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

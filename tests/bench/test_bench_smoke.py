@@ -1,0 +1,78 @@
+"""Smoke tests of the benchmark suite (issue 7): each bench's smallest configuration runs and writes
+strict JSON with the fields the README generator reads; the generator keeps hand-written text."""
+from __future__ import annotations
+
+import importlib
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[2] / "bench"
+sys.path.insert(0, str(BENCH))
+
+
+def _strict(path: Path) -> dict:
+    def no_const(x: str) -> None:
+        raise AssertionError(f"{path.name} is not strict JSON: {x}")
+    d = json.loads(path.read_text(), parse_constant=no_const)
+    assert isinstance(d, dict)
+    return d
+
+
+def _check(d: dict, name: str) -> None:
+    assert d["name"] == name
+    assert d["budget"] == "smoke"
+    assert d["machine"]["nproc"] and d["machine"]["date"]
+    assert d["seconds"] >= 0
+    for t in d["tables"]:
+        assert t["rows"], t["title"]
+        assert all(len(r) == len(t["columns"]) for r in t["rows"]), t["title"]
+    for t in d.get("targets", []):
+        assert {"item", "target", "measured", "met"} <= set(t)
+
+
+@pytest.mark.parametrize("name", ["feedback_scaling", "iteration_overhead", "human_effort", "highway_sampling"])
+def test_bench_smoke_writes_json(name: str, tmp_path: Path) -> None:
+    mod = importlib.import_module(name)
+    kwargs = {"cache": tmp_path / "cache"} if name == "human_effort" else {}
+    mod.run("smoke", tmp_path, **kwargs)
+    d = _strict(tmp_path / f"{name}.json")
+    _check(d, name)
+    if name == "feedback_scaling":
+        assert all(r["counts_equal"] for r in d["reference_p"] + d["reference_b"])
+        assert d["exponents"]["B"]["buffer"] == d["exponents"]["B"]["buffer"]  # not NaN / None
+    if name == "iteration_overhead":
+        row = d["envs"]["gridworld"]["rows"][0]
+        assert row["ratio"] > 0 and row["feedback_s"] > 0 and row["store_s"] > 0
+    if name == "highway_sampling":
+        assert d["ratio_2proc"]["median"] > 0
+    if name == "human_effort":
+        assert d["envs"]["gridworld"]["iterations_run"] >= 1
+
+
+def test_report_keeps_hand_written_sections(tmp_path: Path) -> None:
+    report = importlib.import_module("report")
+    res = tmp_path / "results"
+    report.write_result("demo", {"title": "Demo", "budget": "smoke", "seconds": 1.0, "value": float("nan"),
+                                 "tables": [{"title": "t", "columns": ["a", "b"], "rows": [[1, {"median": 2.0, "n": 1}]]}],
+                                 "targets": [{"item": "x", "target": "≤ 1", "measured": 0.5, "met": True}]}, res)
+    assert _strict(res / "demo.json")["value"] is None
+    readme = tmp_path / "README.md"
+    readme.write_text("# Bench\n\nhand-written intro\n\n" + report.START + "\nold\n" + report.END + "\n\n## Notes by H3\nkeep me\n")
+    report.update_readme(res, readme)
+    text = readme.read_text()
+    assert "hand-written intro" in text and "keep me" in text and "old" not in text
+    assert "### Demo" in text and "| x | ≤ 1 | 0.5 | yes |" in text
+    report.update_readme(res, readme)  # idempotent
+    assert readme.read_text() == text
+
+
+def test_run_all_reports_missing_and_unknown(tmp_path: Path) -> None:
+    run_all = importlib.import_module("run_all")
+    rc = run_all.main(["--budget", "smoke", "--out", str(tmp_path), "--only", "nothing_by_this_name"])
+    assert rc == 0
+    rec = _strict(tmp_path / "_run_all.json")
+    assert rec["finished"] and rec["steps"] == []
+    assert (tmp_path / "README.md").exists()
