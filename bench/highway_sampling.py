@@ -63,14 +63,21 @@ def _proc_worker(steps: int, seed: int, barrier: Any, q: Any) -> None:
     rng = np.random.default_rng(seed)
     _step_loop(env, 5, rng)  # warm-up
     barrier.wait()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     _step_loop(env, steps, rng)
-    q.put((steps, t0, time.perf_counter()))
+    t1, c1 = time.perf_counter(), time.process_time()
+    q.put((steps, t0, t1, (c1 - c0) / (t1 - t0)))
     env.close()
 
 
+CPU_SHARE: dict[int, list[float]] = {1: [], 2: []}
+
+
 def _procs(n: int, steps: int, seed: int) -> float:
-    """env steps/s of n processes stepping together (wall from the common start to the last finish)."""
+    """env steps/s of n processes stepping together (wall from the common start to the last finish).
+
+    Also records each process's CPU time / wall time (1.0 = it had a core to itself) in CPU_SHARE[n].
+    """
     ctx = mp.get_context("spawn")
     barrier, q = ctx.Barrier(n), ctx.Queue()
     ps = [ctx.Process(target=_proc_worker, args=(steps, seed + i, barrier, q)) for i in range(n)]
@@ -81,6 +88,7 @@ def _procs(n: int, steps: int, seed: int) -> float:
         p.join(timeout=60)
     start = min(r[1] for r in res)  # perf_counter is CLOCK_MONOTONIC: comparable across processes
     end = max(r[2] for r in res)
+    CPU_SHARE.setdefault(n, []).extend(r[3] for r in res)
     return sum(r[0] for r in res) / (end - start)
 
 
@@ -198,6 +206,7 @@ def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR) -> dict[s
         "steps_per_s_vec1": report.spread(vec1) if vec1 else None,
         "steps_per_s_subproc2": report.spread(vec2) if vec2 else None, "ratio_subproc2": vratio,
         "gradient_step_s": g, "real_learn_s_per_step": learn_per_step,
+        "cpu_share_1proc": report.spread(CPU_SHARE[1]), "cpu_share_2proc": report.spread(CPU_SHARE[2]),
         "chunk_estimate_s": {"1_env": est1, "2_procs": est2, "2_subprocvecenv": est2v},
         "tables": [
             {"title": f"Env steps/s (random actions, {cfg['steps']} steps per measure, {cfg['repeats']} interleaved repeats)",
@@ -205,6 +214,10 @@ def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR) -> dict[s
              "rows": [["separate processes", report.spread(one), report.spread(two), ratio]]
              + ([["DummyVecEnv(1) vs SubprocVecEnv(2)", report.spread(vec1), report.spread(vec2), vratio]]
                 if vec1 else [])},
+            {"title": "Where the time goes: CPU time / wall time of each stepping process (1 = a whole core)",
+             "columns": ["setup", "CPU share per process", "load average at start"],
+             "rows": [["1 process", report.spread(CPU_SHARE[1]), machine.get("loadavg")],
+                      ["2 processes", report.spread(CPU_SHARE[2]), machine.get("loadavg")]]},
             {"title": "Chunk time for k = 10,000 (estimate = k / steps/s + k × gradient step)",
              "columns": ["setup", "env s", "gradient s", "chunk s", "chunk min"],
              "rows": [["1 env", K_PAPER / r1, K_PAPER * gs, est1, est1 / 60],
