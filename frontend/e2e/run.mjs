@@ -181,7 +181,9 @@ try {
   await page.goto(`${BASE}/#/runs/${runId}/iterations/1`);
   await page.waitForSelector('[data-testid="player"]');
   const strip = await page.getByTestId("shaping-strip").count();
-  log(strip ? "shaping strip shown on iteration 1" : "no shaping values stored on iteration 1 (shown when the worker stores them)");
+  const storedShaping = (await api(`/runs/${runId}/iterations/1/trajectories`)).items.some((t) => t.steps.some((x) => typeof x.shaping === "number"));
+  check("the reviewed iteration shows the shaping penalty per step once the next iteration exists", strip > 0 && storedShaping,
+    `strip ${strip ? "shown" : "missing"}, shaping stored by the worker: ${storedShaping}`);
   await shot("09-review-iteration-1-after");
 
   // the stop button ends the run

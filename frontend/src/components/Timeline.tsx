@@ -142,6 +142,10 @@ export function Timeline(props: TimelineProps) {
           <span data-testid="selection-label">
             Range {selection.start}–{selection.end} · {rangeLength(selection)} of at most {maxLen} steps
           </span>
+        ) : props.disabled ? (
+          <span className="muted">
+            Click to jump to a step.{hasShaping ? " Red strip: shaping penalty λ·R_s per step (darker = stronger)." : ""}
+          </span>
         ) : (
           <span className="muted">Drag on the timeline or press [ and ] to select up to {maxLen} steps.</span>
         )}

@@ -1,6 +1,6 @@
 import { useCallback, useEffect, useMemo, useRef, useState } from "react";
 import { api } from "../api/client";
-import { errorText } from "../api/errors";
+import { ApiError, errorText } from "../api/errors";
 import type { EnvInfo, Mark, Trajectory } from "../api/types";
 import {
   describeExplanation,
@@ -60,7 +60,27 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
   const [current, setCurrent] = useState(0);
   const [playing, setPlaying] = useState(false);
   const [selections, setSelections] = useState<Record<number, Range | null>>({});
-  const [draft, setDraft] = useState<ExplanationDraft | null>(null);
+  const draftKey = `iters.draft.${runId}.${iteration}`;
+  const [draft, setDraftState] = useState<ExplanationDraft | null>(() => {
+    try {
+      const raw = sessionStorage.getItem(draftKey);
+      return raw ? (JSON.parse(raw) as ExplanationDraft) : null;
+    } catch {
+      return null;
+    }
+  });
+  // what is typed survives a reload or leaving the page (per run and iteration, this tab only)
+  const setDraft = useCallback(
+    (d: ExplanationDraft) => {
+      setDraftState(d);
+      try {
+        sessionStorage.setItem(draftKey, JSON.stringify(d));
+      } catch {
+        /* storage full or disabled: the draft still lives in memory */
+      }
+    },
+    [draftKey],
+  );
   const [ruleState, setRuleState] = useState<RuleState>({ state: "empty" });
   const [selectedMarkId, setSelectedMarkId] = useState<number | null>(null);
   const [editingMarkId, setEditingMarkId] = useState<number | null>(null);
@@ -148,6 +168,7 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
       await marksQ.reload();
     } catch (e) {
       setMarkError(errorText(e)); // selection and explanation stay as they were
+      if (e instanceof ApiError && e.status === 409) void it.reload(); // e.g. submitted from another tab
     } finally {
       setBusy(null);
     }
@@ -330,7 +351,12 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
             />
             <p className="keys muted small">
               <kbd>space</kbd> play/pause · <kbd>←</kbd>
-              <kbd>→</kbd> step · <kbd>[</kbd> <kbd>]</kbd> range start/end · <kbd>Enter</kbd> add mark · <kbd>Delete</kbd> remove selected mark · <kbd>Esc</kbd> clear
+              <kbd>→</kbd> step
+              {editable && (
+                <>
+                  {" "}· <kbd>[</kbd> <kbd>]</kbd> range start/end · <kbd>Enter</kbd> add mark · <kbd>Delete</kbd> remove selected mark · <kbd>Esc</kbd> clear
+                </>
+              )}
             </p>
             {step && (
               <div className="step-details" data-testid="step-details">

@@ -1,4 +1,4 @@
-import { act, fireEvent, render, screen, waitFor } from "@testing-library/react";
+import { act, cleanup, fireEvent, render, screen, waitFor } from "@testing-library/react";
 import userEvent from "@testing-library/user-event";
 import { beforeEach, describe, expect, it, vi } from "vitest";
 import type { Mark, NewMark } from "../api/types";
@@ -113,5 +113,37 @@ describe("ReviewPage marking", () => {
     });
     expect(api.submit).toHaveBeenCalledWith(7, 1);
     expect(window.location.hash).toBe("#/runs/7");
+  });
+
+  it("a submitted iteration is read-only and shows the shaping penalty per step", async () => {
+    const t = makeTrajectory(101, 0, 10);
+    t.steps.forEach((st, i) => (st.shaping = -0.1 * i));
+    vi.mocked(api.getIteration).mockResolvedValue({ ...iteration, status: "done" });
+    vi.mocked(api.listTrajectories).mockResolvedValue([t]);
+    try {
+      await renderPage();
+      expect(screen.queryByTestId("add-mark")).toBeNull();
+      expect(screen.queryByTestId("submit")).toBeNull();
+      expect(screen.getByTestId("shaping-strip").children).toHaveLength(10);
+      key("ArrowRight");
+      key("ArrowRight");
+      expect(screen.getByTestId("shaping-value")).toHaveTextContent("-0.200");
+      // keys that would change marks do nothing
+      key("[");
+      expect(document.querySelectorAll(".tl-cell.selected")).toHaveLength(0);
+    } finally {
+      vi.mocked(api.getIteration).mockResolvedValue(iteration);
+      vi.mocked(api.listTrajectories).mockResolvedValue([makeTrajectory(101, 0, 20), makeTrajectory(102, 1, 12)]);
+    }
+  });
+
+  it("keeps the explanation being typed across a reload of the page", async () => {
+    const user = userEvent.setup({ delay: null });
+    await renderPage();
+    await user.click(screen.getByLabelText("A rule"));
+    await user.type(screen.getByLabelText("Rule"), "COUNT(action = 1) > 4");
+    cleanup();
+    await renderPage();
+    expect(screen.getByLabelText("Rule")).toHaveValue("COUNT(action = 1) > 4");
   });
 });
