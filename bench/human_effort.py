@@ -126,7 +126,7 @@ def bench_env(env: str, b: dict[str, Any], cache: Path, seed: int = 0, progress:
         "curves": {"m_true": [x.get(metric) for x in base["true"]], "m_env": [x.get(metric) for x in base["env"]]}}
 
 
-def _plot(out: Path, per: dict[str, dict[str, Any]]) -> list[str]:
+def _plot(out: Path, per: dict[str, dict[str, Any]], name: str = NAME) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -149,15 +149,24 @@ def _plot(out: Path, per: dict[str, dict[str, Any]]) -> list[str]:
         ax.set_ylabel(m)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    name = f"{NAME}.png"
-    fig.savefig(out / name, dpi=90)
+    fig.savefig(out / f"{name}.png", dpi=90)
     plt.close(fig)
-    return [name]
+    return [f"{name}.png"]
 
 
 def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR, envs: Sequence[str] | None = None,
-        cache: str | Path | None = None, progress: bool = False) -> dict[str, Any]:
+        cache: str | Path | None = None, progress: bool = False, tag: str | None = None,
+        overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``overrides``: k, n (ints, for every env), p, eval_episodes, stop_at_match; ``tag`` names the result
+    ``human_effort_<tag>`` (a longer run kept beside the suite's)."""
     b = dict(BUDGETS[budget])
+    for key, v in (overrides or {}).items():
+        if v is None:
+            continue
+        if key in ("k", "n"):
+            b[key] = {env: int(v) for env in (envs or b["envs"])}
+        else:
+            b[key] = v
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cache_dir = Path(cache) if cache else Path(tempfile.gettempdir()) / "iters-bench-cache"
@@ -197,11 +206,16 @@ def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR, envs: Seq
     else:
         notes.append("Full budget: the paper's k, n, p; all n iterations; the match iteration is the first within "
                      "the band, 'stable from' in the JSON is the iteration from which it stayed there.")
-    res = {"title": "Item 6 — human effort: marks until the agent matches M_true", "budget": budget,
-           "machine": machine, "config": b, "command": f"python bench/human_effort.py --budget {budget}",
+    name = f"{NAME}_{tag}" if tag else NAME
+    if overrides and any(v is not None for v in overrides.values()):
+        notes.append(f"Overrides of the {budget} budget: {overrides}.")
+    res = {"title": "Item 6 — human effort: marks until the agent matches M_true" + (f" ({tag} run)" if tag else ""),
+           "budget": budget,
+           "machine": machine, "config": b, "command": "python bench/human_effort.py " + " ".join(sys.argv[1:]) if __name__ == "__main__"
+           else f"python bench/human_effort.py --budget {budget}",
            "envs": per, "tables": tables, "targets": targets, "notes": notes,
-           "plots": _plot(out, per) if budget != "smoke" else [], "seconds": time.perf_counter() - t_start}
-    report.write_result(NAME, res, out)
+           "plots": _plot(out, per, name) if budget != "smoke" else [], "seconds": time.perf_counter() - t_start}
+    report.write_result(name, res, out)
     return res
 
 
@@ -210,9 +224,17 @@ def main(argv: Sequence[str] | None = None) -> None:
         ap.add_argument("--envs", nargs="+", default=None)
         ap.add_argument("--cache", default=None, help="baseline/run cache (default $TMPDIR/iters-bench-cache)")
         ap.add_argument("--progress", action="store_true")
+        ap.add_argument("--tag", default=None, help="write human_effort_<tag>.json (a longer run)")
+        ap.add_argument("--k", type=int, default=None)
+        ap.add_argument("--n", type=int, default=None)
+        ap.add_argument("--p", type=int, default=None)
+        ap.add_argument("--eval-episodes", type=int, default=None)
+        ap.add_argument("--all-iterations", action="store_true", help="do not stop at the first match")
 
     a = report.bench_args(__doc__.split("\n")[0], argv, extra)
-    res = run(a.budget, a.out, a.envs, a.cache, a.progress)
+    res = run(a.budget, a.out, a.envs, a.cache, a.progress, a.tag,
+              {"k": a.k, "n": a.n, "p": a.p, "eval_episodes": a.eval_episodes,
+               "stop_at_match": False if a.all_iterations else None})
     print(json.dumps(res["tables"][0], indent=1, default=str))
 
 
