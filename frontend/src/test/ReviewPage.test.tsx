@@ -146,4 +146,27 @@ describe("ReviewPage marking", () => {
     await renderPage();
     expect(screen.getByLabelText("Rule")).toHaveValue("COUNT(action = 1) > 4");
   });
+
+  it("edits a mark in place with PATCH", async () => {
+    const user = userEvent.setup({ delay: null });
+    state.marks = [{ id: 9, trajectory_id: 101, start_step: 2, end_step: 4, explanation: { kind: "action" } }];
+    vi.mocked(api.updateMark).mockImplementation(async (_r, _i, id, patch) => {
+      const m = { ...state.marks.find((x) => x.id === id)!, ...patch } as Mark;
+      state.marks = [m];
+      return m;
+    });
+    await renderPage();
+    await user.click(await screen.findByRole("button", { name: "Edit" }));
+    expect(selected()).toEqual([2, 3, 4]);
+    expect(screen.getByLabelText("The actions")).toBeChecked();
+    await user.click(screen.getByLabelText("A feature"));
+    await user.click(screen.getByLabelText("agent_x"));
+    (document.activeElement as HTMLElement).blur();
+    key("ArrowRight");
+    key("]"); // current step 3 → range 2–3
+    await user.click(screen.getByRole("button", { name: "Update mark" }));
+    await waitFor(() => expect(api.updateMark).toHaveBeenCalledWith(7, 1, 9, { start_step: 2, end_step: 3, explanation: { kind: "feature", features: ["agent_x"] } }));
+    expect(api.addMark).not.toHaveBeenCalled();
+    await waitFor(() => expect(screen.getByTestId("marks")).toHaveTextContent("steps 2–3"));
+  });
 });
