@@ -32,7 +32,7 @@ K_PAPER = 10_000
 
 BUDGETS: dict[str, dict[str, Any]] = {
     "smoke": {"steps": 10, "repeats": 1, "grad_steps": 20, "learn_steps": 0, "vec": False},
-    "reduced": {"steps": 150, "repeats": 3, "grad_steps": 300, "learn_steps": 200, "vec": True},
+    "reduced": {"steps": 100, "repeats": 3, "grad_steps": 300, "learn_steps": 200, "vec": True},
     "full": {"steps": 500, "repeats": 5, "grad_steps": 1000, "learn_steps": 1000, "vec": True},
 }
 

@@ -36,9 +36,9 @@ TOL = 0.10
 BUDGETS: dict[str, dict[str, Any]] = {
     "smoke": {"envs": ["gridworld"], "k": {"gridworld": 300}, "n": {"gridworld": 2}, "p": 100, "eval_episodes": 3,
               "summary_episodes": 4, "b0_episodes": {"gridworld": 5}, "stop_at_match": True},
-    "reduced": {"envs": ["gridworld", "inventory"], "k": {"gridworld": 3000, "inventory": 2000},
-                "n": {"gridworld": 6, "inventory": 6}, "p": 2000, "eval_episodes": 30, "summary_episodes": None,
-                "b0_episodes": {"inventory": 200}, "stop_at_match": True},
+    "reduced": {"envs": ["gridworld", "inventory"], "k": {"gridworld": 2000, "inventory": 1500},
+                "n": {"gridworld": 4, "inventory": 4}, "p": 1000, "eval_episodes": 20, "summary_episodes": None,
+                "b0_episodes": {"gridworld": 50, "inventory": 100}, "stop_at_match": True},
     "full": {"envs": ["gridworld", "inventory", "highway"], "k": {}, "n": {}, "p": None, "eval_episodes": None,
              "summary_episodes": None, "b0_episodes": {}, "stop_at_match": False},
 }
@@ -173,7 +173,16 @@ def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR, envs: Seq
     cache_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     machine = report.machine_info()
-    per = {env: bench_env(env, b, cache_dir, progress=progress) for env in (envs or b["envs"])}
+    per: dict[str, Any] = {}
+    res: dict[str, Any] = {}
+    for env in (envs or b["envs"]):  # the result is rewritten after each env (a time limit keeps what is done)
+        per[env] = bench_env(env, b, cache_dir, progress=progress)
+        res = _result(per, b, budget, machine, t_start, out, tag, overrides, envs)
+    return res
+
+
+def _result(per: dict[str, Any], b: dict[str, Any], budget: str, machine: dict[str, Any], t_start: float,
+            out: Path, tag: str | None, overrides: dict[str, Any] | None, envs: Sequence[str] | None) -> dict[str, Any]:
     rows, targets, notes = [], [], []
     for env, r in per.items():
         m = r["metric"]
@@ -199,6 +208,10 @@ def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR, envs: Seq
                                                                    "marks", "total marks", "match"],
                        "rows": [[x["iteration"], x[m], x["true_return"], x["env_return"], x["feedback"],
                                  x["total_marks"], x["metric_ok"]] for x in r["rows"]]})
+    pending = [e for e in (envs or b["envs"]) if e not in per]
+    if pending:
+        notes.append(f"Not measured yet: {pending} (if this note is in the final result, the bench was stopped by "
+                     "its time limit).")
     if budget != "full":
         notes.append(f"Budget {budget}: k, n, p (and Inventory's B⁽⁰⁾) far below the paper's, ITERS stops at the first "
                      "match and M_true/M_env are trained for the same small k·n — a check that the loop and users "

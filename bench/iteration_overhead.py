@@ -42,7 +42,7 @@ BUDGETS: dict[str, dict[str, Any]] = {
               "summary_episodes": 4, "b0_episodes": {"gridworld": 5}, "profile": False},
     "reduced": {"envs": ["gridworld", "inventory"], "k": {"gridworld": 3000, "inventory": 3000}, "pairs": 2,
                 "p": None, "eval_episodes": None, "summary_episodes": None,
-                "b0_episodes": {"inventory": 200}, "profile": True},
+                "b0_episodes": {"inventory": 200}, "profile": True},  # profile: first env only (all with full)
     "full": {"envs": ["gridworld", "inventory"], "k": {}, "pairs": 3, "p": None, "eval_episodes": None,
              "summary_episodes": None, "b0_episodes": {}, "profile": True},
 }
@@ -208,7 +208,7 @@ def plain_chunk(model: Any, k: int, i: int) -> float:
     return time.perf_counter() - t0
 
 
-def bench_env(env: str, bcfg: dict[str, Any], seed: int = 0) -> dict[str, Any]:
+def bench_env(env: str, bcfg: dict[str, Any], seed: int = 0, profile_it: bool = True) -> dict[str, Any]:
     from iters.core import loop
     from iters.core.envs.registry import get_task
 
@@ -232,7 +232,7 @@ def bench_env(env: str, bcfg: dict[str, Any], seed: int = 0) -> dict[str, Any]:
         t_init = time.perf_counter() - t0
         # iteration 1 (unshaped chunk, first R_s fit) - not a timed pair; profiled when asked
         profile = None
-        if bcfg["profile"]:
+        if bcfg["profile"] and profile_it:
             first, profile = report.profile_top(lambda: iters_iteration(cfg, 1, store, task), 18)
         else:
             first = iters_iteration(cfg, 1, store, task)
@@ -269,10 +269,20 @@ def bench_env(env: str, bcfg: dict[str, Any], seed: int = 0) -> dict[str, Any]:
 
 
 def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR) -> dict[str, Any]:
+    """Benches each env in turn and rewrites the result after each (a time limit keeps what is done)."""
     bcfg = BUDGETS[budget]
     t_start = time.perf_counter()
     machine = report.machine_info()
-    per = {env: bench_env(env, bcfg) for env in bcfg["envs"]}
+    per: dict[str, Any] = {}
+    res: dict[str, Any] = {}
+    for j, env in enumerate(bcfg["envs"]):
+        per[env] = bench_env(env, bcfg, profile_it=(j == 0 or budget == "full"))
+        res = _result(per, bcfg, budget, machine, t_start, out)
+    return res
+
+
+def _result(per: dict[str, Any], bcfg: dict[str, Any], budget: str, machine: dict[str, Any], t_start: float,
+            out: str | Path) -> dict[str, Any]:
     tables, targets, notes, profile = [], [], [], {}
     phase_rows = []
     for env, r in per.items():
@@ -318,6 +328,10 @@ def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR) -> dict[s
         "The cProfile block profiles iteration 1 (not a timed pair; its chunk is unshaped) to show where the "
         "per-iteration time goes; item 1 (shaping_overhead) covers the shaped chunk itself.",
     ]
+    pending = [e for e in bcfg["envs"] if e not in per]
+    if pending:
+        notes.append(f"Not measured yet: {pending} (if this note is in the final result, the bench was stopped by "
+                     "its time limit after the envs above).")
     if budget != "full":
         notes.append(f"Budget {budget}: k and B⁽⁰⁾ smaller than the paper's ({bcfg['k']}, b0_episodes "
                      f"{bcfg['b0_episodes']}); the ratio at small k overstates the overhead, see the projection.")

@@ -37,8 +37,8 @@ STEPS: list[tuple[str, str, dict[str, list[str]], dict[str, int]]] = [
     ("feedback_processing", "feedback_processing.py", {}, {"smoke": 300, "reduced": 300, "full": 1800}),
     ("feedback_scaling", "feedback_scaling.py", {}, {"smoke": 300, "reduced": 420, "full": 3600}),
     ("highway_sampling", "highway_sampling.py", {}, {"smoke": 300, "reduced": 300, "full": 1800}),
-    ("iteration_overhead", "iteration_overhead.py", {}, {"smoke": 300, "reduced": 540, "full": 7200}),
-    ("human_effort", "human_effort.py", {}, {"smoke": 300, "reduced": 540, "full": 12 * 3600}),
+    ("iteration_overhead", "iteration_overhead.py", {}, {"smoke": 300, "reduced": 660, "full": 7200}),
+    ("human_effort", "human_effort.py", {}, {"smoke": 300, "reduced": 420, "full": 12 * 3600}),
     ("api_load", "api_load.py", {}, {"smoke": 120, "reduced": 150, "full": 600}),
     ("api_under_training", "api_load.py", {}, {"smoke": 120, "reduced": 150, "full": 600}),
 ]
