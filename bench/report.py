@@ -348,12 +348,14 @@ def render(results_dir: str | Path = RESULTS_DIR) -> str:
               f"shared with other work, so absolute times are noisy: comparisons are ratios of runs interleaved "
               f"in one process, with median [min–max] over repeats.", ""]
     if run:
-        lines += [f"Last suite run: `{run.get('command')}` on {m.get('date')} (commit {m.get('commit')}), "
-                  f"{float(run.get('seconds', 0)) / 60:.1f} min in all.", ""]
+        total = sum(float(s.get("seconds") or 0) for s in run.get("steps") or [])
+        lines += [f"Last `run_all.py` command: `{run.get('command')}` on {m.get('date')} (commit {m.get('commit')}), "
+                  f"{float(run.get('seconds', 0)) / 60:.1f} min; the benches below took {total / 60:.1f} min in all.", ""]
         steps = run.get("steps") or []
         if steps:
-            lines += _table(["bench", "status", "seconds"], [[s.get("name"), s.get("status"), s.get("seconds")]
-                                                            for s in steps]) + [""]
+            lines += _table(["bench", "status", "seconds", "run by"],
+                            [[s.get("name"), s.get("status"), s.get("seconds"), s.get("run") or "this command"]
+                             for s in steps]) + [""]
     summary = [[r.get("name"), t.get("item"), t.get("target"), t.get("measured"), t.get("met")]
                for r in results for t in (r.get("targets") or [])]
     if summary:

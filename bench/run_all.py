@@ -112,6 +112,14 @@ def _api_summary(plain: dict[str, Any] | None, loaded: dict[str, Any] | None, tr
                       "Full per-phase figures of the run alone are in api_load.json."]}
 
 
+def _merge(earlier: list[dict[str, Any]], now: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The suite's order, each bench's latest record."""
+    by = {s["name"]: s for s in earlier}
+    by.update({s["name"]: s for s in now})
+    names = [n for n, *_ in STEPS] + [n for n in by if n not in {m for m, *_ in STEPS}]
+    return [by[n] for n in names if n in by]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--budget", choices=report.BUDGETS, default="reduced")
@@ -136,6 +144,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     t_all = time.perf_counter()
     steps: list[dict[str, Any]] = []
     failed = False
+    earlier: list[dict[str, Any]] = []  # with --only: keep the record of the benches not rerun now
+    if a.only and (out / "_run_all.json").exists():
+        try:
+            prev = json.loads((out / "_run_all.json").read_text())
+            earlier = [dict(s, run=prev.get("command")) for s in prev.get("steps", []) if s.get("name") not in a.only]
+        except (OSError, json.JSONDecodeError):
+            earlier = []
     cmd_line = "python bench/run_all.py --budget " + a.budget + (f" --out {a.out}" if a.out != str(report.RESULTS_DIR) else "")
     for name, script, extra, limits in STEPS:
         if (a.only and name not in a.only) or name in a.skip:
@@ -205,11 +220,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         steps.append({"name": name, "status": status, "seconds": round(secs, 1), "log": f"logs/{name}.log"})
         print(f"== {name}: {status} in {secs:.0f} s", flush=True)
         (out / "_run_all.json").write_text(json.dumps({
-            "command": cmd_line, "budget": a.budget, "machine": machine, "steps": steps,
+            "command": cmd_line, "budget": a.budget, "machine": machine, "steps": _merge(earlier, steps),
             "seconds": time.perf_counter() - t_all, "finished": False}, indent=1))
     total = time.perf_counter() - t_all
     (out / "_run_all.json").write_text(json.dumps({
-        "command": cmd_line, "budget": a.budget, "machine": machine, "steps": steps, "seconds": total,
+        "command": cmd_line, "budget": a.budget, "machine": machine, "steps": _merge(earlier, steps), "seconds": total,
         "finished": True, "loadavg_end": list(os.getloadavg())}, indent=1))
     if not a.no_readme:
         readme = report.README if out == report.RESULTS_DIR.resolve() else out / "README.md"
