@@ -164,8 +164,9 @@ def test_sigkill_mid_chunk_resumes_from_checkpoint(store, tmp_path: Path):
         api.stop()
 
 
-def test_two_runs_on_two_workers(store, tmp_path: Path):
-    db_url, factory = store
+def test_two_runs_on_two_workers(any_store, tmp_path: Path):
+    """On SQLite and on PostgreSQL (the multi-machine deployment: Redis + PostgreSQL)."""
+    db_url, factory = any_store
     art = tmp_path / "artifacts"
     flush_redis_db(REDIS)
     env = worker_env(db_url, REDIS, art, **FAST)

@@ -28,8 +28,8 @@ def drive(ctx, first):
     return done
 
 
-def test_manual_run_two_iterations(store, settings):
-    _, factory = store
+def test_manual_run_two_iterations(any_store, settings):
+    _, factory = any_store
     steps = FakeSteps()
     ctx = ctx_for(factory, settings, steps)
     run_id = new_run(factory, evaluate_baselines=True)
@@ -68,8 +68,8 @@ def test_manual_run_two_iterations(store, settings):
     assert steps.calls.count(("baselines", 0)) == 1
 
 
-def test_duplicates_are_noops(store, settings):
-    _, factory = store
+def test_duplicates_are_noops(any_store, settings):
+    _, factory = any_store
     steps = FakeSteps()
     ctx = ctx_for(factory, settings, steps)
     run_id = new_run(factory)
@@ -80,8 +80,8 @@ def test_duplicates_are_noops(store, settings):
     assert steps.calls == [("init", 0), ("train", 1)]
 
 
-def test_busy_claim_refused_and_stale_claim_taken_over(store, settings):
-    _, factory = store
+def test_busy_claim_refused_and_stale_claim_taken_over(any_store, settings):
+    _, factory = any_store
     ctx_a = ctx_for(factory, settings, FakeSteps(), worker="A")
     run_id = new_run(factory)
     pipeline.start_run(ctx_a, run_id)
@@ -99,8 +99,8 @@ def test_busy_claim_refused_and_stale_claim_taken_over(store, settings):
             ops.record(s, c, status="awaiting_feedback")
 
 
-def test_retries_capped_with_reason(store, settings):
-    _, factory = store
+def test_retries_capped_with_reason(any_store, settings):
+    _, factory = any_store
     steps = FakeSteps()
     ctx = ctx_for(factory, settings, steps)
     run_id = new_run(factory)
@@ -119,8 +119,8 @@ def test_retries_capped_with_reason(store, settings):
     assert pipeline.train_iteration(ctx, run_id, 1) == []
 
 
-def test_retry_then_success(store, settings):
-    _, factory = store
+def test_retry_then_success(any_store, settings):
+    _, factory = any_store
     steps = FakeSteps()
     ctx = ctx_for(factory, settings, steps)
     run_id = new_run(factory, auto=True, n=1)
@@ -137,8 +137,8 @@ def test_retry_then_success(store, settings):
         assert claims == ["init", "train", "feedback", "feedback"]
 
 
-def test_auto_run_marks_by_simulated_user(store, settings):
-    _, factory = store
+def test_auto_run_marks_by_simulated_user(any_store, settings):
+    _, factory = any_store
     ctx = ctx_for(factory, settings, FakeSteps())
     run_id = new_run(factory, auto=True, n=2)
     drive(ctx, [("start_run", {"run_id": run_id})])
@@ -151,8 +151,8 @@ def test_auto_run_marks_by_simulated_user(store, settings):
         assert its.get_iteration(s, run_id, 2).metrics["feedback"]["marks"] == 1
 
 
-def test_stop_at_next_safe_point(store, settings):
-    _, factory = store
+def test_stop_at_next_safe_point(any_store, settings):
+    _, factory = any_store
     steps = FakeSteps()
     ctx = ctx_for(factory, settings, steps)
     run_id = new_run(factory)
@@ -174,8 +174,8 @@ def test_stop_at_next_safe_point(store, settings):
     assert pipeline.train_iteration(ctx, run_id, 1) == []
 
 
-def test_recover_finds_abandoned_work(store, settings):
-    _, factory = store
+def test_recover_finds_abandoned_work(any_store, settings):
+    _, factory = any_store
     ctx = ctx_for(factory, settings, FakeSteps())
     run_id = new_run(factory)
     pipeline.start_run(ctx, run_id)
@@ -194,9 +194,9 @@ def test_recover_finds_abandoned_work(store, settings):
     assert pipeline.recover(ctx) == []  # waiting for the user is not abandoned
 
 
-def test_recover_lost_follow_up(store, settings):
+def test_recover_lost_follow_up(any_store, settings):
     """A worker died between committing iteration 1's feedback and enqueueing chunk 2."""
-    _, factory = store
+    _, factory = any_store
     ctx = ctx_for(factory, settings, FakeSteps())
     run_id = new_run(factory, auto=True, n=2)
     pipeline.start_run(ctx, run_id)
