@@ -15,7 +15,7 @@ import threading
 import time
 import traceback
 from contextlib import contextmanager
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import dataclass, fields, is_dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterator, Protocol, Sequence
 
@@ -55,11 +55,12 @@ class Steps(Protocol):
 
 @dataclass
 class Context:
+    """What a phase needs: the store, the settings, this worker's id and the core steps."""
+
     session_factory: sessionmaker[Session]
     settings: WorkerSettings
     worker: str
     steps: Steps
-    timers: dict[str, float] = field(default_factory=dict)
 
 
 @contextmanager
