@@ -39,7 +39,8 @@ class LoopSteps:
         return self.loop.init_run(cfg)
 
     def baselines(self, cfg: Any, artifacts: Path) -> dict[str, dict]:
-        """M_env (and M_true when the task has R_true) trained k·n steps, cached under artifacts."""
+        """M_env (and M_true when the task has R_true) trained k·n steps, cached under artifacts:
+        ``{"m_env": {env_return, true_return, <metrics>..., "curve": [per iteration]}, "m_true": ...}``."""
         from iters.core.baselines import train_baseline
 
         c = cfg.resolved()
@@ -50,7 +51,8 @@ class LoopSteps:
                 continue
             curve = train_baseline(task, kind, c.env_kwargs, c.seed, c.k, c.n, str(artifacts), c.dqn,
                                    c.eval_episodes)
-            out[store_kind] = {"final": curve[-1] if curve else {}, "curve": curve}
+            # the final evaluation at the top (what the UI draws as reference lines), the curve beside
+            out[store_kind] = {**(curve[-1] if curve else {}), "curve": curve}
         return out
 
     def train_chunk(self, cfg: Any, i: int, progress_cb: Callable[..., Any]) -> dict[str, Any]:
