@@ -9,7 +9,7 @@ function pick(d: Dict | undefined | null, keys: string[]): number | null {
     const v = num(d[k]);
     if (v !== null) return v;
   }
-  for (const nest of ["eval", "evaluation", "metrics", "task", "feedback"]) {
+  for (const nest of ["final", "eval", "evaluation", "metrics", "task", "feedback"]) {
     const inner = d[nest];
     if (inner && typeof inner === "object") {
       const v = pick(inner as Dict, keys);
