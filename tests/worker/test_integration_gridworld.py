@@ -195,6 +195,8 @@ def test_two_runs_on_two_workers(any_store, tmp_path: Path):
             assert {i: m["num_timesteps"] for i, m in meta.items()} == {1: 400, 2: 800}
         used = {w for rid in ids for _, w in spans[rid]}
         assert len(used) == 2, f"both workers did work: {spans}"
+        (a0, a1), (b0, b1) = [(min(t for t, _ in spans[r]), max(t for t, _ in spans[r])) for r in ids]
+        assert a0 < b1 and b0 < a1, f"the two runs progressed at the same time: {spans}"
     finally:
         for w in workers:
             w.stop()
