@@ -37,8 +37,12 @@ export function useReviewKeys(h: ReviewKeyHandlers, enabled = true) {
         if (e.key === "Escape") (e.target as HTMLElement).blur();
         return;
       }
-      const tag = (e.target as HTMLElement | null)?.tagName?.toLowerCase();
+      const el = e.target as HTMLElement | null;
+      const tag = el?.tagName?.toLowerCase();
       const onButton = tag === "button" || tag === "a";
+      // checkboxes, radios and the scrubber keep their own space / arrow behaviour
+      const nativeKeys = tag === "input" && ["checkbox", "radio", "range"].includes((el as HTMLInputElement).type);
+      if (nativeKeys && [" ", "Spacebar", "ArrowLeft", "ArrowRight"].includes(e.key)) return;
       switch (e.key) {
         case " ":
         case "Spacebar":
