@@ -114,3 +114,25 @@ def test_iters_simulate_command(store, tmp_path: Path):
     finally:
         w.stop()
         api.stop()
+
+
+def test_readme_snippet_runs(store, tmp_path: Path, capsys):
+    """The Python example of docs/scripted-feedback.md works as written (budget and URL swapped)."""
+    import re
+
+    from .harness import ROOT
+
+    text = (ROOT / "docs" / "scripted-feedback.md").read_text()
+    code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    db_url, _ = store
+    flush_redis_db(REDIS)
+    api = ApiServer(db_url, REDIS, tmp_path / "artifacts")
+    w = Worker(worker_env(db_url, REDIS, tmp_path / "artifacts", ITERS_STEPS="fakes:FakeSteps"), "doc", tmp_path)
+    try:
+        code = code.replace("http://127.0.0.1:8000", api.url).replace("k=20000, n=50", "k=300, n=2")
+        code = code.replace("p=10000", "p=50")
+        exec(compile(code, "scripted-feedback.md", "exec"), {})
+        assert capsys.readouterr().out.startswith("done")
+    finally:
+        w.stop()
+        api.stop()
