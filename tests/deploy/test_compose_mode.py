@@ -16,8 +16,8 @@ import uuid
 import pytest
 
 pytestmark = [pytest.mark.postgres, pytest.mark.redis]
-ADMIN_URL = os.environ.get("ITERS_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/postgres")
-REDIS_URL = os.environ.get("ITERS_TEST_REDIS_URL", "redis://127.0.0.1:6379/0")
+ADMIN_URL = os.environ.get("ITERS_TEST_PG_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/postgres")
+REDIS_URL = os.environ.get("ITERS_TEST_REDIS_URL", "redis://127.0.0.1:6379/7")
 
 
 def reachable(port: int) -> bool:
