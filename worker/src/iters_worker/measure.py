@@ -68,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     parts = {"train": tr.get("train_s"), "unroll": tr.get("unroll_s"), "evaluate": tr.get("evaluate_s"),
              "feedback": fe.get("feedback_s"), "store": store,
              "feedback.augment": fb.get("augment_seconds"), "feedback.buffer": fb.get("buffer_seconds"),
-             "feedback.fit": fb.get("fit_seconds")}
+             "feedback.fit": fb.get("fit_seconds"),
+             "train_cpu": tr.get("train_cpu_s"), "feedback_cpu": fe.get("feedback_cpu_s")}
     iteration = wall["train_iteration"] + wall["apply_feedback"]
     print(json.dumps({"env": args.env, "k": args.k, "m": args.m, "p": args.p, "marks": fb.get("marks"),
                       "buffer_size": fb.get("buffer_size"), "iteration_wall_s": iteration,

@@ -230,9 +230,9 @@ def train_iteration(ctx: Context, run_id: int, i: int) -> list[NextTask]:
             store_s[0] += time.perf_counter() - t0
             return True
 
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         ctx.steps.train_chunk(cfg, i, progress)
-        t_train = time.perf_counter() - t0
+        t_train, c_train = time.perf_counter() - t0, time.process_time() - c0
         _check_active(ctx, claim, hb)
         t0 = time.perf_counter()
         trajs = ctx.steps.summarize(cfg, i)
@@ -245,7 +245,7 @@ def train_iteration(ctx: Context, run_id: int, i: int) -> list[NextTask]:
         with _session(ctx) as s:
             its.save_summary(s, run_id, i, trajs, task.feature_names, task.actions,
                              metrics=[task.metrics(t) for t in trajs])
-        timings = {"train_s": t_train - store_s[0], "progress_writes_s": store_s[0],
+        timings = {"train_s": t_train - store_s[0], "train_cpu_s": c_train, "progress_writes_s": store_s[0],
                    "unroll_s": t_unroll, "evaluate_s": t_eval,
                    "store_summary_s": time.perf_counter() - t0}
         auto_marks: list[dict[str, Any]] | None = None
@@ -288,9 +288,9 @@ def apply_feedback(ctx: Context, run_id: int, i: int) -> list[NextTask]:
             trajs = [row_to_trajectory(r, task.feature_names) for r in rows]
         t_read = time.perf_counter() - t0
         cfg = ctx.steps.make_config(run, run_dir(ctx.settings, run_id))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         stats = ctx.steps.apply_feedback(cfg, i, ctx.steps.make_marks(trajs, specs)) or {}
-        t_fb = time.perf_counter() - t0
+        t_fb, c_fb = time.perf_counter() - t0, time.process_time() - c0
         t0 = time.perf_counter()
         shaping_fn = getattr(ctx.steps, "shaping", None)
         penalties = shaping_fn(cfg, i, trajs) if shaping_fn is not None else None
@@ -303,7 +303,7 @@ def apply_feedback(ctx: Context, run_id: int, i: int) -> list[NextTask]:
                 its.set_trajectory_shaping(s, run_id, i, rank, pen, commit=False)
             ops.record(s, claim, status="done",
                        metrics={"feedback": {**_jsonable(stats), "marks": len(specs), "author_ids": authors}},
-                       timings={"feedback_s": t_fb, "shaping_preview_s": t_shaping, "store_read_s": t_read},
+                       timings={"feedback_s": t_fb, "feedback_cpu_s": c_fb, "shaping_preview_s": t_shaping, "store_read_s": t_read},
                        phase_done=True)
             if finished:
                 runs_repo.set_run_status(s, run_id, "done")
