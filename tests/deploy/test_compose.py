@@ -135,3 +135,15 @@ def test_env_example_sets_every_required_secret() -> None:
     assert required == set(SECRETS)
     for name in required:
         assert re.search(rf"^{name}=\S+", example, re.M), name
+
+
+@needs_compose
+def test_env_example_renders_the_deployment() -> None:
+    """`cp .env.example .env && docker-compose up` is what the README says: that .env must be complete."""
+    env = {k: v for k, v in os.environ.items() if k in ("PATH", "HOME", "LANG", "LC_ALL")}
+    proc = subprocess.run(["docker-compose", "--env-file", str(ROOT / ".env.example"), "--project-directory",
+                           str(ROOT), "-f", str(COMPOSE), "config"], env=env, capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    ui = yaml.safe_load(proc.stdout)["services"]["ui"]
+    assert any("8080" in str(p) for p in ui["ports"])
