@@ -55,3 +55,14 @@ def test_scripted_feedback_example_uses_the_real_client() -> None:
         assert hasattr(ItersClient, method), f"README example calls ItersClient.{method}, which does not exist"
     assert "iters simulate --api" in README
     assert "--api" in inspect.getsource(__import__("iters.client.simulate", fromlist=["register"]).register)
+
+
+def test_every_api_route_is_in_the_readme(tmp_path, monkeypatch) -> None:
+    monkeypatch.setenv("ITERS_DATABASE_URL", f"sqlite:///{tmp_path / 'x.db'}")
+    from iters.api.app import create_app
+    from iters.settings import Settings
+
+    paths = create_app(Settings()).openapi()["paths"]
+    table = README.split("## REST API", 1)[1].split("###", 1)[0]
+    missing = [p for p in paths if f"{p.removeprefix('/api/v1')}`" not in table]
+    assert not missing, f"add these routes to README.md's REST API table: {missing}"
