@@ -14,6 +14,8 @@ ENV ?= gridworld
 REPRO_ARGS ?=
 BENCH_FLAGS ?= --quick
 
+T0 := $(shell date +%s)
+SINCE = [make +$$(( $$(date +%s) - $(T0) ))s]
 FRONTEND := $(wildcard frontend/package.json)
 NPM_STAMP := frontend/node_modules/.iters-npm-installed
 UI_STAMP := frontend/dist/index.html
@@ -32,24 +34,26 @@ help:
 # ---- Python -----------------------------------------------------------------------------------------
 $(STAMP): backend/pyproject.toml worker/pyproject.toml requirements/constraints.txt
 	@test -x $(BIN)/python || { echo "creating $(VENV) with $(PY)"; $(PY) -m venv $(VENV); }
-	@echo "installing pinned Python packages (first time: a few minutes)"
+	@echo "$(SINCE) installing pinned Python packages (first time: a few minutes)"
 	$(PIP_INSTALL) --upgrade pip setuptools wheel
 	$(PIP_INSTALL) -e "backend[train,dev]" -e worker
 	@touch $(STAMP)
+	@echo "$(SINCE) Python packages installed"
 
 install: $(STAMP)
 
 # ---- UI ---------------------------------------------------------------------------------------------
 ifneq ($(FRONTEND),)
 $(NPM_STAMP): frontend/package.json $(wildcard frontend/package-lock.json)
-	@echo "installing npm packages"
+	@echo "$(SINCE) installing npm packages"
 	cd frontend && if [ -f package-lock.json ]; then npm ci --no-audit --no-fund; else npm install --no-audit --no-fund; fi
 	@touch $(NPM_STAMP)
 
 $(UI_STAMP): $(NPM_STAMP) $(UI_SOURCES)
-	@echo "building the UI"
+	@echo "$(SINCE) building the UI"
 	cd frontend && npm run build
 	@touch $(UI_STAMP)
+	@echo "$(SINCE) UI built"
 
 ui: $(UI_STAMP)
 else
@@ -62,7 +66,7 @@ migrate: $(STAMP)
 	$(BIN)/iters migrate
 
 run: $(STAMP) ui
-	$(BIN)/python scripts/run_local.py --host $(HOST) --port $(PORT)
+	ITERS_RUN_T0=$(T0) $(BIN)/python scripts/run_local.py --host $(HOST) --port $(PORT)
 
 dev: $(STAMP)
 	$(BIN)/python scripts/run_local.py --host $(HOST) --port $(PORT) --reload $(if $(FRONTEND),--vite)
