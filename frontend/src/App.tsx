@@ -1,10 +1,13 @@
 import { api, getToken, setToken } from "./api/client";
 import { ErrorNote } from "./components/StatusBadge";
-import { ReviewPage } from "./pages/ReviewPage";
-import { RunDashboard } from "./pages/RunDashboard";
+import { lazy, Suspense } from "react";
 import { RunsPage } from "./pages/RunsPage";
 import { href, useRoute } from "./lib/router";
 import { useAsync } from "./lib/useAsync";
+
+// the dashboard and the review (with the charting library) load on first use
+const RunDashboard = lazy(() => import("./pages/RunDashboard").then((m) => ({ default: m.RunDashboard })));
+const ReviewPage = lazy(() => import("./pages/ReviewPage").then((m) => ({ default: m.ReviewPage })));
 
 export function App() {
   const route = useRoute();
@@ -48,8 +51,10 @@ export function App() {
           </div>
         )}
         {(route.page === "runs" || route.page === "new") && <RunsPage envs={list} showForm={route.page === "new"} />}
-        {route.page === "run" && <RunDashboard key={route.runId} runId={route.runId} envs={list} />}
-        {route.page === "review" && <ReviewPage key={`${route.runId}/${route.iteration}`} runId={route.runId} iteration={route.iteration} envs={list} />}
+        <Suspense fallback={<div className="page muted">Loading…</div>}>
+          {route.page === "run" && <RunDashboard key={route.runId} runId={route.runId} envs={list} />}
+          {route.page === "review" && <ReviewPage key={`${route.runId}/${route.iteration}`} runId={route.runId} iteration={route.iteration} envs={list} />}
+        </Suspense>
       </main>
     </div>
   );
