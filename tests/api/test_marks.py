@@ -134,3 +134,22 @@ def test_worker_reads_the_marks_as_core_specs(world: World) -> None:
     assert [(m.trajectory, m.start, m.end) for m in specs] == [(1, 2, 4), (0, 0, 0)]
     assert specs[0].explanation == FeatureExplanation(("agent_y",))
     assert specs[1].explanation == RuleExplanation("COUNT(action > 0) > 5")
+
+
+def test_concurrent_marks_are_all_stored(world: World) -> None:
+    import threading
+
+    run_id, trajs = _setup(world)
+    codes: list[int] = []
+
+    def post(i: int) -> None:
+        r = _mark(world, run_id, trajs[i % 2]["id"], i % 7, i % 7 + 2, {"kind": "action"})
+        codes.append(r.status_code)
+
+    threads = [threading.Thread(target=post, args=(i,)) for i in range(24)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert codes == [201] * 24
+    assert world.client.get(f"{API}/runs/{run_id}/iterations/1/marks").json()["total"] == 24

@@ -158,3 +158,17 @@ def test_openapi_dump_command() -> None:
               "/api/v1/runs/{run_id}/events", "/api/v1/runs/{run_id}/export"]:
         assert p in paths, p
     assert "TrajectoryOut" in doc["components"]["schemas"]
+
+
+def test_trajectories_etag_and_cache_invalidation(world: World) -> None:
+    run = world.create_run()
+    world.worker_summary(run["id"], 1, m=1, T=5)
+    url = f"{API}/runs/{run['id']}/iterations/1/trajectories"
+    first = world.client.get(url)
+    etag = first.headers["etag"]
+    assert world.client.get(url, headers={"If-None-Match": etag}).status_code == 304
+    with world.sessions() as s:
+        it_repo.set_trajectory_shaping(s, run["id"], 1, 0, [-1.0] * 5)
+    again = world.client.get(url, headers={"If-None-Match": etag})
+    assert again.status_code == 200 and again.headers["etag"] != etag
+    assert again.json()["items"][0]["steps"][0]["shaping"] == -1.0

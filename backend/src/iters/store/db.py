@@ -1,6 +1,8 @@
 """Engine and session factory: SQLite (WAL, foreign keys, busy timeout) or PostgreSQL by URL."""
 from __future__ import annotations
 
+import sqlite3
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -18,6 +20,41 @@ def _sqlite_path(url: str) -> Path | None:
     return None
 
 
+class _LockedSQLiteConnection(sqlite3.Connection):
+    """A sqlite3 connection that releases its engine's in-process writer lock after COMMIT/ROLLBACK.
+
+    SQLite allows one writer; threads of one process that race for it would sleep in SQLite's busy
+    handler (1, 2, 5 ... 100 ms steps). Queuing them on a Python lock instead wakes the next writer
+    as soon as the previous one commits. Other processes still meet the busy timeout.
+    """
+
+    writer_lock: Any = None  # threading.Lock shared by the engine's connections
+    holds_lock: bool = False
+
+    def _release(self) -> None:
+        if self.holds_lock and self.writer_lock is not None:
+            self.holds_lock = False
+            self.writer_lock.release()
+
+    def commit(self) -> None:
+        try:
+            super().commit()
+        finally:
+            self._release()
+
+    def rollback(self) -> None:
+        try:
+            super().rollback()
+        finally:
+            self._release()
+
+    def close(self) -> None:
+        try:
+            super().close()
+        finally:
+            self._release()
+
+
 def make_engine(url: str, **kwargs: Any) -> Engine:
     """Create an engine for ``url``.
 
@@ -28,7 +65,10 @@ def make_engine(url: str, **kwargs: Any) -> Engine:
         path = _sqlite_path(url)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-        connect_args = {"check_same_thread": False, "timeout": 30}
+        # A plain Lock (not RLock): a session may be closed in another thread than it began in.
+        writer_lock = threading.Lock()
+        factory = type("LockedSQLiteConnection", (_LockedSQLiteConnection,), {"writer_lock": writer_lock})
+        connect_args = {"check_same_thread": False, "timeout": 30, "factory": factory}
         connect_args.update(kwargs.pop("connect_args", {}))
         engine = create_engine(url, connect_args=connect_args, **kwargs)
 
@@ -51,7 +91,20 @@ def make_engine(url: str, **kwargs: Any) -> Engine:
             # Read-only sessions (``make_session_factory(engine, readonly=True)``) use a plain BEGIN
             # so that concurrent readers never wait for each other.
             readonly = conn.get_execution_options().get("iters_readonly", False)
-            conn.exec_driver_sql("BEGIN" if readonly else "BEGIN IMMEDIATE")
+            if readonly:
+                conn.exec_driver_sql("BEGIN")
+                return
+            dbapi = conn.connection.dbapi_connection
+            if isinstance(dbapi, _LockedSQLiteConnection) and not dbapi.holds_lock:
+                # Bounded wait: should a thread ever nest two write sessions, fall back to SQLite's
+                # own busy timeout instead of deadlocking.
+                dbapi.holds_lock = writer_lock.acquire(timeout=30)
+            try:
+                conn.exec_driver_sql("BEGIN IMMEDIATE")
+            except BaseException:
+                if isinstance(dbapi, _LockedSQLiteConnection):
+                    dbapi._release()
+                raise
 
         return engine
     kwargs.setdefault("pool_pre_ping", True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import json
 import logging
 
-from fastapi import APIRouter, Response
+from fastapi import APIRouter, Request, Response
 
 from iters.api.deps import DbSession, ReadSession, State, UserDep
 from iters.api.errors import ApiError, conflict, responses
@@ -35,16 +35,20 @@ def get_iteration(run_id: RunId, index: IterIndex, session: ReadSession, user: U
 
 
 @router.get("/runs/{run_id}/iterations/{index}/trajectories", response_model=TrajectoryList,
-            responses=responses())
-def get_trajectories(run_id: RunId, index: IterIndex, state: State, session: ReadSession,
+            responses={**responses(), 304: {"description": "not modified (If-None-Match matched the ETag)"}})
+def get_trajectories(run_id: RunId, index: IterIndex, request: Request, state: State, session: ReadSession,
                      user: UserDep) -> Response:
     """The iteration's summary: m trajectories by rank, each step with features, action, rewards, frame.
 
     Serialised once per summary version and cached in the process (the data only changes when the
-    worker saves a summary or the R_s shaping of its steps).
+    worker saves a summary or the R_s shaping of its steps). Sends an ``ETag``; a request with a
+    matching ``If-None-Match`` gets ``304 Not Modified``.
     """
     _, it = owned_iteration(session, run_id, index, user.id)
     key = (it.id, it.summary_version)
+    etag = f'"t{it.id}v{it.summary_version}"'
+    if request.headers.get("if-none-match") == etag:
+        return Response(status_code=304, headers={"ETag": etag})
     body = state.trajectory_cache.get(key)
     if body is None:
         items = [
@@ -56,7 +60,7 @@ def get_trajectories(run_id: RunId, index: IterIndex, state: State, session: Rea
         payload = {"items": items, "total": len(items), "version": it.summary_version}
         body = json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
         state.trajectory_cache.put(key, body)
-    return Response(body, media_type="application/json")
+    return Response(body, media_type="application/json", headers={"ETag": etag, "Cache-Control": "no-cache"})
 
 
 @router.post("/runs/{run_id}/iterations/{index}/submit", response_model=SubmitOut, responses=responses(409))
