@@ -4,14 +4,14 @@
 B is filled with windows of random-policy episodes (as B⁽⁰⁾ is for GridWorld/Inventory), topped up to
 exactly --buffer windows; the mark is the simulated user's (GridWorld: 4 turns, action explanation;
 Inventory: 7 days, rule ``COUNT(action > 0) > 5``). Writes bench/results/feedback_processing.json.
+``--quick`` (reduced): GridWorld, 1 repeat at the full sizes; ``--budget full``: both envs, 3 repeats.
 """
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import resource
+import sys
 import time
 from pathlib import Path
 
@@ -26,7 +26,8 @@ from iters.core.reward_model import RewardModel, configure_torch_threads
 from iters.core.spec import Trajectory
 from iters.core.summary import random_act, unroll
 
-OUT = Path(__file__).parent / "results" / "feedback_processing.json"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from report import bench_args, spread, write_result  # noqa: E402
 
 
 def base_windows(task, codec: WindowCodec, n: int, seed: int) -> tuple[np.ndarray, list[Trajectory]]:
@@ -80,19 +81,19 @@ def one(task, windows: np.ndarray, mark, p: int, seed: int) -> dict[str, float]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--buffer", type=int, default=100_000)
-    ap.add_argument("--p", type=int, default=10_000)
-    ap.add_argument("--repeats", type=int, default=None)
-    ap.add_argument("--envs", nargs="+", default=None)
-    a = ap.parse_args()
-    repeats = a.repeats or (1 if a.quick else 2)
-    envs = a.envs or (["gridworld"] if a.quick else ["gridworld", "inventory"])
+    def extra(ap: argparse.ArgumentParser) -> None:
+        ap.add_argument("--buffer", type=int, default=100_000)
+        ap.add_argument("--p", type=int, default=10_000)
+        ap.add_argument("--repeats", type=int, default=None)
+        ap.add_argument("--envs", nargs="+", default=None)
+    a = bench_args(__doc__.splitlines()[0], extra=extra)
+    repeats = a.repeats or {"smoke": 1, "reduced": 1, "full": 3}[a.budget]
+    if a.budget == "smoke":
+        a.buffer, a.p = min(a.buffer, 10_000), min(a.p, 1000)
+    envs = a.envs or (["gridworld"] if a.budget != "full" else ["gridworld", "inventory"])
     configure_torch_threads(1)
-    res = {"date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "buffer": a.buffer, "p": a.p,
-           "repeats": repeats, "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                                           "loadavg_start": os.getloadavg(), "torch_threads": 1}, "envs": {}}
+    t_start = time.perf_counter()
+    out: dict[str, dict] = {}
     for name in envs:
         task = get_task(name)
         codec = WindowCodec(task, task.defaults["l"])
@@ -102,13 +103,24 @@ def main() -> None:
         for r in range(repeats):
             runs.append(one(task, windows, mark, a.p, r))
             print(name, json.dumps(runs[-1]), flush=True)
-        res["envs"][name] = {"runs": runs, **{f"{k}_median": float(np.median([x[k] for x in runs]))
-                                              for k in ("augment_s", "buffer_update_s", "fit_s", "total_s")}}
-    res["machine"]["loadavg_end"] = os.getloadavg()
-    res["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(json.dumps(res, indent=1))
-    print(f"wrote {OUT}")
+        out[name] = {"runs": runs, **{k: spread([x[k] for x in runs])
+                                      for k in ("augment_s", "buffer_update_s", "fit_s", "total_s")}}
+    rows = [[n, e["augment_s"], e["buffer_update_s"], e["fit_s"], e["total_s"], e["runs"][0]["buffer_after"],
+             e["runs"][0]["rs_marked"]] for n, e in out.items()]
+    write_result("feedback_processing", {
+        "title": f"Feedback processing of one iteration at B = {a.buffer:,} windows, p = {a.p:,}",
+        "budget": a.budget, "seconds": time.perf_counter() - t_start,
+        "config": {"buffer": a.buffer, "p": a.p, "repeats": repeats, "torch_threads": 1, "epochs": 20,
+                   "batch": 512},
+        "envs": out, "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "tables": [{"title": "seconds per part", "columns": ["env", "augment", "buffer update (Alg. 1)",
+                                                           "R_s refit (20 epochs)", "total", "B after",
+                                                           "R_s(marked window)"], "rows": rows}],
+        "notes": ["R_s refit dominates: 20 epochs over B ∪ A(T) at batch 512 is ≈ 4,300 RMSprop steps of the "
+                  "size→128→512→128→1 MLP on one torch thread (2 threads were ~10× slower on the loaded machine).",
+                  "R_s(marked window) should approach −1 (the mark's target −M)."],
+    }, a.out)
+    print(f"wrote {Path(a.out) / 'feedback_processing.json'}")
 
 
 if __name__ == "__main__":

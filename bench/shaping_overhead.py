@@ -4,14 +4,12 @@ unshaped = plain SB3 DQN on the task env (standard ReplayBuffer);
 shaped   = the ITERS stack: ShapedReward (R_s forward over the l suffix windows every step, λ ≠ 0)
            + ShapingReplayBuffer (stores R_env and windows) + the relabel pass a chunk starts with.
 Repeats alternate the order (U,S / S,U ...) so machine noise hits both alike. Writes
-bench/results/shaping_overhead.json. ``--quick``: k=2000, 3 repeats, gridworld + inventory.
+bench/results/shaping_overhead.json. ``--quick`` (budget reduced): k=2000, 3 repeats; full: k=10000, 5.
 """
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
+import sys
 import time
 from pathlib import Path
 
@@ -20,9 +18,10 @@ import numpy as np
 from iters.core.encoding import WindowCodec
 from iters.core.envs.registry import get_task
 from iters.core.reward_model import RewardModel, configure_torch_threads
-from iters.core.training import dqn_kwargs_for, make_shaped_env, build_model
+from iters.core.training import build_model, dqn_kwargs_for, make_shaped_env
 
-OUT = Path(__file__).parent / "results" / "shaping_overhead.json"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from report import bench_args, spread, write_result  # noqa: E402
 
 
 def unshaped_chunk(task, k: int, seed: int) -> float:
@@ -68,46 +67,59 @@ def step_overhead(task, l: int, steps: int = 3000) -> dict[str, float]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--k", type=int, default=None)
-    ap.add_argument("--repeats", type=int, default=None)
-    ap.add_argument("--envs", nargs="+", default=["gridworld", "inventory"])
-    a = ap.parse_args()
-    k = a.k or (2000 if a.quick else 10000)
-    repeats = a.repeats or (3 if a.quick else 5)
+    def extra(ap: argparse.ArgumentParser) -> None:
+        ap.add_argument("--k", type=int, default=None)
+        ap.add_argument("--repeats", type=int, default=None)
+        ap.add_argument("--envs", nargs="+", default=["gridworld", "inventory"])
+    a = bench_args(__doc__.splitlines()[0], extra=extra)
+    k = a.k or {"smoke": 500, "reduced": 2000, "full": 10000}[a.budget]
+    repeats = a.repeats or {"smoke": 1, "reduced": 3, "full": 5}[a.budget]
     configure_torch_threads(1)
-    results = {"date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "k": k, "repeats": repeats,
-               "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                           "loadavg_start": os.getloadavg(), "torch_threads": 1}, "envs": {}}
+    t_start = time.perf_counter()
+    envs: dict[str, dict] = {}
     for name in a.envs:
         task = get_task(name)
         l = task.defaults["l"]
         u_times, s_times, relabel = [], [], []
         for r in range(repeats):
-            order = ("u", "s") if r % 2 == 0 else ("s", "u")
-            for v in order:
+            for v in (("u", "s") if r % 2 == 0 else ("s", "u")):
                 if v == "u":
                     u_times.append(unshaped_chunk(task, k, r))
                 else:
                     lt, rt = shaped_chunk(task, k, r, l)
                     s_times.append(lt)
                     relabel.append(rt)
-            print(f"{name} repeat {r}: unshaped {u_times[-1]:.2f}s shaped {s_times[-1]:.2f}s (+relabel {relabel[-1]:.3f}s)",
-                  flush=True)
+            print(f"{name} repeat {r}: unshaped {u_times[-1]:.2f}s shaped {s_times[-1]:.2f}s "
+                  f"(+relabel {relabel[-1]:.3f}s)", flush=True)
         ratios = np.array(s_times) / np.array(u_times)
         ratios_rl = (np.array(s_times) + np.array(relabel)) / np.array(u_times)
-        results["envs"][name] = {
-            "l": l, "unshaped_s": u_times, "shaped_s": s_times, "relabel_s": relabel,
-            "ratio_median": float(np.median(ratios)), "ratio_min": float(ratios.min()), "ratio_max": float(ratios.max()),
-            "ratio_with_relabel_median": float(np.median(ratios_rl)),
-            "ratio_of_medians": float(np.median(s_times) / np.median(u_times)),
-            **step_overhead(task, l)}
-        print(json.dumps(results["envs"][name], indent=1), flush=True)
-    results["machine"]["loadavg_end"] = os.getloadavg()
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(json.dumps(results, indent=1))
-    print(f"wrote {OUT}")
+        envs[name] = {"l": l, "unshaped_s": spread(u_times), "shaped_s": spread(s_times),
+                      "relabel_s": spread(relabel), "ratio": spread(ratios), "ratio_with_relabel": spread(ratios_rl),
+                      "raw": {"unshaped": u_times, "shaped": s_times, "relabel": relabel}, **step_overhead(task, l)}
+    rows = [[n, e["unshaped_s"], e["shaped_s"], e["relabel_s"], e["ratio"], e["ratio_with_relabel"],
+             e["unshaped_us_per_step"], e["shaped_us_per_step"]] for n, e in envs.items()]
+    targets = []
+    for n, e in envs.items():
+        med = e["ratio_with_relabel"]["median"]
+        targets.append({"item": f"shaped/unshaped chunk, {n} (issue 2)", "target": "<= 1.15", "measured": med,
+                        "met": bool(med <= 1.15), "note": f"k={k}, {repeats} interleaved repeats, incl. relabel"})
+        targets.append({"item": f"shaped/unshaped chunk, {n} (issue 7)", "target": "<= 1.10", "measured": med,
+                        "met": bool(med <= 1.10), "note": "same measurement"})
+    write_result("shaping_overhead", {
+        "title": "Shaping overhead: shaped vs unshaped DQN chunk (side by side)", "budget": a.budget,
+        "seconds": time.perf_counter() - t_start, "config": {"k": k, "repeats": repeats, "torch_threads": 1,
+                                                           "lmbda": 0.1, "envs": a.envs},
+        "envs": envs,
+        "tables": [{"title": "wall-clock per chunk (s) and ratio", "columns": [
+            "env", "unshaped s", "shaped s", "relabel s", "ratio", "ratio incl. relabel", "env step µs (unshaped)",
+            "env step µs (shaped)"], "rows": rows}],
+        "targets": targets,
+        "notes": ["unshaped = plain SB3 DQN + ReplayBuffer on the task env; shaped = ShapedReward (R_s over the l "
+                  "suffix windows every step) + ShapingReplayBuffer, plus one relabel pass over the filled buffer.",
+                  "Repeats alternate the order (U,S then S,U) so load changes on the shared machine hit both.",
+                  "env step µs: the env stack alone with random actions, no learning (where the overhead lives)."],
+    }, a.out)
+    print(f"wrote {Path(a.out) / 'shaping_overhead.json'}")
 
 
 if __name__ == "__main__":

@@ -2,8 +2,8 @@
 
 Each is trained like ITERS (n chunks of k steps, the same per-chunk ε schedule) so that the curves
 line up iteration by iteration, and evaluated after every chunk. Results are cached under
-``artifacts/baselines/<kind>-<env>-<hash>/`` keyed by (env name, env kwargs, seed, k, n, DQN kwargs);
-a half-finished baseline resumes from its last chunk checkpoint.
+``artifacts/baselines/<kind>-<env>-s<seed>-<hash>/`` keyed by (env name, env kwargs, seed, k, DQN kwargs,
+eval episodes); asking for more chunks than cached trains on from the last chunk checkpoint.
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ from iters.core.spec import TaskSpec
 from iters.core.training import (ProgressCallback, build_model, checkpoint_complete, dqn_kwargs_for,
                                  load_checkpoint, save_checkpoint, train_chunk)
 
-__all__ = ["TrueReward", "baseline_key", "baseline_dir", "train_baseline", "BaselineKind"]
+__all__ = ["TrueReward", "baseline_key", "baseline_dir", "baseline_model_path", "train_baseline", "BaselineKind"]
 
 BaselineKind = Literal["env", "true"]
 
@@ -37,7 +37,9 @@ class TrueReward(gym.Wrapper):
 
 def baseline_key(task: TaskSpec, env_kwargs: dict[str, Any], seed: int, k: int, n: int,
                  dqn_kwargs: dict[str, Any], eval_episodes: int) -> str:
-    blob = json.dumps({"env": task.name, "env_kwargs": env_kwargs, "seed": seed, "k": k, "n": n,
+    """Cache key. ``n`` is left out on purpose: chunk i trains the same whatever n is (the ε schedule is
+    per chunk), so a baseline of n chunks is a prefix of one with more and the cache just grows."""
+    blob = json.dumps({"env": task.name, "env_kwargs": env_kwargs, "seed": seed, "k": k,
                        "dqn": dqn_kwargs_for(task, dqn_kwargs), "eval": eval_episodes}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
@@ -90,7 +92,16 @@ def train_baseline(task: TaskSpec, kind: BaselineKind, env_kwargs: dict[str, Any
         train_chunk(model, k, i, cb)
         ev = evaluate_policy(task, env_kwargs, model, eval_episodes, seed)
         curve.append({"iteration": i, "steps": int(model.num_timesteps), **ev})
+        model.save(d / f"model_{i}.zip")
         save_checkpoint(model, ck, {"iteration": i})
         _write_json(curve_path, curve)
-    model.save(d / "final_model.zip")
     return curve
+
+
+def baseline_model_path(artifacts: str | Path, kind: BaselineKind, task: TaskSpec, env_kwargs: dict[str, Any],
+                        seed: int, k: int, iteration: int, dqn_kwargs: dict[str, Any] | None,
+                        eval_episodes: int) -> Path:
+    """The policy of the baseline after ``iteration`` chunks (saved by :func:`train_baseline`)."""
+    env_kwargs = {**(task.env_kwargs or {}), **(task.defaults.get("env_kwargs") or {}), **(env_kwargs or {})}
+    return baseline_dir(artifacts, kind, task, env_kwargs, seed, k, iteration, dqn_kwargs, eval_episodes) / \
+        f"model_{iteration}.zip"

@@ -40,6 +40,7 @@ def register(subparsers: Any) -> None:
         p.add_argument(f"--{name}", type=int, default=None)
     p.add_argument("--budget-scale", type=float, default=1.0, help="multiply k (steps per iteration) by this")
     p.add_argument("--no-baselines", action="store_true")
+    p.add_argument("--baseline-n", type=int, default=None, help="iterations of the baselines (default n)")
     p.add_argument("--no-relabel", action="store_true", help="keep stale shaped rewards in the replay buffer")
     p.add_argument("--jobs", type=int, default=1, help="runs in parallel (processes)")
     p.add_argument("--out", default=None, help="results directory (default bench/results/repro-<env>)")
@@ -90,7 +91,7 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
         for seed in args.seeds:
             for kind in ("env", "true") if task.has_true_reward else ("env",):
                 jobs.append({"kind": kind, "env": args.env, "quiet": args.quiet, "artifacts": artifacts,
-                             "cfg": {"env_kwargs": {}, "seed": seed, "k": k, "n": n, "dqn": {},
+                             "cfg": {"env_kwargs": {}, "seed": seed, "k": k, "n": args.baseline_n or n, "dqn": {},
                                      "eval_episodes": base["eval_episodes"]}})
     for lmbda in lambdas:
         for seed in args.seeds:
