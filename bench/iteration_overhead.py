@@ -318,6 +318,10 @@ def _result(per: dict[str, Any], bcfg: dict[str, Any], budget: str, machine: dic
                      + ", ".join(f"{p[:-2]} {100 * v:.0f} %" for p, v in share.items())
                      + f"; train alone / plain = {fixed['train_s'] / r['plain_median_s']:.2f} "
                        "(shaping + checkpoint load/save + relabel).")
+        if fixed["train_s"] < r["plain_median_s"]:
+            notes.append(f"{env}: the shaped train phase measured faster than the plain chunk, which it cannot be "
+                         "in expectation (item 1 measures it slower): the machine's load changed more between the "
+                         "two halves of a pair than the effect; treat this env's ratio as noisy.")
     tables.insert(0, {"title": "Phase medians (seconds) of the timed ITERS iterations",
                       "columns": ["env", "k", "plain", "ITERS", "train (incl. ckpt)", "ckpt save", "unroll", "evaluate",
                                   "store", "feedback", "augment", "Alg. 1", "R_s fit", "|B| after"],
