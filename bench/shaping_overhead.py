@@ -18,33 +18,36 @@ import numpy as np
 from iters.core.encoding import WindowCodec
 from iters.core.envs.registry import get_task
 from iters.core.reward_model import RewardModel, configure_torch_threads
-from iters.core.training import build_model, dqn_kwargs_for, make_shaped_env
+from iters.core.training import build_model, dqn_kwargs_for, exploration_fraction, make_shaped_env
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report import bench_args, spread, write_result  # noqa: E402
 
 
-def unshaped_chunk(task, k: int, seed: int) -> float:
+def unshaped_chunk(task, k: int, seed: int) -> tuple[float, float]:
+    """(wall s, process CPU s) of plain DQN.learn(k)."""
     from stable_baselines3 import DQN
     from stable_baselines3.common.monitor import Monitor
     env = Monitor(task.make_env(**(task.defaults.get("env_kwargs") or {})))
-    model = DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **dqn_kwargs_for(task))
-    t = time.perf_counter()
+    kw = {**dqn_kwargs_for(task), "exploration_fraction": exploration_fraction(1)}
+    model = DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kw)
+    t, c = time.perf_counter(), time.process_time()
     model.learn(k)
-    return time.perf_counter() - t
+    return time.perf_counter() - t, time.process_time() - c
 
 
-def shaped_chunk(task, k: int, seed: int, l: int) -> tuple[float, float]:
+def shaped_chunk(task, k: int, seed: int, l: int) -> tuple[float, float, float]:
+    """(wall s, process CPU s, relabel wall s) of the ITERS stack's learn(k) + one relabel pass."""
     codec = WindowCodec(task, l)
     rs = RewardModel(codec.size, seed=seed)
     env = make_shaped_env(task, task.defaults.get("env_kwargs"), codec, rs, 0.1, seed)
     model = build_model(task, env, seed)
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     model.learn(k)
-    learn = time.perf_counter() - t
+    learn, cpu = time.perf_counter() - t, time.process_time() - c
     t = time.perf_counter()
     model.replay_buffer.relabel(rs, 0.1)
-    return learn, time.perf_counter() - t
+    return learn, cpu, time.perf_counter() - t
 
 
 def step_overhead(task, l: int, steps: int = 3000) -> dict[str, float]:
@@ -80,14 +83,17 @@ def main() -> None:
     for name in a.envs:
         task = get_task(name)
         l = task.defaults["l"]
-        u_times, s_times, relabel = [], [], []
+        u_times, s_times, relabel, u_cpu, s_cpu = [], [], [], [], []
         for r in range(repeats):
             for v in (("u", "s") if r % 2 == 0 else ("s", "u")):
                 if v == "u":
-                    u_times.append(unshaped_chunk(task, k, r))
+                    wt, ct = unshaped_chunk(task, k, r)
+                    u_times.append(wt)
+                    u_cpu.append(ct)
                 else:
-                    lt, rt = shaped_chunk(task, k, r, l)
+                    lt, ct, rt = shaped_chunk(task, k, r, l)
                     s_times.append(lt)
+                    s_cpu.append(ct)
                     relabel.append(rt)
             print(f"{name} repeat {r}: unshaped {u_times[-1]:.2f}s shaped {s_times[-1]:.2f}s "
                   f"(+relabel {relabel[-1]:.3f}s)", flush=True)
@@ -95,29 +101,36 @@ def main() -> None:
         ratios_rl = (np.array(s_times) + np.array(relabel)) / np.array(u_times)
         envs[name] = {"l": l, "unshaped_s": spread(u_times), "shaped_s": spread(s_times),
                       "relabel_s": spread(relabel), "ratio": spread(ratios), "ratio_with_relabel": spread(ratios_rl),
-                      "raw": {"unshaped": u_times, "shaped": s_times, "relabel": relabel}, **step_overhead(task, l)}
-    rows = [[n, e["unshaped_s"], e["shaped_s"], e["relabel_s"], e["ratio"], e["ratio_with_relabel"],
+                      "cpu_ratio": spread(np.array(s_cpu) / np.array(u_cpu)),
+                      "raw": {"unshaped": u_times, "shaped": s_times, "relabel": relabel, "unshaped_cpu": u_cpu,
+                              "shaped_cpu": s_cpu}, **step_overhead(task, l)}
+    rows = [[n, e["unshaped_s"], e["shaped_s"], e["relabel_s"], e["ratio"], e["ratio_with_relabel"], e["cpu_ratio"],
              e["unshaped_us_per_step"], e["shaped_us_per_step"]] for n, e in envs.items()]
     targets = []
     for n, e in envs.items():
         med = e["ratio_with_relabel"]["median"]
+        cpu = e["cpu_ratio"]["median"]
         targets.append({"item": f"shaped/unshaped chunk, {n} (issue 2)", "target": "<= 1.15", "measured": med,
-                        "met": bool(med <= 1.15), "note": f"k={k}, {repeats} interleaved repeats, incl. relabel"})
+                        "met": bool(med <= 1.15), "note": f"wall-clock, k={k}, {repeats} interleaved repeats, incl. "
+                        f"relabel; CPU-time ratio {cpu:.3f}"})
         targets.append({"item": f"shaped/unshaped chunk, {n} (issue 7)", "target": "<= 1.10", "measured": med,
-                        "met": bool(med <= 1.10), "note": "same measurement"})
+                        "met": bool(med <= 1.10), "note": f"same measurement; CPU-time ratio {cpu:.3f}"})
     write_result("shaping_overhead", {
         "title": "Shaping overhead: shaped vs unshaped DQN chunk (side by side)", "budget": a.budget,
         "seconds": time.perf_counter() - t_start, "config": {"k": k, "repeats": repeats, "torch_threads": 1,
                                                            "lmbda": 0.1, "envs": a.envs},
         "envs": envs,
         "tables": [{"title": "wall-clock per chunk (s) and ratio", "columns": [
-            "env", "unshaped s", "shaped s", "relabel s", "ratio", "ratio incl. relabel", "env step µs (unshaped)",
+            "env", "unshaped s", "shaped s", "relabel s", "ratio", "ratio incl. relabel", "CPU-time ratio",
+            "env step µs (unshaped)",
             "env step µs (shaped)"], "rows": rows}],
         "targets": targets,
         "notes": ["unshaped = plain SB3 DQN + ReplayBuffer on the task env; shaped = ShapedReward (R_s over the l "
                   "suffix windows every step) + ShapingReplayBuffer, plus one relabel pass over the filled buffer.",
                   "Repeats alternate the order (U,S then S,U) so load changes on the shared machine hit both.",
-                  "env step µs: the env stack alone with random actions, no learning (where the overhead lives)."],
+                  "env step µs: the env stack alone with random actions, no learning (where the overhead lives).",
+                  "CPU-time ratio (process_time) is the steadier figure when the shared machine is oversubscribed: "
+                  "wall-clock then mostly measures waiting for a core."],
     }, a.out)
     print(f"wrote {Path(a.out) / 'shaping_overhead.json'}")
 
