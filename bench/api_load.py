@@ -8,6 +8,9 @@ client, so the load generator costs little CPU on this 2-core machine). Two phas
 * ``open``: a fixed offered load (``--rate`` requests/s in total, spread over the 50 clients); the
   latency percentiles at that rate are what a user sees. Latency is measured from the scheduled send
   time, so a server that falls behind is charged for the queueing (no coordinated omission).
+GETs send ``Accept-Encoding: gzip`` as browsers do (``get_trajectories``) or not
+(``get_trajectories_identity``, ~125 kB uncompressed per answer).
+
 * ``closed``: every client sends its next request as soon as the previous answer arrived; this gives
   the saturation throughput (latency then equals queueing: 50 / throughput).
 
@@ -81,8 +84,9 @@ def free_port() -> int:
 class Conn:
     """One keep-alive HTTP/1.1 connection (Content-Length bodies only, as uvicorn answers)."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, gzip: bool = True) -> None:
         self.port = port
+        self.accept = "Accept-Encoding: gzip\r\n" if gzip else ""
         self.reader: asyncio.StreamReader | None = None
         self.writer: asyncio.StreamWriter | None = None
 
@@ -92,7 +96,7 @@ class Conn:
     async def request(self, method: str, path: str, body: bytes = b"") -> tuple[int, int]:
         assert self.reader is not None and self.writer is not None
         head = (f"{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: {len(body)}\r\n"
-                "Content-Type: application/json\r\n\r\n").encode()
+                f"Content-Type: application/json\r\n{self.accept}\r\n").encode()
         self.writer.write(head + body)
         await self.writer.drain()
         status_line = await self.reader.readline()
@@ -123,9 +127,9 @@ def percentiles(lat_ms: list[float]) -> dict[str, float]:
 
 
 async def phase(port: int, make_request: Any, mode: str, seconds: float, max_requests: int,
-                rate: float) -> dict[str, Any]:
+                rate: float, gzip: bool = True) -> dict[str, Any]:
     """Run one phase with CLIENTS connections; returns throughput, latency percentiles, errors."""
-    conns = [Conn(port) for _ in range(CLIENTS)]
+    conns = [Conn(port, gzip) for _ in range(CLIENTS)]
     await asyncio.gather(*(c.open() for c in conns))
     lat: list[float] = []
     statuses: dict[int, int] = {}
@@ -164,10 +168,27 @@ async def phase(port: int, make_request: Any, mode: str, seconds: float, max_req
     await asyncio.gather(*(client(i, c) for i, c in enumerate(conns)))
     elapsed = time.perf_counter() - start
     await asyncio.gather(*(c.close() for c in conns))
-    return {"mode": mode, "clients": CLIENTS, "offered_rps": rate if mode == "open" else None,
+    return {"mode": mode, "clients": CLIENTS, "gzip": gzip, "offered_rps": rate if mode == "open" else None,
             "requests": len(lat), "seconds": round(elapsed, 3), "throughput_rps": len(lat) / elapsed,
             "statuses": {str(k): v for k, v in sorted(statuses.items())},
             "response_bytes": int(statistics.mean(sizes)) if sizes else 0, **percentiles(lat)}
+
+
+def cpu_seconds(root_pid: int) -> float:
+    """User+system CPU seconds of the server process and its children (uvicorn workers)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        pid, ppid = int(entry.name), int(fields[1])
+        if pid == root_pid or ppid == root_pid:
+            total += (int(fields[11]) + int(fields[12])) / tick
+    return total
 
 
 def start_server(url: str, port: int, workers: int) -> subprocess.Popen[bytes]:
@@ -224,12 +245,19 @@ async def main_async(args: argparse.Namespace) -> dict[str, Any]:
                     "end_step": start + (k % 5), "explanation": kind}
             return "POST", mark_path, json.dumps(body).encode()
 
-        # warm-up (fills the trajectory cache, JIT-free but imports/pools warm)
+        # warm-up (fills the trajectory caches, warms imports and pools)
         await phase(port, get_req, "closed", 1.0, 200, args.rate)
+        await phase(port, get_req, "closed", 1.0, 200, args.rate, False)
         await phase(port, mark_req, "closed", 1.0, 100, args.rate)
-        for name, fn in (("get_trajectories", get_req), ("post_marks", mark_req)):
+        plan = [("get_trajectories", get_req, True), ("get_trajectories_identity", get_req, False),
+                ("post_marks", mark_req, True)]
+        for name, fn, gz in plan:
             for mode in ("open", "closed"):
-                res = await phase(port, fn, mode, args.seconds, args.max_requests, args.rate)
+                cpu0, own0, load0 = cpu_seconds(proc.pid), time.process_time(), os.getloadavg()[0]
+                res = await phase(port, fn, mode, args.seconds, args.max_requests, args.rate, gz)
+                res["server_cpu_ms_per_request"] = (cpu_seconds(proc.pid) - cpu0) * 1000 / max(1, res["requests"])
+                res["client_cpu_ms_per_request"] = (time.process_time() - own0) * 1000 / max(1, res["requests"])
+                res["loadavg_1m"] = [load0, os.getloadavg()[0]]
                 results["phases"][f"{name}/{mode}"] = res
     finally:
         proc.terminate()
@@ -244,12 +272,13 @@ def to_markdown(res: dict[str, Any]) -> str:
     m = res["machine"]
     lines = [f"{res['date']} · {m['cpu']} · {m['cores']} cores · Python {m['python']} · "
              f"{res['database']} · uvicorn workers {res['uvicorn_workers']} · 50 clients",
-             "", "| endpoint / load | requests | throughput req/s | p50 ms | p95 ms | p99 ms | statuses |",
-             "|---|---|---|---|---|---|---|"]
+             "", "| endpoint / load | requests | throughput req/s | p50 ms | p95 ms | p99 ms | server CPU ms/req | load avg | statuses |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for name, p in res["phases"].items():
         load = f"open {p['offered_rps']:.0f} req/s" if p["mode"] == "open" else "closed loop"
         lines.append(f"| {name.split('/')[0]} ({load}) | {p['requests']} | {p['throughput_rps']:.0f} | "
-                     f"{p['p50_ms']:.1f} | {p['p95_ms']:.1f} | {p['p99_ms']:.1f} | {p['statuses']} |")
+                     f"{p['p50_ms']:.1f} | {p['p95_ms']:.1f} | {p['p99_ms']:.1f} | "
+                     f"{p['server_cpu_ms_per_request']:.2f} | {p['loadavg_1m'][1]:.1f} | {p['statuses']} |")
     return "\n".join(lines)
 
 

@@ -34,6 +34,8 @@ class Settings(BaseSettings):
     static_dir: Path | None = None
     max_body_bytes: int = 1_000_000
     cors_origins: list[str] = []
+    # FastAPI's native OpenTelemetry spans/metrics/logs (off by default: they cost CPU per request).
+    telemetry: bool = False
 
     @model_validator(mode="after")
     def _check_deployment(self) -> "Settings":

@@ -64,6 +64,8 @@ def create_app(
         openapi_url=f"{API_PREFIX}/openapi.json",
         docs_url=f"{API_PREFIX}/docs",
         redoc_url=None,
+        telemetry=None if settings.telemetry else
+        {"tracing": False, "metrics": False, "logs": False, "operation_spans": False},
     )
     app.state.iters = state
     install_error_handlers(app)

@@ -24,7 +24,7 @@ from iters.store.models import User
 class BytesCache:
     """A small thread-safe LRU of serialised responses keyed by (iteration id, summary version)."""
 
-    def __init__(self, max_items: int = 64) -> None:
+    def __init__(self, max_items: int = 128) -> None:
         self._data: OrderedDict[tuple[int, int], bytes] = OrderedDict()
         self._lock = Lock()
         self.max_items = max_items

@@ -1,18 +1,22 @@
 """Iterations: list, get, the summary trajectories (fast cached path), and the idempotent submit."""
 from __future__ import annotations
 
+import gzip
 import json
 import logging
 
 from fastapi import APIRouter, Request, Response
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
-from iters.api.deps import DbSession, ReadSession, State, UserDep
-from iters.api.errors import ApiError, conflict, responses
+from iters.api.deps import AppState, DbSession, ReadSession, State, UserDep
+from iters.api.errors import ApiError, conflict, not_found, responses
 from iters.api.routers.common import IterIndex, RunId, iteration_out, mark_counts, owned_iteration, owned_run
 from iters.api.schemas import IterationOut, Page, SubmitOut, TrajectoryList
 from iters.queue import APPLY_FEEDBACK
 from iters.store import iterations as it_repo
-from iters.store.models import RUN_TERMINAL
+from iters.store.models import RUN_TERMINAL, Iteration, Run
 
 log = logging.getLogger("iters.api")
 router = APIRouter(tags=["iterations"])
@@ -36,31 +40,59 @@ def get_iteration(run_id: RunId, index: IterIndex, session: ReadSession, user: U
 
 @router.get("/runs/{run_id}/iterations/{index}/trajectories", response_model=TrajectoryList,
             responses={**responses(), 304: {"description": "not modified (If-None-Match matched the ETag)"}})
-def get_trajectories(run_id: RunId, index: IterIndex, request: Request, state: State, session: ReadSession,
-                     user: UserDep) -> Response:
+async def get_trajectories(run_id: RunId, index: IterIndex, request: Request, state: State,
+                           session: ReadSession, user: UserDep) -> Response:
     """The iteration's summary: m trajectories by rank, each step with features, action, rewards, frame.
 
     Serialised once per summary version and cached in the process (the data only changes when the
     worker saves a summary or the R_s shaping of its steps). Sends an ``ETag``; a request with a
-    matching ``If-None-Match`` gets ``304 Not Modified``.
+    matching ``If-None-Match`` gets ``304 Not Modified``; with ``Accept-Encoding: gzip`` the body is
+    sent compressed (compressed once per version, too).
     """
-    _, it = owned_iteration(session, run_id, index, user.id)
-    key = (it.id, it.summary_version)
-    etag = f'"t{it.id}v{it.summary_version}"'
+    if state.engine.dialect.name == "sqlite":
+        # A WAL read never waits for a lock: run the one indexed query inline (no thread hop).
+        return _trajectories_response(run_id, index, request, state, session, user.id)
+    return await run_in_threadpool(_trajectories_response, run_id, index, request, state, session, user.id)
+
+
+def _trajectories_response(run_id: int, index: int, request: Request, state: AppState, session: Session,
+                           owner_id: int) -> Response:
+    # Hot path: two integers by one indexed query (no ORM entities); 404s take the slow path.
+    user_id = owner_id
+    found = session.execute(
+        select(Iteration.id, Iteration.summary_version).join(Run, Iteration.run_id == Run.id)
+        .where(Run.id == run_id, Run.owner_id == user_id, Iteration.index == index)
+    ).first()
+    if found is None:
+        owned_iteration(session, run_id, index, user_id)
+        raise not_found(f"iteration {index} of run {run_id}")  # pragma: no cover - raised above
+    it_id, version = int(found[0]), int(found[1])
+    key = (it_id, version)
+    etag = f'"t{it_id}v{version}"'
     if request.headers.get("if-none-match") == etag:
         return Response(status_code=304, headers={"ETag": etag})
+    gzip_ok = "gzip" in request.headers.get("accept-encoding", "")
+    headers = {"ETag": etag, "Cache-Control": "no-cache", "Vary": "Accept-Encoding"}
+    if gzip_ok:
+        packed = state.trajectory_cache.get((-it_id, version))
+        if packed is not None:
+            return Response(packed, media_type="application/json", headers={**headers, "Content-Encoding": "gzip"})
     body = state.trajectory_cache.get(key)
     if body is None:
         items = [
             {"id": row.id, "rank": row.rank, "env_return": row.env_return, "true_return": row.true_return,
              "train_return": row.train_return, "length": row.length, "metrics": row.metrics or {},
              "steps": row.steps or [], "final": row.final or {"features": None, "frame": None}}
-            for row in it_repo.trajectories_of(session, it.id)
+            for row in it_repo.trajectories_of(session, it_id)
         ]
-        payload = {"items": items, "total": len(items), "version": it.summary_version}
+        payload = {"items": items, "total": len(items), "version": version}
         body = json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
         state.trajectory_cache.put(key, body)
-    return Response(body, media_type="application/json", headers={"ETag": etag, "Cache-Control": "no-cache"})
+    if gzip_ok and len(body) > 1024:
+        packed = gzip.compress(body, compresslevel=6, mtime=0)
+        state.trajectory_cache.put((-it_id, version), packed)
+        return Response(packed, media_type="application/json", headers={**headers, "Content-Encoding": "gzip"})
+    return Response(body, media_type="application/json", headers=headers)
 
 
 @router.post("/runs/{run_id}/iterations/{index}/submit", response_model=SubmitOut, responses=responses(409))
