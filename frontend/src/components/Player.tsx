@@ -1,5 +1,5 @@
 import type { EnvInfo, Trajectory } from "../api/types";
-import { GridWorldView } from "../players/GridWorldView";
+import { GridWorldView, gridState } from "../players/GridWorldView";
 import { HighwayView } from "../players/HighwayView";
 import { InventoryView } from "../players/InventoryView";
 import { FeatureTable } from "../players/FeatureTable";
@@ -40,7 +40,14 @@ export function Player({ env, trajectory, current, playing, onTogglePlay, onSeek
   const kind = rendererOf(env);
   let view: React.ReactNode;
   if (!step) view = <div className="muted">This trajectory has no steps.</div>;
-  else if (kind === "gridworld") view = <GridWorldView frame={step.frame} features={step.features} />;
+  else if (kind === "gridworld")
+    view = (
+      <GridWorldView
+        frame={step.frame}
+        features={step.features}
+        trail={trajectory.steps.slice(0, current + 1).map((s) => gridState(s.frame, s.features).agent)}
+      />
+    );
   else if (kind === "highway") view = <HighwayView frame={step.frame} />;
   else if (kind === "inventory")
     view = <InventoryView steps={trajectory.steps} finalFrame={trajectory.final?.frame} current={current} actions={env.actions} />;

@@ -102,9 +102,6 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
   const editable = it.data?.status === "awaiting_feedback";
   const d = draft ?? emptyDraft(env?.explanation_kinds);
 
-  useEffect(() => {
-    if (env && !draft) setDraft(emptyDraft(env.explanation_kinds));
-  }, [env, draft]);
 
   // playback
   useEffect(() => {
@@ -234,7 +231,7 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
       togglePlay: () => setPlaying((p) => (length ? !p : false)),
       step: (delta) => {
         setPlaying(false);
-        seek(current + delta);
+        setCurrent((c) => (length ? clampStep(c + delta, length) : 0)); // functional: fast key repeat
       },
       setStart: () => editable && length && setSelection(withStart(selection, current, l, length)),
       setEnd: () => editable && length && setSelection(withEnd(selection, current, l, length)),
@@ -305,6 +302,7 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
         </p>
       )}
       <ErrorNote error={loadError} />
+      {it.data.status === "failed" && <ErrorNote error={`This iteration failed${it.data.last_error ? `: ${it.data.last_error}` : "."}`} />}
       {list.length > 0 && traj && (
         <div className="review-grid">
           <aside className="card traj-list" aria-label="Trajectories">

@@ -134,6 +134,7 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
                     {` · marks ${fmtNum(rows.find((x) => x.iteration === it.index)?.marks ?? null)}`}
                   </span>
                   {(live.iterations[it.index]?.status ?? it.status) === "training" && <ProgressBar value={live.iterations[it.index]?.progress ?? it.progress} />}
+                  {it.status === "failed" && it.last_error && <span className="small danger-text iter-error">{it.last_error}</span>}
                 </span>
               </a>
             </li>

@@ -18,7 +18,7 @@ export function gridState(frame: Frame, features: Record<string, number> = {}) {
 const ORIENT = ["north", "east", "south", "west"];
 
 /** A 5×5 (or size×size) grid: y grows downwards; orientation 0 north, clockwise. */
-export function GridWorldView({ frame, features }: { frame: Frame; features?: Record<string, number> }) {
+export function GridWorldView({ frame, features, trail = [] }: { frame: Frame; features?: Record<string, number>; trail?: [number, number][] }) {
   const { agent, goal, orient, size } = gridState(frame, features);
   const cell = 56;
   const w = size * cell;
@@ -43,6 +43,12 @@ export function GridWorldView({ frame, features }: { frame: Frame; features?: Re
           GOAL
         </text>
       </g>
+      {trail.length > 1 && (
+        <polyline
+          className="gw-trail"
+          points={trail.map(([x, y]) => `${x * cell + cell / 2},${y * cell + cell / 2}`).join(" ")}
+        />
+      )}
       <g
         transform={`translate(${agent[0] * cell + cell / 2}, ${agent[1] * cell + cell / 2}) rotate(${orient * 90})`}
         className="gw-agent"

@@ -43,6 +43,7 @@ const selected = () => Array.from(document.querySelectorAll(".tl-cell.selected")
 async function renderPage() {
   render(<ReviewPage runId={7} iteration={1} envs={[gridEnv]} />);
   await screen.findByTestId("player");
+  await act(async () => {}); // flush the effects of the last commit (keyboard listener)
 }
 
 describe("ReviewPage marking", () => {
