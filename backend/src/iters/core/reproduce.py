@@ -47,6 +47,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--workdir", default=None, help="run directories (default <repo>/runs/reproduce)")
     p.add_argument("--artifacts", default=None, help="baseline cache (default <repo>/artifacts)")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--collect", action="store_true",
+                   help="train nothing: write results from what finished so far (run metrics, cached baselines)")
     p.set_defaults(func=main)
 
 
@@ -60,6 +62,8 @@ def _job(spec: dict[str, Any]) -> list[dict[str, Any]]:
 
     task = get_task(spec["env"])
     progress = not spec["quiet"]
+    if spec.get("collect"):
+        return _collect(task, spec)
     if spec["kind"] == "iters":
         from iters.core.loop import RunConfig, run_iters
         cfg = RunConfig(**spec["cfg"])
@@ -69,6 +73,22 @@ def _job(spec: dict[str, Any]) -> list[dict[str, Any]]:
     c = spec["cfg"]
     curve = train_baseline(task, spec["kind"], c["env_kwargs"], c["seed"], c["k"], c["n"], spec["artifacts"],
                            c["dqn"], c["eval_episodes"])
+    name = "M_env" if spec["kind"] == "env" else "M_true"
+    return [{"method": name, "lmbda": None, "seed": c["seed"], "feedback": 0, **r} for r in curve]
+
+
+def _collect(task: Any, spec: dict[str, Any]) -> list[dict[str, Any]]:
+    """Rows of whatever already finished for this job (no training)."""
+    c = spec["cfg"]
+    if spec["kind"] == "iters":
+        path = Path(c["workdir"]) / "metrics.json"
+        rows = json.loads(path.read_text()) if path.exists() else []
+        return [{"method": "ITERS", "lmbda": c["lmbda"], "seed": c["seed"], **r} for r in rows]
+    from iters.core.baselines import baseline_dir
+    env_kwargs = {**(task.env_kwargs or {}), **(task.defaults.get("env_kwargs") or {}), **c["env_kwargs"]}
+    path = baseline_dir(spec["artifacts"], spec["kind"], task, env_kwargs, c["seed"], c["k"], c["n"], c["dqn"],
+                        c["eval_episodes"]) / "curve.json"
+    curve = json.loads(path.read_text())[: c["n"]] if path.exists() else []
     name = "M_env" if spec["kind"] == "env" else "M_true"
     return [{"method": name, "lmbda": None, "seed": c["seed"], "feedback": 0, **r} for r in curve]
 
@@ -86,11 +106,12 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
     base = {"env": args.env, "k": k, "n": n, "m": args.m, "l": args.l, "p": args.p,
             "eval_episodes": args.eval_episodes or 100, "summary_episodes": args.summary_episodes or 50,
             "b0_episodes": args.b0_episodes, "relabel": not args.no_relabel, "artifacts": artifacts}
-    jobs = []
+    jobs: list[dict[str, Any]] = []
+    baselines: list[dict[str, Any]] = []
     if not args.no_baselines:
         for seed in args.seeds:
             for kind in ("env", "true") if task.has_true_reward else ("env",):
-                jobs.append({"kind": kind, "env": args.env, "quiet": args.quiet, "artifacts": artifacts,
+                baselines.append({"kind": kind, "env": args.env, "quiet": args.quiet, "artifacts": artifacts,
                              "cfg": {"env_kwargs": {}, "seed": seed, "k": k, "n": args.baseline_n or n, "dqn": {},
                                      "eval_episodes": base["eval_episodes"]}})
     for lmbda in lambdas:
@@ -98,7 +119,9 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
             cfg = {**base, "lmbda": lmbda, "seed": seed,
                    "workdir": str(workdir / _tag(args.env, lmbda, seed, k, n, base["relabel"]))}
             jobs.append({"kind": "iters", "env": args.env, "quiet": args.quiet, "cfg": cfg})
-    return jobs, {"k": k, "n": n, "lambdas": lambdas}
+    for j in jobs + baselines:
+        j["collect"] = bool(getattr(args, "collect", False))
+    return jobs + baselines, {"k": k, "n": n, "lambdas": lambdas}  # ITERS first: the result that matters
 
 
 def write_results(rows: list[dict[str, Any]], out: Path, env: str, meta: dict[str, Any]) -> dict[str, Any]:
@@ -215,7 +238,7 @@ def main(args: argparse.Namespace) -> int:
         for j in jobs:
             rows += _job(j)
     meta.update({"seconds": time.perf_counter() - t0, "seeds": args.seeds, "budget_scale": args.budget_scale,
-                 "relabel": not args.no_relabel, "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+                 "relabel": not args.no_relabel, "partial": bool(args.collect), "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
                  "command": "iters reproduce " + " ".join(_argv(args))})
     summary = write_results(rows, out, args.env, meta)
     print(json.dumps({k: v for k, v in summary.items() if k != "meta"}, indent=1, default=float))
