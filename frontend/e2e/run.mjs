@@ -137,7 +137,7 @@ try {
   await rule.fill(ruleText);
   await page.getByTestId("rule-valid").waitFor({ timeout: 10_000 });
   const matches = await page.locator(".tl-cell.match").count();
-  check("a valid rule is accepted and its matching steps highlighted", true, `${matches} matching steps highlighted`);
+  check("a valid rule is accepted and its matching steps highlighted", matches > 0, `${matches} matching steps highlighted`);
   const cells = page.locator(".tl-cell");
   const n = await cells.count();
   const box = async (i) => (await cells.nth(i).boundingBox());
