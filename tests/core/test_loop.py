@@ -97,3 +97,19 @@ def test_resume_after_kill(tmp_path: Path) -> None:
     # only complete checkpoints are visible (a killed save leaves at most a hidden tmp dir)
     assert all(training.checkpoint_complete(p) for p in (wd / "ckpt").glob("iter_*"))
     assert rows[-1]["total_marks"] == 3
+
+
+def test_reproduce_cli_writes_metrics_and_plot(tmp_path: Path) -> None:
+    from iters.cli import main
+
+    out = tmp_path / "out"
+    rc = main(["reproduce", "--env", "gridworld", "--seeds", "0", "--k", "250", "--n", "1", "--p", "100",
+               "--eval-episodes", "3", "--summary-episodes", "3", "--b0-episodes", "3", "--no-baselines", "--quiet",
+               "--out", str(out), "--workdir", str(tmp_path / "runs"), "--artifacts", str(tmp_path / "art")])
+    assert rc == 0
+    rows = json.loads((out / "metrics.json").read_text())
+    assert [r["method"] for r in rows] == ["ITERS"] and rows[0]["iteration"] == 1
+    assert (out / "metrics.csv").read_text().splitlines()[0].startswith("method,")
+    assert (out / "convergence.png").stat().st_size > 1000
+    summary = json.loads((out / "summary.json").read_text())
+    assert "ITERS λ=0.1" in summary and summary["meta"]["k"] == 250
