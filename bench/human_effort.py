@@ -9,6 +9,9 @@ max(|M_true|, |M_env − M_true|) so that metrics whose M_true value is 0 (a cou
 10 % of the gap M_env leaves. The same test on the true return (within 10 % of |M_true's true return|)
 is reported beside it. Marks = the cumulative marks the simulated user gave up to that iteration.
 
+Baselines and ITERS runs are cached under ``--cache`` (default $TMPDIR/iters-bench-cache), keyed by
+their configuration: a run cut by a time limit resumes where it stopped on the next call.
+
 Budgets: ``reduced`` = small k, n and p on GridWorld and Inventory (stops at the first match; not the
 paper's figures, said in the result); ``full`` = the paper's k, n, p, all n iterations, the three
 environments (hours: Highway alone is ~n·k/15 s of env steps).
@@ -17,6 +20,7 @@ environments (hours: Highway alone is ~n·k/15 s of env steps).
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import sys
 import tempfile
@@ -69,7 +73,9 @@ def bench_env(env: str, b: dict[str, Any], cache: Path, seed: int = 0, progress:
             kw[key] = b[key]
     if env in b["b0_episodes"]:
         kw["b0_episodes"] = b["b0_episodes"][env]
-    wd = Path(tempfile.mkdtemp(prefix=f"iters-effort-{env}-", dir=cache))
+    # the run's workdir is keyed by its config, so a run stopped by a time limit resumes on the next call
+    key = hashlib.sha256(json.dumps({"env": env, **kw}, sort_keys=True, default=str).encode()).hexdigest()[:12]
+    wd = cache / f"run-{env}-{key}"
     cfg = loop.RunConfig(env=env, workdir=str(wd), **kw)
     c = cfg.resolved()
     t0 = time.perf_counter()
