@@ -291,10 +291,12 @@ def _result(per: dict[str, Any], bcfg: dict[str, Any], budget: str, machine: dic
                         + ("" if at_paper else f" (reduced; paper k = {r['k_paper']:,})"),
                         "target": f"≤ {TARGET} at the paper's k", "measured": r["ratio"],
                         "met": bool(r["ratio"]["median"] <= TARGET) if at_paper else None})
+        noisy = r["phase_medians_s"]["train_s"] < r["plain_median_s"]  # shaped train faster than plain: noise
         if not at_paper:
-            targets.append({"item": f"{env}: projected to the paper's k = {r['k_paper']:,}",
+            targets.append({"item": f"{env}: projected to the paper's k = {r['k_paper']:,}"
+                            + (" (noisy: shaped train < plain)" if noisy else ""),
                             "target": f"≤ {TARGET}", "measured": r["ratio_projected_paper_k"],
-                            "met": bool(r["ratio_projected_paper_k"] <= TARGET)})
+                            "met": None if noisy else bool(r["ratio_projected_paper_k"] <= TARGET)})
         ph = r["phase_medians_s"]
         phase_rows.append([env, r["k"], r["plain_median_s"], sum(ph[p] for p in ("train_s", "unroll_s", "evaluate_s",
                                                                                   "store_s", "feedback_s")),
