@@ -243,6 +243,7 @@ def train_iteration(ctx: Context, run_id: int, i: int) -> list[NextTask]:
         task = ctx.steps.task(run.env)
         t0 = time.perf_counter()
         with _session(ctx) as s:
+            ops.ensure_held(s, claim)  # a worker that lost its claim must not replace the summary
             its.save_summary(s, run_id, i, trajs, task.feature_names, task.actions,
                              metrics=[task.metrics(t) for t in trajs])
         timings = {"train_s": t_train - store_s[0], "train_cpu_s": c_train, "progress_writes_s": store_s[0],

@@ -106,6 +106,11 @@ def _held(session: Session, c: Claim) -> Iteration:
     return it
 
 
+def ensure_held(session: Session, c: Claim) -> None:
+    """Raise :class:`ClaimLost` unless this worker still holds the claim."""
+    _held(session, c)
+
+
 def heartbeat(session: Session, c: Claim) -> bool:
     return its.heartbeat(session, c.run_id, c.index, c.worker)
 
