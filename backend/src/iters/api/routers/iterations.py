@@ -6,7 +6,7 @@ import json
 import logging
 
 from fastapi import APIRouter, Request, Response
-from sqlalchemy import select
+from sqlalchemy import bindparam, select
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
@@ -38,6 +38,13 @@ def get_iteration(run_id: RunId, index: IterIndex, session: ReadSession, user: U
     return iteration_out(it, session=session)
 
 
+_SUMMARY_KEY = (
+    select(Iteration.id, Iteration.summary_version).join(Run, Iteration.run_id == Run.id)
+    .where(Run.id == bindparam("run_id"), Run.owner_id == bindparam("owner_id"),
+           Iteration.index == bindparam("index"))
+)
+
+
 @router.get("/runs/{run_id}/iterations/{index}/trajectories", response_model=TrajectoryList,
             responses={**responses(), 304: {"description": "not modified (If-None-Match matched the ETag)"}})
 async def get_trajectories(run_id: RunId, index: IterIndex, request: Request, state: State,
@@ -59,10 +66,8 @@ def _trajectories_response(run_id: int, index: int, request: Request, state: App
                            owner_id: int) -> Response:
     # Hot path: two integers by one indexed query (no ORM entities); 404s take the slow path.
     user_id = owner_id
-    found = session.execute(
-        select(Iteration.id, Iteration.summary_version).join(Run, Iteration.run_id == Run.id)
-        .where(Run.id == run_id, Run.owner_id == user_id, Iteration.index == index)
-    ).first()
+    found = session.connection().execute(
+        _SUMMARY_KEY, {"run_id": run_id, "owner_id": user_id, "index": index}).first()
     if found is None:
         owned_iteration(session, run_id, index, user_id)
         raise not_found(f"iteration {index} of run {run_id}")  # pragma: no cover - raised above

@@ -5,7 +5,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from fastapi import APIRouter, Response
-from sqlalchemy import select
+from sqlalchemy import and_, bindparam, insert, select
 from sqlalchemy.orm import Session
 
 from iters.api.deps import DbSession, ReadSession, State, UserDep
@@ -14,7 +14,7 @@ from iters.api.routers.common import IterIndex, ObjId, RunId, mark_out, owned_it
 from iters.api.schemas import MarkIn, MarkList, MarkOut, MarkPatch
 from iters.core.spec import TaskSpec
 from iters.store import marks as marks_repo
-from iters.store.models import RUN_TERMINAL, Iteration, Run, TrajectoryRow
+from iters.store.models import RUN_TERMINAL, Iteration, Mark, Run, TrajectoryRow
 
 router = APIRouter(tags=["marks"])
 
@@ -43,13 +43,28 @@ def check_explanation(task: TaskSpec | None, explanation: dict[str, Any]) -> Non
 
 
 @dataclass(frozen=True)
+class RunRef:
+    id: int
+    status: str
+    l: int  # noqa: E741
+    env: str
+
+
+@dataclass(frozen=True)
+class IterRef:
+    id: int
+    status: str
+    index: int
+
+
+@dataclass(frozen=True)
 class TrajectoryRef:
     id: int
     rank: int
     length: int
 
 
-def check_range(run: Run, traj: TrajectoryRef, start: int, end: int) -> None:
+def check_range(run: Run | RunRef, traj: TrajectoryRef, start: int, end: int) -> None:
     """The range lies inside the trajectory and spans at most l steps."""
     if traj.length < 1:
         raise invalid(f"trajectory {traj.id} has no steps to mark", field="trajectory_id")
@@ -64,7 +79,7 @@ def check_range(run: Run, traj: TrajectoryRef, start: int, end: int) -> None:
                       f"Mark at most {run.l} consecutive steps", field="end_step")
 
 
-def _require_open(run: Run, it: Iteration) -> None:
+def _require_open(run: Run | RunRef, it: Iteration | IterRef) -> None:
     """Marks change only while the iteration awaits feedback and the run goes on (409 otherwise)."""
     if run.status in RUN_TERMINAL:
         raise conflict(f"run {run.id} is {run.status}; marks can no longer change")
@@ -72,7 +87,7 @@ def _require_open(run: Run, it: Iteration) -> None:
         raise conflict(f"iteration {it.index} is {it.status}; marks can only change while it awaits feedback")
 
 
-def _trajectory(session: Session, it: Iteration, trajectory_id: int) -> TrajectoryRef:
+def _trajectory(session: Session, it: Iteration | IterRef, trajectory_id: int) -> TrajectoryRef:
     """Id, rank and length of one of the iteration's trajectories (its steps are not loaded)."""
     row = session.execute(
         select(TrajectoryRow.id, TrajectoryRow.rank, TrajectoryRow.length)
@@ -95,21 +110,48 @@ def list_marks(run_id: RunId, index: IterIndex, session: ReadSession, user: User
     return MarkList(items=items, total=len(items))
 
 
+# Built once (hot path): the run, its iteration (row-locked against a concurrent submit) and the
+# named trajectory if it belongs to that iteration; then INSERT ... RETURNING.
+_MARK_CONTEXT = (
+    select(Run.id, Run.status, Run.l, Run.env, Iteration.id, Iteration.status,
+           TrajectoryRow.id, TrajectoryRow.rank, TrajectoryRow.length)
+    .join(Iteration, Iteration.run_id == Run.id)
+    .outerjoin(TrajectoryRow, and_(TrajectoryRow.iteration_id == Iteration.id,
+                                   TrajectoryRow.id == bindparam("trajectory_id")))
+    .where(Run.id == bindparam("run_id"), Run.owner_id == bindparam("owner_id"),
+           Iteration.index == bindparam("index"))
+    .with_for_update(of=Iteration)
+)
+_MARK_INSERT = insert(Mark).returning(Mark.id, Mark.created_at, Mark.updated_at)
+
+
 @router.post("/runs/{run_id}/iterations/{index}/marks", response_model=MarkOut, status_code=201,
              responses=responses(409))
 def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, session: DbSession,
              user: UserDep) -> MarkOut:
     """Mark steps start_step..end_step (inclusive, at most l) of one trajectory and explain why."""
-    run, it = owned_iteration(session, run_id, index, user.id, lock=True)
+    conn = session.connection()
+    row = conn.execute(_MARK_CONTEXT, {"run_id": run_id, "owner_id": user.id, "index": index,
+                                       "trajectory_id": body.trajectory_id}).first()
+    if row is None:
+        owned_iteration(session, run_id, index, user.id)
+        raise not_found(f"iteration {index} of run {run_id}")  # pragma: no cover - raised above
+    run = RunRef(int(row[0]), row[1], int(row[2]), row[3])
+    it = IterRef(int(row[4]), row[5], index)
     _require_open(run, it)
-    traj = _trajectory(session, it, body.trajectory_id)
+    if row[6] is None:
+        _trajectory(session, it, body.trajectory_id)  # raises the 422 listing the valid ids
+    traj = TrajectoryRef(int(row[6]), int(row[7]), int(row[8]))
     check_range(run, traj, body.start_step, body.end_step)
     explanation = body.explanation.model_dump()
     check_explanation(state.catalog.get_task(run.env), explanation)
-    mark = marks_repo.add_mark(session, it.id, traj.id, body.start_step, body.end_step, explanation, user.id)
-    out = mark_out(session, mark, index, traj.rank, author=user.name)
+    mark_id, created, updated = conn.execute(_MARK_INSERT, {
+        "iteration_id": it.id, "trajectory_id": traj.id, "start_step": body.start_step,
+        "end_step": body.end_step, "explanation": explanation, "author_id": user.id}).one()
     session.commit()
-    return out
+    return MarkOut(id=int(mark_id), iteration=index, trajectory_id=traj.id, trajectory_rank=traj.rank,
+                   start_step=body.start_step, end_step=body.end_step, explanation=explanation,
+                   author=user.name, created_at=created, updated_at=updated)
 
 
 @router.patch("/runs/{run_id}/iterations/{index}/marks/{mark_id}", response_model=MarkOut,
