@@ -97,6 +97,9 @@ def test_resume_after_kill(tmp_path: Path) -> None:
     # only complete checkpoints are visible (a killed save leaves at most a hidden tmp dir)
     assert all(training.checkpoint_complete(p) for p in (wd / "ckpt").glob("iter_*"))
     assert rows[-1]["total_marks"] == 3
+    # pruning: only the last two replay buffers / feedback buffers (and B⁽⁰⁾) are kept
+    assert not (wd / "ckpt/iter_1/replay_buffer.pkl").exists() and (wd / "ckpt/iter_2/replay_buffer.pkl").exists()
+    assert not (wd / "feedback/iter_1/buffer.npz").exists() and (wd / "feedback/iter_0/buffer.npz").exists()
 
 
 def test_reproduce_cli_writes_metrics_and_plot(tmp_path: Path) -> None:

@@ -10,6 +10,9 @@ stored result if it already ran, so the worker can call them one by one (and aga
     workdir/eval/iter_<i>.json                evaluation (evaluate)
     workdir/feedback/iter_<i>/{buffer.npz, rs.pt, result.json}   after the feedback of iteration i
 
+With ``prune`` (default) the replay buffer of checkpoint i-2 and the feedback buffer of iteration i-2
+are deleted once i is written (≈ 13 MB and 5–100 MB each), since only the previous ones are read again.
+
 Chunk i trains on R_env + λ·R_s with the R_s fitted after iteration i-1's feedback (none for i = 1).
 With ``relabel`` on, the stored rewards of the reloaded replay buffer are recomputed with that R_s first.
 """
@@ -68,6 +71,7 @@ class RunConfig:
     deterministic_summary: bool = True
     artifacts: str | None = None  # shared cache (baselines); default workdir/artifacts
     threads: int = 1
+    prune: bool = True  # drop replay buffers / feedback buffers older than the previous iteration
 
     def resolved(self) -> "RunConfig":
         d = get_task(self.env).defaults
@@ -195,6 +199,8 @@ def train_chunk(cfg: RunConfig, i: int, progress_cb: ProgressFn | None = None,
             "shaped": rs is not None, "train_seconds": time.perf_counter() - t0,
             "exploration_fraction": training.exploration_fraction(i)}
     training.save_checkpoint(model, out, meta)
+    if c.prune and i >= 3:  # chunk i+1 needs only checkpoint i; keep i-1 too for safety
+        (_ckpt(wd, i - 2) / "replay_buffer.pkl").unlink(missing_ok=True)
     return json.loads((out / "meta.json").read_text())
 
 
@@ -236,9 +242,10 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, A
     out = _fb(wd, i)
     if (out / "result.json").exists():
         return json.loads((out / "result.json").read_text())
-    prev = next((j for j in range(i - 1, -1, -1) if (_fb(wd, j) / "buffer.npz").exists()), None)
-    if prev is None:
-        raise RuntimeError(f"no feedback buffer before iteration {i} in {wd}: call init_run first")
+    prev = i - 1
+    if not (_fb(wd, prev) / "buffer.npz").exists():
+        raise RuntimeError(f"no feedback buffer of iteration {prev} in {wd}: "
+                           f"{'call init_run first' if prev == 0 else 'apply the feedback of iteration %d first' % prev}")
     t0 = time.perf_counter()
     buf = FeedbackBuffer.load(_fb(wd, prev) / "buffer.npz", codec)
     rng = np.random.default_rng(_seed(c, i, 6))
@@ -267,6 +274,8 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, A
                 "seconds": t_fit - t0})
     buf.save(out / "buffer.npz")
     _write_json(out / "result.json", res)
+    if c.prune and i >= 3:  # the next feedback reads buffer i; B⁽⁰⁾ is kept
+        (_fb(wd, i - 2) / "buffer.npz").unlink(missing_ok=True)
     return res
 
 

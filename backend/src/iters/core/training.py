@@ -156,14 +156,17 @@ def save_checkpoint(model: DQN, path: str | Path, meta: dict[str, Any] | None = 
 
 
 def checkpoint_complete(path: str | Path) -> bool:
+    """The chunk finished and was saved (its replay buffer may since have been pruned, see loop.py)."""
     p = Path(path)
-    return (p / "meta.json").exists() and (p / "model.zip").exists() and (p / "replay_buffer.pkl").exists()
+    return (p / "meta.json").exists() and (p / "model.zip").exists()
 
 
 def load_checkpoint(path: str | Path, env: gym.Env, threads: int = 1) -> DQN:
     """DQN + its replay buffer back from ``save_checkpoint`` (new env attached, episode restarts)."""
     configure_torch_threads(threads)
     path = Path(path)
+    if not (path / "replay_buffer.pkl").exists():
+        raise FileNotFoundError(f"{path} has no replay buffer (pruned?): cannot resume training from it")
     model = DQN.load(path / "model.zip", env=env, device="cpu")
     model.load_replay_buffer(path / "replay_buffer.pkl")
     return model
