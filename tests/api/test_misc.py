@@ -64,13 +64,13 @@ def test_events_stream_progress_and_status_until_the_run_ends(world: World) -> N
     run = world.create_run()
     world.worker_summary(run["id"], 1, status="training")
 
-    def worker() -> None:
-        time.sleep(0.3)
+    def worker() -> None:  # another "process" writing to the store; the stream polls every 50 ms
+        time.sleep(0.8)
         with world.sessions() as s:
             it_repo.set_progress(s, run["id"], 1, 0.5, 50)
-            time.sleep(0.3)
+            time.sleep(0.8)
             it_repo.set_iteration_status(s, run["id"], 1, "awaiting_feedback")
-            time.sleep(0.3)
+            time.sleep(0.8)
         world.client.post(f"{API}/runs/{run['id']}/stop")
 
     t = threading.Thread(target=worker)
@@ -85,7 +85,9 @@ def test_events_stream_progress_and_status_until_the_run_ends(world: World) -> N
             events.append((lines["event"], json.loads(lines["data"])))
     its = [e for k, e in events if k == "iteration"]
     runs = [e["status"] for k, e in events if k == "run"]
-    assert [i["progress"] for i in its][:2] == [0.0, 0.5] and its[-1]["status"] == "awaiting_feedback"
+    progress = [i["progress"] for i in its]
+    assert progress[0] == 0.0 and progress == sorted(progress) and 0.5 in progress
+    assert its[-1]["status"] == "awaiting_feedback" and its[-1]["progress"] == 1.0
     assert runs[0] == "running" and runs[-1] == "stopped" and "awaiting_feedback" in runs
 
 
