@@ -224,7 +224,7 @@ class Timer:
 
 # ----------------------------------------------------------------------------- README generation
 ORDER = ["shaping_overhead", "iteration_overhead", "feedback_scaling", "feedback_processing", "highway_sampling",
-         "api_load", "human_effort"]
+         "api_load", "api_load_workers2", "api_load_postgres", "api_under_training", "human_effort", "human_effort_long"]
 
 
 def _cell(v: Any) -> str:
@@ -285,6 +285,16 @@ def render_result(r: dict[str, Any]) -> list[str]:
                       [[t.get("item"), t.get("target"), t.get("measured"), t.get("met")] for t in targets])
         out.append("")
     tables = r.get("tables")
+    if not tables and isinstance(r.get("phases"), dict):  # bench/api_load.py's format
+        tables = [{"title": "per phase (50 clients, loopback)",
+                   "columns": ["phase", "requests", "req/s", "p50 ms", "p95 ms", "p99 ms", "statuses"],
+                   "rows": [[k, v.get("requests"), v.get("throughput_rps"), v.get("p50_ms"), v.get("p95_ms"),
+                             v.get("p99_ms"), v.get("statuses")] for k, v in r["phases"].items()
+                            if isinstance(v, dict)]}]
+        rest = {k: v for k, v in r.items() if k != "phases"}
+        rows = _generic_rows(rest)
+        if rows:
+            tables.append({"title": "run", "columns": ["field", "value"], "rows": rows})
     if tables:
         for t in tables:
             if t.get("title"):
