@@ -66,3 +66,13 @@ def test_local_mode_uses_the_local_user_and_accepts_tokens(world: World) -> None
     # a token user does not see the local user's runs
     assert world.client.get(f"{API}/runs/{run['id']}", headers=carol).status_code == 404
     assert world.client.get(f"{API}/runs", headers={"Authorization": "Bearer bad"}).status_code == 401
+
+
+def test_events_accept_a_query_token_other_endpoints_do_not(auth_world: World) -> None:
+    w = auth_world
+    alice = w.new_user("alice")
+    run = w.create_run(headers=alice)
+    token = alice["Authorization"].split()[1]
+    r = w.client.get(f"{API}/runs/{run['id']}/events", params={"timeout": 0.2, "access_token": token})
+    assert r.status_code == 200 and "event: run" in r.text
+    assert w.client.get(f"{API}/runs/{run['id']}", params={"access_token": token}).status_code == 401

@@ -9,6 +9,7 @@ from threading import Lock
 from typing import Annotated
 
 from fastapi import Depends, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.concurrency import run_in_threadpool
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
@@ -105,8 +106,10 @@ def _bearer(request: Request) -> str | None:
             raise ApiError(401, "unauthorized", "the Authorization header must be 'Bearer <token>'",
                            headers={"WWW-Authenticate": "Bearer"})
         return token.strip()
-    # EventSource cannot send headers: the events stream also accepts ?access_token=
-    return request.query_params.get("access_token") or None
+    # EventSource cannot send headers: the events stream (only) also accepts ?access_token=
+    if request.url.path.endswith("/events"):
+        return request.query_params.get("access_token") or None
+    return None
 
 
 TOKEN_CACHE_S = 30.0
@@ -128,7 +131,16 @@ def _user_for_token(state: AppState, token: str) -> CurrentUser | None:
     return found
 
 
-async def get_current_user(request: Request, state: State) -> CurrentUser:
+# Documents the bearer scheme in OpenAPI; the header itself is parsed by :func:`_bearer`.
+bearer_scheme = HTTPBearer(auto_error=False, description="a token from `iters user create` "
+                                                         "(not needed in local single-user mode)")
+
+
+async def get_current_user(
+    request: Request,
+    state: State,
+    _credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer_scheme)] = None,
+) -> CurrentUser:
     """The user of a request: bearer token; without one, the local user when auth is not required.
 
     Known tokens are cached for 30 s (a revoked token stops working within that time).
