@@ -40,7 +40,7 @@ STEPS: list[tuple[str, str, dict[str, list[str]], dict[str, int]]] = [
     ("iteration_overhead", "iteration_overhead.py", {}, {"smoke": 300, "reduced": 660, "full": 7200}),
     ("human_effort", "human_effort.py", {}, {"smoke": 300, "reduced": 420, "full": 12 * 3600}),
     ("api_load", "api_load.py", {}, {"smoke": 120, "reduced": 150, "full": 600}),
-    ("api_under_training", "api_load.py", {}, {"smoke": 120, "reduced": 150, "full": 600}),
+    ("api_under_training", "api_load.py", {}, {"smoke": 120, "reduced": 150, "full": 600}),  # + a run alone after
 ]
 API_SECONDS = {"smoke": 1.0, "reduced": 5.0, "full": 10.0}
 
@@ -91,25 +91,32 @@ def _run(cmd: list[str], timeout: int, log: Path) -> tuple[str, float]:
     return status, time.perf_counter() - t0
 
 
-def _api_summary(plain: dict[str, Any] | None, loaded: dict[str, Any] | None, trainer_log: str) -> dict[str, Any]:
+def _api_summary(before: dict[str, Any] | None, loaded: dict[str, Any] | None, after: dict[str, Any] | None,
+                 trainer_log: str) -> dict[str, Any]:
+    """Runs alone before and after bracket the run with a trainer (A, T, A), so a drift in load shows."""
+    ph = lambda d: (d or {}).get("phases", {})  # noqa: E731
     rows = []
-    for phase in sorted(set((plain or {}).get("phases", {})) | set((loaded or {}).get("phases", {}))):
-        a = (plain or {}).get("phases", {}).get(phase, {})
-        b = (loaded or {}).get("phases", {}).get(phase, {})
-        rows.append([phase, a.get("throughput_rps"), b.get("throughput_rps"), a.get("p50_ms"), b.get("p50_ms"),
-                     a.get("p95_ms"), b.get("p95_ms"), a.get("p99_ms"), b.get("p99_ms"), b.get("statuses")])
+    for phase in sorted(set(ph(before)) | set(ph(loaded)) | set(ph(after))):
+        a, b, c = ph(before).get(phase, {}), ph(loaded).get(phase, {}), ph(after).get(phase, {})
+        for key, label in (("throughput_rps", "req/s"), ("p50_ms", "p50 ms"), ("p95_ms", "p95 ms"),
+                           ("p99_ms", "p99 ms")):
+            alone = [x.get(key) for x in (a, c) if x.get(key) is not None]
+            t = b.get(key)
+            rows.append([phase, label, a.get(key), c.get(key), t,
+                         t / (sum(alone) / len(alone)) if alone and t is not None and sum(alone) else None])
     speeds = [float(x.split()[-2]) for x in trainer_log.splitlines() if x.startswith("trainer: chunk")]
     return {"title": "Item 5 — API under load (50 clients, loopback), alone and while a worker trains",
-            "phases_training": (loaded or {}).get("phases"),
-            "tables": [{"title": "alone → while a DQN trains in another process (GridWorld chunks of 500 steps)",
-                        "columns": ["phase", "req/s alone", "req/s training", "p50 ms alone", "p50 ms training",
-                                    "p95 ms alone", "p95 ms training", "p99 ms alone", "p99 ms training",
-                                    "statuses (training)"], "rows": rows},
-                       {"title": "background trainer", "columns": ["chunks", "steps/s"],
-                        "rows": [[len(speeds), report.spread(speeds)]]}],
-            "notes": ["The trainer is a separate process running iters.core.training chunks (what a worker does) "
-                      "for the whole api_load run; on 2 cores it takes one core from the API and the load generator.",
-                      "Full per-phase figures of the run alone are in api_load.json."]}
+            "phases_training": ph(loaded), "phases_alone_after": ph(after),
+            "tables": [{"title": "alone (before) → while a DQN trains in another process → alone (after)",
+                        "columns": ["phase", "figure", "alone before", "alone after", "while training",
+                                    "training / mean alone"], "rows": rows},
+                       {"title": "background trainer (GridWorld DQN chunks of 500 steps, as a worker trains)",
+                        "columns": ["chunks", "steps/s"], "rows": [[len(speeds), report.spread(speeds)]]}],
+            "notes": ["The trainer is a separate process running iters.core.training chunks for the whole loaded run; "
+                      "on 2 cores it takes one core from the API server and the load generator.",
+                      "The runs alone before and after bracket the loaded one (A, T, A), so a change of the machine's "
+                      "load during the three shows as a difference between 'before' and 'after'.",
+                      "Per-phase figures of the run before are in api_load.json; after in logs/api_load_after.json."]}
 
 
 def _merge(earlier: list[dict[str, Any]], now: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -191,10 +198,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                     trainer.kill()
                     trainer.wait()
         if name == "api_under_training" and status == "ok":
+            after_path = logs / "api_load_after.json"
+            st2, secs2 = _run([py, str(path), "--seconds", str(API_SECONDS[a.budget]), "--out", str(after_path)],
+                              limit, logs / "api_load_after.log")
+            secs += secs2
             try:
                 plain = json.loads((out / "api_load.json").read_text()) if (out / "api_load.json").exists() else None
                 loaded = json.loads((out / f"{name}.json").read_text())
-                summary = _api_summary(plain, loaded, tlog.read_text())
+                after = json.loads(after_path.read_text()) if st2 == "ok" else None
+                summary = _api_summary(plain, loaded, after, tlog.read_text())
                 summary.update({"budget": a.budget, "machine": loaded.get("machine") or machine, "seconds": secs,
                                 "command": f"python bench/api_load.py --seconds {API_SECONDS[a.budget]} "
                                            "(with a DQN training in the background)"})
