@@ -8,9 +8,9 @@ Each bench runs in its own process (``python bench/<name>.py --budget B --out DI
 so one failing or slow bench does not stop the others; the exit code is 1 if any failed. Results go
 to ``DIR/<name>.json`` (default bench/results), the run's own record to ``DIR/_run_all.json``.
 
-Item 5 (API under load while a worker trains): bench/api_load.py runs twice, alone and while a
-background process trains a DQN (chunked, as the worker does, on GridWorld); ``api_under_training``
-puts the two side by side.
+Item 5 (API under load while a worker trains): bench/api_load.py runs three times - alone, while a
+background process trains a DQN (chunked, as the worker does, on GridWorld), alone again - and
+``api_under_training`` puts them side by side (bench/results/api_load.json is left to api_load.py's own runs).
 """
 from __future__ import annotations
 
@@ -39,8 +39,8 @@ STEPS: list[tuple[str, str, dict[str, list[str]], dict[str, int]]] = [
     ("highway_sampling", "highway_sampling.py", {}, {"smoke": 300, "reduced": 300, "full": 1800}),
     ("iteration_overhead", "iteration_overhead.py", {}, {"smoke": 300, "reduced": 660, "full": 7200}),
     ("human_effort", "human_effort.py", {}, {"smoke": 300, "reduced": 420, "full": 12 * 3600}),
-    ("api_load", "api_load.py", {}, {"smoke": 120, "reduced": 150, "full": 600}),
-    ("api_under_training", "api_load.py", {}, {"smoke": 120, "reduced": 150, "full": 600}),  # + a run alone after
+    # item 5: bench/api_load.py alone, with a trainer, alone again (A, T, A); api_load.json stays H4's own run
+    ("api_under_training", "api_load.py", {}, {"smoke": 120, "reduced": 150, "full": 600}),
 ]
 API_SECONDS = {"smoke": 1.0, "reduced": 5.0, "full": 10.0}
 
@@ -116,7 +116,7 @@ def _api_summary(before: dict[str, Any] | None, loaded: dict[str, Any] | None, a
                       "on 2 cores it takes one core from the API server and the load generator.",
                       "The runs alone before and after bracket the loaded one (A, T, A), so a change of the machine's "
                       "load during the three shows as a difference between 'before' and 'after'.",
-                      "Per-phase figures of the run before are in api_load.json; after in logs/api_load_after.json."]}
+                      "Per-phase figures of the runs alone are in logs/api_load_before.json and logs/api_load_after.json."]}
 
 
 def _merge(earlier: list[dict[str, Any]], now: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -184,6 +184,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         trainer = None
         tlog = logs / "trainer.log"
         if name == "api_under_training":
+            before_path = logs / "api_load_before.json"
+            st0, secs0 = _run([py, str(path), "--seconds", str(API_SECONDS[a.budget]), "--out", str(before_path)],
+                              limit, logs / "api_load_before.log")
             tf = tlog.open("w")
             trainer = subprocess.Popen([py, "-c", TRAINER, str(limit)], cwd=ROOT, stdout=tf, stderr=subprocess.STDOUT)
             time.sleep(8.0)  # let it import torch/SB3 and start training before the load begins
@@ -201,9 +204,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             after_path = logs / "api_load_after.json"
             st2, secs2 = _run([py, str(path), "--seconds", str(API_SECONDS[a.budget]), "--out", str(after_path)],
                               limit, logs / "api_load_after.log")
-            secs += secs2
+            secs += secs0 + secs2
             try:
-                plain = json.loads((out / "api_load.json").read_text()) if (out / "api_load.json").exists() else None
+                plain = json.loads(before_path.read_text()) if st0 == "ok" else None
                 loaded = json.loads((out / f"{name}.json").read_text())
                 after = json.loads(after_path.read_text()) if st2 == "ok" else None
                 summary = _api_summary(plain, loaded, after, tlog.read_text())
@@ -213,21 +216,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                 report.write_result(name, summary, out)
             except Exception as e:  # noqa: BLE001
                 status = f"failed to summarise: {e}"
-        if name == "api_load" and status == "ok":  # give H4's result a title and the budget for the README
-            try:
-                d = json.loads((out / "api_load.json").read_text())
-                d.setdefault("title", "Item 5 — API under load (bench/api_load.py, 50 clients, loopback)")
-                d.setdefault("budget", a.budget)
-                d.setdefault("seconds", secs)
-                if "tables" not in d and isinstance(d.get("phases"), dict):
-                    d["tables"] = [{"title": "per phase", "columns": ["phase", "requests", "req/s", "p50 ms", "p95 ms",
-                                                                    "p99 ms", "statuses"],
-                                    "rows": [[k, v.get("requests"), v.get("throughput_rps"), v.get("p50_ms"),
-                                              v.get("p95_ms"), v.get("p99_ms"), v.get("statuses")]
-                                             for k, v in d["phases"].items()]}]
-                (out / "api_load.json").write_text(json.dumps(d, indent=1, default=str))
-            except Exception as e:  # noqa: BLE001
-                status = f"ok (could not annotate: {e})"
         failed |= not status.startswith("ok")
         steps.append({"name": name, "status": status, "seconds": round(secs, 1), "log": f"logs/{name}.log"})
         print(f"== {name}: {status} in {secs:.0f} s", flush=True)
