@@ -324,7 +324,7 @@ def save_summary(
         select(TrajectoryRow).where(TrajectoryRow.iteration_id == it.id))}
     rows = []
     for rank, traj in enumerate(trajectories):
-        rec = traj if isinstance(traj, dict) else trajectory_record(traj, feature_names or (), action_names or ())
+        rec = _jsonable(traj) if isinstance(traj, dict) else trajectory_record(traj, feature_names or (), action_names or ())
         if metrics is not None and rank < len(metrics):
             rec = {**rec, "metrics": _jsonable(metrics[rank])}
         row = existing.pop(rank, None)

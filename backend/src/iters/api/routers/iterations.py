@@ -16,6 +16,7 @@ from iters.api.routers.common import IterIndex, RunId, iteration_out, mark_count
 from iters.api.schemas import IterationOut, Page, SubmitOut, TrajectoryList
 from iters.queue import APPLY_FEEDBACK
 from iters.store import iterations as it_repo
+from iters.store.iterations import _jsonable
 from iters.store.models import RUN_TERMINAL, Iteration, Run
 
 log = logging.getLogger("iters.api")
@@ -91,7 +92,10 @@ def _trajectories_response(run_id: int, index: int, request: Request, state: App
             for row in it_repo.trajectories_of(session, it_id)
         ]
         payload = {"items": items, "total": len(items), "version": version}
-        body = json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
+        try:
+            body = json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
+        except ValueError:  # NaN/inf written by some producer: send them as null
+            body = json.dumps(_jsonable(payload), separators=(",", ":"), allow_nan=False).encode()
         state.trajectory_cache.put(key, body)
     if gzip_ok and len(body) > 1024:
         packed = gzip.compress(body, compresslevel=6, mtime=0)
