@@ -49,7 +49,7 @@ py_tests() {
   # Integration tests find the servers here (started by scripts/ensure-services.sh when down).
   export ITERS_TEST_PG_URL="${ITERS_TEST_PG_URL:-postgresql+psycopg://postgres@127.0.0.1:5432/postgres}"
   export ITERS_TEST_REDIS_URL="${ITERS_TEST_REDIS_URL:-redis://127.0.0.1:6379/7}"
-  $BIN/python -m pytest tests ${PYTEST_ARGS:---durations=10}
+  $BIN/python -m pytest ${PYTEST_PATHS:-tests} ${PYTEST_ARGS:---durations=10}
 }
 
 ui_tests() { (cd frontend && CI=1 npm test); }
