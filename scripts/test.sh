@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
 # The stages of `make test`. Usage: scripts/test.sh [all|py|ui|e2e]
+# (a subset of pytest: PYTEST_PATHS=tests/deploy PYTEST_ARGS="-k compose")
 # Each stage runs only when its part exists (and says so otherwise). Every stage runs even when an
 # earlier one failed; the exit code is non-zero when any stage failed.
 set -uo pipefail
