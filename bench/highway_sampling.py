@@ -31,9 +31,9 @@ NAME = "highway_sampling"
 K_PAPER = 10_000
 
 BUDGETS: dict[str, dict[str, Any]] = {
-    "smoke": {"steps": 10, "repeats": 1, "grad_steps": 20, "learn_steps": 0, "vec": False},
-    "reduced": {"steps": 100, "repeats": 3, "grad_steps": 300, "learn_steps": 200, "vec": True},
-    "full": {"steps": 500, "repeats": 5, "grad_steps": 1000, "learn_steps": 1000, "vec": True},
+    "smoke": {"steps": 10, "repeats": 1, "burn_s": 0.5,  "grad_steps": 20, "learn_steps": 0, "vec": False},
+    "reduced": {"steps": 100, "repeats": 3, "burn_s": 3,  "grad_steps": 300, "learn_steps": 200, "vec": True},
+    "full": {"steps": 500, "repeats": 5, "burn_s": 5,  "grad_steps": 1000, "learn_steps": 1000, "vec": True},
 }
 
 
@@ -71,6 +71,27 @@ def _proc_worker(steps: int, seed: int, barrier: Any, q: Any) -> None:
 
 
 CPU_SHARE: dict[int, list[float]] = {1: [], 2: []}
+
+
+def _burn_worker(seconds: float, barrier: Any, q: Any) -> None:
+    barrier.wait()
+    t0, x = time.perf_counter(), 0
+    while time.perf_counter() - t0 < seconds:
+        x += 1
+    q.put(x)
+
+
+def _burn(n: int, seconds: float) -> float:
+    """Control: loop iterations/s of n pure-Python busy loops at once (what the machine gives to n processes now)."""
+    ctx = mp.get_context("spawn")
+    barrier, q = ctx.Barrier(n), ctx.Queue()
+    ps = [ctx.Process(target=_burn_worker, args=(seconds, barrier, q)) for _ in range(n)]
+    for p in ps:
+        p.start()
+    total = sum(q.get(timeout=600) for _ in ps)
+    for p in ps:
+        p.join(timeout=60)
+    return total / seconds
 
 
 def _procs(n: int, steps: int, seed: int) -> float:
@@ -156,7 +177,7 @@ def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR) -> dict[s
     out = Path(out)
     t_start = time.perf_counter()
     machine = report.machine_info()
-    one, two, ratios = [], [], []
+    one, two, ratios, burn_ratios = [], [], [], []
     for r in range(cfg["repeats"]):
         order = (1, 2) if r % 2 == 0 else (2, 1)
         got = {}
@@ -165,6 +186,9 @@ def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR) -> dict[s
         one.append(got[1])
         two.append(got[2])
         ratios.append(got[2] / got[1])
+        if cfg.get("burn_s"):  # the control right after, same order
+            b = {n: _burn(n, cfg["burn_s"]) for n in order}
+            burn_ratios.append(b[2] / b[1])
     vec1, vec2, vratios = [], [], []
     if cfg["vec"]:
         from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
@@ -197,6 +221,8 @@ def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR) -> dict[s
     est2 = K_PAPER / r2 + K_PAPER * gs
     est2v = K_PAPER / rv2 + K_PAPER * gs if rv2 else None
     ratio = report.spread(ratios)
+    burn = report.spread(burn_ratios) if burn_ratios else None
+    rel = report.spread([r / b for r, b in zip(ratios, burn_ratios)]) if burn_ratios else None
     vratio = report.spread(vratios) if vratios else None
     pred_per_step = 1 / r1 + gs
     res: dict[str, Any] = {
@@ -206,6 +232,7 @@ def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR) -> dict[s
         "steps_per_s_vec1": report.spread(vec1) if vec1 else None,
         "steps_per_s_subproc2": report.spread(vec2) if vec2 else None, "ratio_subproc2": vratio,
         "gradient_step_s": g, "real_learn_s_per_step": learn_per_step,
+        "burn_ratio_2proc": burn, "ratio_relative_to_burn": rel,
         "cpu_share_1proc": report.spread(CPU_SHARE[1]), "cpu_share_2proc": report.spread(CPU_SHARE[2]),
         "chunk_estimate_s": {"1_env": est1, "2_procs": est2, "2_subprocvecenv": est2v},
         "tables": [
@@ -214,6 +241,10 @@ def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR) -> dict[s
              "rows": [["separate processes", report.spread(one), report.spread(two), ratio]]
              + ([["DummyVecEnv(1) vs SubprocVecEnv(2)", report.spread(vec1), report.spread(vec2), vratio]]
                 if vec1 else [])},
+            {"title": "Control: the same 1 vs 2 processes running a pure-Python busy loop, right after each highway pair",
+             "columns": ["measure", "value"],
+             "rows": [["busy loop: 2 procs / 1 proc (what the machine gives 2 processes now; ideal 2)", burn],
+                      ["highway ratio / busy-loop ratio (1 = highway scales as well as the machine allows)", rel]]},
             {"title": "Where the time goes: CPU time / wall time of each stepping process (1 = a whole core)",
              "columns": ["setup", "CPU share per process", "load average at start"],
              "rows": [["1 process", report.spread(CPU_SHARE[1]), machine.get("loadavg")],
@@ -237,6 +268,9 @@ def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR) -> dict[s
         "notes": [
             "Steps/s are medians over interleaved repeats on a shared 2-core machine (load average in the machine "
             "block); the ratio is taken per repeat, then its median.",
+            "The busy-loop control measures what 2 processes can get from the machine at that moment: if it is far "
+            "below 2, the ≥ 1.7 target is out of reach for any code, and highway ratio / control ratio says how much "
+            "of what was available the env used.",
             "Two envs in parallel cannot exceed 2× on 2 cores, and any other process running (teammates' tests, "
             "the parent waiting on pipes for SubprocVecEnv) takes from the second core.",
             "The gradient step is timed on synthetic transitions in SB3's plain ReplayBuffer; ITERS uses "
