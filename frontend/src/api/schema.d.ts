@@ -174,7 +174,9 @@ export interface paths {
          * @description The iteration's summary: m trajectories by rank, each step with features, action, rewards, frame.
          *
          *     Serialised once per summary version and cached in the process (the data only changes when the
-         *     worker saves a summary or the R_s shaping of its steps).
+         *     worker saves a summary or the R_s shaping of its steps). Sends an ``ETag``; a request with a
+         *     matching ``If-None-Match`` gets ``304 Not Modified``; with ``Accept-Encoding: gzip`` the body is
+         *     sent compressed (compressed once per version, too).
          */
         get: operations["get_trajectories_api_v1_runs__run_id__iterations__index__trajectories_get"];
         put?: never;
@@ -894,6 +896,15 @@ export interface operations {
                     "application/json": components["schemas"]["EnvOut"][];
                 };
             };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description missing or invalid bearer token */
             401: {
                 headers: {
@@ -961,6 +972,15 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["Page_RunOut_"];
+                };
+            };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
                 };
             };
             /** @description missing or invalid bearer token */
@@ -1032,6 +1052,15 @@ export interface operations {
                     "application/json": components["schemas"]["RunOut"];
                 };
             };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description missing or invalid bearer token */
             401: {
                 headers: {
@@ -1100,6 +1129,15 @@ export interface operations {
                     "application/json": components["schemas"]["RunOut"];
                 };
             };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description missing or invalid bearer token */
             401: {
                 headers: {
@@ -1166,6 +1204,15 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["RunOut"];
+                };
+            };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
                 };
             };
             /** @description missing or invalid bearer token */
@@ -1242,6 +1289,15 @@ export interface operations {
                     "text/csv": unknown;
                 };
             };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description missing or invalid bearer token */
             401: {
                 headers: {
@@ -1308,6 +1364,15 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["Page_IterationOut_"];
+                };
+            };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
                 };
             };
             /** @description missing or invalid bearer token */
@@ -1380,6 +1445,15 @@ export interface operations {
                     "application/json": components["schemas"]["IterationOut"];
                 };
             };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description missing or invalid bearer token */
             401: {
                 headers: {
@@ -1450,6 +1524,22 @@ export interface operations {
                     "application/json": components["schemas"]["TrajectoryList"];
                 };
             };
+            /** @description not modified (If-None-Match matched the ETag) */
+            304: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content?: never;
+            };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description missing or invalid bearer token */
             401: {
                 headers: {
@@ -1518,6 +1608,15 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["SubmitOut"];
+                };
+            };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
                 };
             };
             /** @description missing or invalid bearer token */
@@ -1599,6 +1698,15 @@ export interface operations {
                     "application/json": components["schemas"]["MarkList"];
                 };
             };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description missing or invalid bearer token */
             401: {
                 headers: {
@@ -1671,6 +1779,15 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["MarkOut"];
+                };
+            };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
                 };
             };
             /** @description missing or invalid bearer token */
@@ -1750,6 +1867,15 @@ export interface operations {
                     [name: string]: unknown;
                 };
                 content?: never;
+            };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
             };
             /** @description missing or invalid bearer token */
             401: {
@@ -1835,6 +1961,15 @@ export interface operations {
                     "application/json": components["schemas"]["MarkOut"];
                 };
             };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description missing or invalid bearer token */
             401: {
                 headers: {
@@ -1913,6 +2048,15 @@ export interface operations {
                     "application/json": components["schemas"]["RuleValidateOut"];
                 };
             };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
             /** @description missing or invalid bearer token */
             401: {
                 headers: {
@@ -1965,6 +2109,8 @@ export interface operations {
             query?: {
                 /** @description seconds before the stream ends */
                 timeout?: number;
+                /** @description bearer token (EventSource cannot send headers) */
+                access_token?: string | null;
             };
             header?: never;
             path: {
@@ -1983,6 +2129,15 @@ export interface operations {
                 content: {
                     "application/json": unknown;
                     "text/event-stream": unknown;
+                };
+            };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
                 };
             };
             /** @description missing or invalid bearer token */
