@@ -4,7 +4,7 @@
 import createClient, { type Middleware } from "openapi-fetch";
 import { ApiError, messageFromBody } from "./errors";
 import type { components, paths } from "./schema";
-import type { EnvInfo, Explanation, Iteration, Mark, NewMark, NewRun, RuleValidation, Run, Trajectory } from "./types";
+import type { EnvDefaults, EnvInfo, Explanation, Iteration, Mark, MarkPatch, NewMark, NewRun, RuleValidateIn, RuleValidation, Run, Trajectory } from "./types";
 
 type S = components["schemas"];
 export const API_BASE = "/api/v1";
@@ -45,9 +45,11 @@ async function call<T>(p: Promise<{ data?: T; error?: unknown; response: Respons
   return res.data as T;
 }
 
-const toRun = (r: S["RunOut"]): Run => r as unknown as Run;
-const toIteration = (i: S["IterationOut"]): Iteration => ({ ...i, marks_count: i.n_marks }) as unknown as Iteration;
-const toMark = (m: S["MarkOut"]): Mark => ({ ...m, explanation: m.explanation as unknown as Explanation });
+// The domain types are the generated ones (types.ts); these only rename or narrow what the API types loosely.
+const toEnv = (e: S["EnvOut"]): EnvInfo => ({ ...e, defaults: e.defaults as EnvDefaults });
+const toRun = (r: S["RunOut"]): Run => r;
+const toIteration = (i: S["IterationOut"]): Iteration => ({ ...i, marks_count: i.n_marks });
+const toMark = (m: S["MarkOut"]): Mark => ({ ...m, explanation: m.explanation as unknown as Explanation }); // MarkOut types it as a dict
 const toRule = (v: S["RuleValidateOut"]): RuleValidation => ({
   valid: v.valid,
   matching_steps: v.matching_steps ?? null,
@@ -57,7 +59,7 @@ const runPath = (id: number) => ({ path: { run_id: id } });
 const itPath = (id: number, i: number) => ({ path: { run_id: id, index: i } });
 
 export const api = {
-  listEnvs: async (): Promise<EnvInfo[]> => (await call(client.GET("/api/v1/envs"))) as unknown as EnvInfo[],
+  listEnvs: async (): Promise<EnvInfo[]> => (await call(client.GET("/api/v1/envs"))).map(toEnv),
   listRuns: async (): Promise<Run[]> =>
     (await call(client.GET("/api/v1/runs", { params: { query: { limit: 200 } } }))).items.map(toRun),
   getRun: async (id: number) => toRun(await call(client.GET("/api/v1/runs/{run_id}", { params: runPath(id) }))),
@@ -68,12 +70,12 @@ export const api = {
   getIteration: async (id: number, i: number) =>
     toIteration(await call(client.GET("/api/v1/runs/{run_id}/iterations/{index}", { params: itPath(id, i) }))),
   listTrajectories: async (id: number, i: number): Promise<Trajectory[]> =>
-    (await call(client.GET("/api/v1/runs/{run_id}/iterations/{index}/trajectories", { params: itPath(id, i) }))).items as unknown as Trajectory[],
+    (await call(client.GET("/api/v1/runs/{run_id}/iterations/{index}/trajectories", { params: itPath(id, i) }))).items,
   listMarks: async (id: number, i: number): Promise<Mark[]> =>
     (await call(client.GET("/api/v1/runs/{run_id}/iterations/{index}/marks", { params: itPath(id, i) }))).items.map(toMark),
   addMark: async (id: number, i: number, mark: NewMark) =>
     toMark(await call(client.POST("/api/v1/runs/{run_id}/iterations/{index}/marks", { params: itPath(id, i), body: mark }))),
-  updateMark: async (id: number, i: number, markId: number, patch: Partial<Omit<NewMark, "trajectory_id">>) =>
+  updateMark: async (id: number, i: number, markId: number, patch: MarkPatch) =>
     toMark(
       await call(
         client.PATCH("/api/v1/runs/{run_id}/iterations/{index}/marks/{mark_id}", {
@@ -85,7 +87,7 @@ export const api = {
   deleteMark: async (id: number, i: number, markId: number) =>
     call(client.DELETE("/api/v1/runs/{run_id}/iterations/{index}/marks/{mark_id}", { params: { path: { run_id: id, index: i, mark_id: markId } } })),
   submit: async (id: number, i: number) => call(client.POST("/api/v1/runs/{run_id}/iterations/{index}/submit", { params: itPath(id, i) })),
-  validateRule: async (body: { rule: string; env?: string; run_id?: number; trajectory_id?: number }, signal?: AbortSignal) =>
+  validateRule: async (body: RuleValidateIn, signal?: AbortSignal) =>
     toRule(await call(client.POST("/api/v1/rules/validate", { body, signal }))),
   eventsUrl: (id: number) => `${API_BASE}/runs/${id}/events`,
   exportUrl: (id: number, format: "json" | "csv", table?: "marks" | "iterations") =>

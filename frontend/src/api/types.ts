@@ -1,16 +1,26 @@
-// Domain types the UI works with. They mirror DESIGN §6 and the store models; `api/client.ts`
-// maps the generated OpenAPI types (schema.d.ts) onto these, tolerating optional fields.
+// Domain types the UI works with. Wherever the API has a shape for it, the type *is* the generated
+// OpenAPI type (schema.d.ts, `npm run gen:api`), so an API change shows up as a TypeScript error;
+// only UI-side refinements (typed env defaults, parsed explanations, rule errors, SSE events) and
+// fields the API does not send are written here.
+import type { components } from "./schema";
 
-export type ExplanationKind = "feature" | "action" | "rule";
+type S = components["schemas"];
 
-export interface FeatureInfo {
-  name: string;
-  low: number;
-  high: number;
-  kind: "discrete" | "continuous";
-  description?: string;
-}
+export type FeatureInfo = S["FeatureOut"];
+export type Step = S["StepOut"];
+export type Trajectory = S["TrajectoryOut"];
+export type NewMark = S["MarkIn"];
+export type MarkPatch = S["MarkPatch"];
+export type RuleValidateIn = S["RuleValidateIn"];
 
+/** What a mark explains: the API's tagged union of explanation bodies. */
+export type Explanation = S["MarkIn"]["explanation"];
+export type ExplanationKind = S["EnvOut"]["explanation_kinds"][number];
+
+export type RunStatus = S["RunOut"]["status"];
+export type IterationStatus = S["IterationOut"]["status"];
+
+/** An environment's default hyperparameters: the API sends a free-form dict; these keys are the ones the UI reads. */
 export interface EnvDefaults {
   k: number;
   n: number;
@@ -23,115 +33,24 @@ export interface EnvDefaults {
   [key: string]: unknown;
 }
 
-export interface EnvInfo {
-  name: string;
-  title: string;
-  description?: string;
-  features: FeatureInfo[];
-  actions: string[];
-  defaults: EnvDefaults;
-  explanation_kinds: ExplanationKind[];
-  has_true_reward?: boolean;
-  primary_metric?: string | null;
-  has_simulated_user?: boolean;
-  simulated_user_description?: string;
-  renderer?: string;
-}
+export type EnvInfo = Omit<S["EnvOut"], "defaults"> & { defaults: EnvDefaults };
 
-export type RunStatus = "queued" | "running" | "awaiting_feedback" | "stopped" | "done" | "failed";
-export type IterationStatus = "training" | "awaiting_feedback" | "shaping" | "done" | "failed";
-
-export interface Run {
-  id: number;
-  name?: string;
-  env: string;
-  k: number;
-  n: number;
-  m: number;
-  l: number;
-  p: number;
-  lmbda: number;
-  seed: number;
-  auto: boolean;
-  status: RunStatus;
-  current_iteration: number;
+/** A run as the API sends it, plus extras the UI shows when present (not in RunOut today). */
+export type Run = S["RunOut"] & {
   progress?: number | null;
-  error?: string | null;
-  created_at?: string;
-  updated_at?: string;
   baselines?: Record<string, Record<string, number>> | null;
-}
+};
 
-export interface NewRun {
-  env: string;
-  name?: string;
-  k: number;
-  n: number;
-  m: number;
-  l: number;
-  p: number;
-  lmbda: number;
-  seed: number;
-  auto: boolean;
-  evaluate_baselines: boolean;
-}
+/** The new-run form's body: RunCreate, with the name optional (the client sends "" when absent). */
+export type NewRun = Omit<S["RunCreate"], "name"> & { name?: string };
 
-export interface Iteration {
-  index: number;
-  status: IterationStatus;
-  progress: number;
-  steps_done?: number;
-  metrics: Record<string, unknown>;
-  timings?: Record<string, unknown>;
-  marks_count?: number;
-  submitted_at?: string | null;
-  last_error?: string | null;
-}
+/** An iteration as the API sends it; `marks_count` is the UI's name for `n_marks`. */
+export type Iteration = S["IterationOut"] & { marks_count: number };
 
-export interface Step {
-  features: Record<string, number>;
-  action: number;
-  action_name?: string;
-  env_reward: number;
-  true_reward?: number | null;
-  train_reward?: number | null;
-  shaping?: number | null;
-  frame?: Record<string, unknown> | null;
-}
+/** A mark as the API sends it, with the explanation (a free-form dict in MarkOut) read as the tagged union. */
+export type Mark = Omit<S["MarkOut"], "explanation"> & { explanation: Explanation };
 
-export interface Trajectory {
-  id: number;
-  rank: number;
-  env_return: number;
-  true_return?: number | null;
-  train_return?: number;
-  length: number;
-  steps: Step[];
-  final?: { features?: Record<string, number>; frame?: Record<string, unknown> | null } | null;
-  metrics?: Record<string, unknown>;
-}
-
-export type Explanation =
-  | { kind: "feature"; features: string[] }
-  | { kind: "action" }
-  | { kind: "rule"; rule: string };
-
-export interface Mark {
-  id: number;
-  trajectory_id: number;
-  start_step: number;
-  end_step: number;
-  explanation: Explanation;
-  created_at?: string;
-}
-
-export interface NewMark {
-  trajectory_id: number;
-  start_step: number;
-  end_step: number;
-  explanation: Explanation;
-}
-
+// UI-only: the rule check's answer reshaped for display (from RuleValidateOut's error + location).
 export interface RuleError {
   message: string;
   line?: number | null;
@@ -145,6 +64,7 @@ export interface RuleValidation {
   matching_steps?: number[] | null;
 }
 
+// UI-only: one server-sent event on /runs/{id}/events (not described by the OpenAPI schema).
 export interface RunEvent {
   type: string;
   data: Record<string, unknown>;

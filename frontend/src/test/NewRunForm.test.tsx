@@ -9,7 +9,7 @@ const inventory = {
   ...gridEnv,
   name: "inventory",
   title: "Inventory",
-  features: [{ name: "stock", low: 0, high: 50, kind: "discrete" as const }],
+  features: [{ name: "stock", low: 0, high: 50, kind: "discrete" as const, description: "" }],
   defaults: { k: 10000, n: 30, m: 10, l: 7, p: 10000, lmbda: 0.5 },
 };
 

@@ -3,7 +3,7 @@ import userEvent from "@testing-library/user-event";
 import { beforeEach, describe, expect, it, vi } from "vitest";
 import type { Mark, NewMark } from "../api/types";
 import { ApiError } from "../api/errors";
-import { gridEnv, iteration, makeTrajectory, run } from "./fixtures";
+import { gridEnv, iteration, makeMark, makeTrajectory, run } from "./fixtures";
 
 const state = vi.hoisted(() => ({ marks: [] as Mark[], nextId: 1, failNextAdd: false }));
 
@@ -18,7 +18,7 @@ vi.mock("../api/client", () => ({
         state.failNextAdd = false;
         throw new ApiError(409, "This iteration is no longer waiting for feedback.");
       }
-      const mark = { id: state.nextId++, ...m };
+      const mark = makeMark(state.nextId++, m);
       state.marks.push(mark);
       return mark;
     }),
@@ -150,7 +150,7 @@ describe("ReviewPage marking", () => {
 
   it("edits a mark in place with PATCH", async () => {
     const user = userEvent.setup({ delay: null });
-    state.marks = [{ id: 9, trajectory_id: 101, start_step: 2, end_step: 4, explanation: { kind: "action" } }];
+    state.marks = [makeMark(9, { trajectory_id: 101, start_step: 2, end_step: 4, explanation: { kind: "action" } })];
     vi.mocked(api.updateMark).mockImplementation(async (_r, _i, id, patch) => {
       const m = { ...state.marks.find((x) => x.id === id)!, ...patch } as Mark;
       state.marks = [m];

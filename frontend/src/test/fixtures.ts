@@ -1,15 +1,18 @@
-import type { EnvInfo, Iteration, Run, Trajectory } from "../api/types";
+import type { EnvInfo, Iteration, Mark, NewMark, Run, Trajectory } from "../api/types";
+
+// Full API shapes (the domain types are the generated OpenAPI ones), so a schema change breaks these too.
+const T0 = "2026-01-01T00:00:00Z";
 
 export const gridEnv: EnvInfo = {
   name: "gridworld",
   title: "GridWorld",
   description: "5×5 grid",
   features: [
-    { name: "agent_x", low: 0, high: 4, kind: "discrete" },
-    { name: "agent_y", low: 0, high: 4, kind: "discrete" },
-    { name: "goal_x", low: 0, high: 4, kind: "discrete" },
-    { name: "goal_y", low: 0, high: 4, kind: "discrete" },
-    { name: "orient", low: 0, high: 3, kind: "discrete" },
+    { name: "agent_x", low: 0, high: 4, kind: "discrete", description: "" },
+    { name: "agent_y", low: 0, high: 4, kind: "discrete", description: "" },
+    { name: "goal_x", low: 0, high: 4, kind: "discrete", description: "" },
+    { name: "goal_y", low: 0, high: 4, kind: "discrete", description: "" },
+    { name: "orient", low: 0, high: 3, kind: "discrete", description: "" },
   ],
   actions: ["forward", "turn"],
   defaults: { k: 20000, n: 50, m: 10, l: 5, p: 10000, lmbda: 0.1, lambdas_tried: [0.01, 0.05, 0.1, 0.2] },
@@ -17,6 +20,9 @@ export const gridEnv: EnvInfo = {
   has_true_reward: true,
   primary_metric: "goal",
   renderer: "gridworld",
+  env_kwargs: {},
+  has_simulated_user: true,
+  simulated_user_description: "",
 };
 
 export function makeTrajectory(id: number, rank: number, length: number): Trajectory {
@@ -28,6 +34,7 @@ export function makeTrajectory(id: number, rank: number, length: number): Trajec
     train_return: -length,
     length,
     steps: Array.from({ length }, (_, i) => ({
+      t: i,
       features: { agent_x: i % 5, agent_y: 1, goal_x: 4, goal_y: 4, orient: i % 4 },
       action: i % 2,
       action_name: i % 2 ? "turn" : "forward",
@@ -37,7 +44,8 @@ export function makeTrajectory(id: number, rank: number, length: number): Trajec
       shaping: null,
       frame: { size: 5, agent: [i % 5, 1], goal: [4, 4], orient: i % 4 },
     })),
-    final: null,
+    metrics: {},
+    final: { features: null, frame: null },
   };
 }
 
@@ -55,6 +63,37 @@ export const run: Run = {
   auto: false,
   status: "awaiting_feedback",
   current_iteration: 1,
+  env_kwargs: {},
+  dqn: {},
+  evaluate_baselines: false,
+  error: null,
+  created_at: T0,
+  updated_at: T0,
 };
 
-export const iteration: Iteration = { index: 1, status: "awaiting_feedback", progress: 1, metrics: {} };
+export const iteration: Iteration = {
+  index: 1,
+  status: "awaiting_feedback",
+  progress: 1,
+  steps_done: 200,
+  metrics: {},
+  timings: {},
+  n_marks: 0,
+  marks_count: 0,
+  attempts: 1,
+  last_error: null,
+  submitted_at: null,
+  created_at: T0,
+  updated_at: T0,
+};
+
+/** A stored mark (MarkOut's fields) made from a new one. */
+export const makeMark = (id: number, m: NewMark): Mark => ({
+  id,
+  iteration: 1,
+  trajectory_rank: 0,
+  author: null,
+  created_at: T0,
+  updated_at: T0,
+  ...m,
+});
