@@ -39,7 +39,7 @@ STEPS: list[tuple[str, str, dict[str, list[str]], dict[str, int]]] = [
     ("highway_sampling", "highway_sampling.py", {}, {"smoke": 300, "reduced": 300, "full": 1800}),
     ("iteration_overhead", "iteration_overhead.py", {}, {"smoke": 300, "reduced": 660, "full": 7200}),
     ("human_effort", "human_effort.py", {}, {"smoke": 300, "reduced": 420, "full": 12 * 3600}),
-    # item 5: bench/api_load.py alone, with a trainer, alone again (A, T, A); api_load.json stays H4's own run
+    # item 5: bench/api_load.py alone, with a trainer, alone again (A, T, A); api_load.json stays the API bench's own run
     ("api_under_training", "api_load.py", {}, {"smoke": 120, "reduced": 150, "full": 600}),
 ]
 API_SECONDS = {"smoke": 1.0, "reduced": 5.0, "full": 10.0}

@@ -60,7 +60,7 @@ def test_report_keeps_hand_written_sections(tmp_path: Path) -> None:
                                  "targets": [{"item": "x", "target": "≤ 1", "measured": 0.5, "met": True}]}, res)
     assert _strict(res / "demo.json")["value"] is None
     readme = tmp_path / "README.md"
-    readme.write_text("# Bench\n\nhand-written intro\n\n" + report.START + "\nold\n" + report.END + "\n\n## Notes by H3\nkeep me\n")
+    readme.write_text("# Bench\n\nhand-written intro\n\n" + report.START + "\nold\n" + report.END + "\n\n## Hand-written notes\nkeep me\n")
     report.update_readme(res, readme)
     text = readme.read_text()
     assert "hand-written intro" in text and "keep me" in text and "old" not in text
