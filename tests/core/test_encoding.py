@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from iters.core.encoding import (SuffixEncoder, WindowCodec, decode, encode_segment, important_mask,
+from iters.core.encoding import (WindowCodec, decode, encode_segment, important_mask,
                                  window_size)
 from iters.core.explanations import ActionExplanation, FeatureExplanation, RuleExplanation
 from iters.core.spec import FeatureSpec, TaskSpec, Trajectory
@@ -113,34 +113,8 @@ def test_trajectory_windows_are_all_segments(codec):
     assert_in_bounds(codec, w)
 
 
-def test_suffix_windows_match_segments(codec):
-    rng = np.random.default_rng(3)
-    tr = make_traj(9, rng)
-    enc = SuffixEncoder(codec, rng)
-    for t in range(0, 9):  # after action t: states 0..t+1, actions 0..t
-        w = enc(tr.states[:t + 2], tr.actions[:t + 1])
-        n = min(4, t + 1)
-        assert w.shape == (n, codec.size)
-        s, a, L = codec.decode(w)
-        assert L.tolist() == list(range(1, n + 1))
-        for i, length in enumerate(range(1, n + 1)):
-            np.testing.assert_array_equal(s[i, :length + 1], tr.states[t + 1 - length:t + 2])
-            np.testing.assert_array_equal(a[i, :length], tr.actions[t + 1 - length:t + 1])
-    assert enc(tr.states[:1], tr.actions[:0]).shape == (0, codec.size)
-    with pytest.raises(ValueError, match="states"):
-        enc(tr.states[:2], tr.actions[:2])
-    # returned copies are independent of the internal buffer
-    w1 = enc(tr.states[:3], tr.actions[:2])
-    w1c = w1.copy()
-    enc(tr.states[:6], tr.actions[:5])
-    np.testing.assert_array_equal(w1, w1c)
-
-
-def test_codec_suffix_windows_and_discrete_padding_with_fractional_bounds(codec):
+def test_discrete_padding_with_fractional_bounds():
     rng = np.random.default_rng(4)
-    tr = make_traj(5, rng)
-    w = codec.suffix_windows(tr.states[:4], tr.actions[:3])
-    assert w.shape == (3, codec.size) and w[:, -1].tolist() == [1, 2, 3]
     from iters.core.encoding import random_states
     s = random_states((5000,), np.array([0.5]), np.array([3.5]), np.array([True]), rng)
     assert set(np.unique(s).tolist()) == {1.0, 2.0, 3.0}

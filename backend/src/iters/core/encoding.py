@@ -219,67 +219,8 @@ class WindowCodec:
         offsets = np.arange(all_lens.size) - np.repeat(np.cumsum(counts) - counts, counts)
         return self.segment_windows(traj.states, traj.actions, offsets, all_lens, rng)
 
-    def suffix_encoder(self, rng: np.random.Generator) -> "SuffixEncoder":
-        """A :class:`SuffixEncoder` with its own fixed padding drawn from ``rng``."""
-        return SuffixEncoder(self, rng)
-
-    def suffix_windows(self, states_hist: np.ndarray, actions_hist: np.ndarray,
-                       rng: np.random.Generator | None = None) -> np.ndarray:
-        """Windows of lengths 1..min(l, T) ending at the latest step (cached encoder, fixed padding)."""
-        enc = getattr(self, "_suffix", None)
-        if enc is None or rng is not None:
-            enc = self._suffix = SuffixEncoder(self, rng if rng is not None else np.random.default_rng(0))
-        return enc(states_hist, actions_hist)
-
 
 def trajectory_windows(traj: "Trajectory", codec: WindowCodec, rng: np.random.Generator,
                        lengths: Iterable[int] | None = None) -> np.ndarray:
     """Free-function form of :meth:`WindowCodec.trajectory_windows` (windows for B⁽⁰⁾)."""
     return codec.trajectory_windows(traj, rng, lengths)
-
-
-class SuffixEncoder:
-    """The windows of lengths 1..min(l, t+1) ending at the latest step, for the shaping wrapper.
-
-    Cheap per env step: gather indices and the padding (drawn once, reused) are precomputed; each call
-    writes into a preallocated (l, size) buffer. ``states_hist`` holds the states so far including the
-    newest one (at least #actions + 1 rows), ``actions_hist`` the actions so far; only the last l+1 /
-    l rows are read. Window L (row L-1 of the result) is s_{t-L+1..t}, final state s_{t+1}, a_{t-L+1..t}.
-    """
-
-    def __init__(self, codec: WindowCodec, rng: np.random.Generator):
-        l, d = codec.l, codec.d
-        self.codec = codec
-        self._ws = np.empty((2 * (l + 1), d), dtype=np.float32)
-        self._ws[l + 1:] = random_states((l + 1,), codec.lows, codec.highs, codec.discrete_mask, rng)
-        self._wa = np.empty(2 * l, dtype=np.float32)
-        self._wa[l:] = random_actions((l,), codec.n_actions, rng)
-        L = np.arange(1, l + 1)[:, None]
-        j = np.arange(l + 1)[None, :]
-        self._sidx = np.where(j <= L, l - L + j, l + 1 + j)  # (l, l+1)
-        ja = np.arange(l)[None, :]
-        self._aidx = np.where(ja < L, l - L + ja, l + ja)  # (l, l)
-        self._out = np.empty((l, codec.size), dtype=np.float32)
-        self._out[:, -1] = np.arange(1, l + 1)
-        self._sview = self._out[:, :(l + 1) * d].reshape(l, l + 1, d)
-
-    def __call__(self, states_hist: np.ndarray, actions_hist: np.ndarray, copy: bool = True) -> np.ndarray:
-        """Return (min(l, T), size) windows, T = len(actions_hist); a view of the buffer if not ``copy``."""
-        l = self.codec.l
-        t = len(actions_hist)
-        n = min(l, t)
-        if n == 0:
-            return np.empty((0, self.codec.size), dtype=np.float32)
-        if len(states_hist) < t + 1:
-            raise ValueError(f"need {t + 1} states (incl. the newest) for {t} actions, got {len(states_hist)}")
-        self._ws[l + 1 - (n + 1):l + 1] = states_hist[len(states_hist) - (n + 1):]
-        self._wa[l - n:l] = actions_hist[t - n:]
-        np.take(self._ws, self._sidx[:n], axis=0, out=self._sview[:n], mode="clip")
-        np.take(self._wa, self._aidx[:n], out=self._out[:n, self.codec.actions_slice], mode="clip")
-        return self._out[:n].copy() if copy else self._out[:n]
-
-
-def suffix_windows(states_hist: np.ndarray, actions_hist: np.ndarray, codec: WindowCodec,
-                   rng: np.random.Generator) -> np.ndarray:
-    """One-off form of :class:`SuffixEncoder` (allocates; use the class in per-step loops)."""
-    return SuffixEncoder(codec, rng)(states_hist, actions_hist)

@@ -40,7 +40,7 @@ def window_l(codec: Any) -> int:
 class SuffixWindows:
     """Incremental encoder of the l suffix windows ending at the current step.
 
-    Unlike ``encoding.SuffixEncoder`` (fixed padding, full history), this keeps only a rolling history of
+    This keeps only a rolling history of
     l+1 states and always fills all l rows (rows ≥ n_valid are masked), and it refreshes the padding
     every step from a pool drawn once with ``encoding.random_states`` (same bounds convention).
     """
