@@ -19,6 +19,7 @@ from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
 
+from iters.core.envs.generic import dqn_defaults
 from iters.core.reward_model import configure_torch_threads
 from iters.core.shaping import ShapedReward, ShapingReplayBuffer
 from iters.core.spec import TaskSpec
@@ -26,16 +27,10 @@ from iters.core.spec import TaskSpec
 __all__ = ["DEFAULT_DQN", "dqn_kwargs_for", "ChunkEpsilon", "ProgressCallback", "exploration_fraction",
            "build_model", "train_chunk", "save_checkpoint", "load_checkpoint", "make_shaped_env"]
 
+# The reference configuration (shared with the task specs) plus the ε bounds the chunk schedule uses.
 DEFAULT_DQN: dict[str, Any] = {
-    "policy_kwargs": {"net_arch": [256, 256]},
-    "learning_rate": 5e-4,
-    "buffer_size": 15000,
-    "learning_starts": 200,
-    "batch_size": 32,
-    "train_freq": 1,
+    **dqn_defaults(0.98),
     "gradient_steps": 1,
-    "target_update_interval": 50,
-    "gamma": 0.98,
     "exploration_initial_eps": 1.0,
     "exploration_final_eps": 0.05,
 }
