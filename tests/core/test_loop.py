@@ -116,3 +116,21 @@ def test_reproduce_cli_writes_metrics_and_plot(tmp_path: Path) -> None:
     assert (out / "convergence.png").stat().st_size > 1000
     summary = json.loads((out / "summary.json").read_text())
     assert "ITERS λ=0.1" in summary and summary["meta"]["k"] == 250
+
+
+def test_b0_from_m_env_keeps_the_buffer_and_the_baseline(tmp_path: Path) -> None:
+    """B⁽⁰⁾ unrolled from M_env (Highway's setting): the buffer is written and M_env's model stays loadable."""
+    from stable_baselines3 import DQN
+
+    from iters.core.baselines import baseline_model_path
+
+    cfg = loop.RunConfig(env="gridworld", workdir=str(tmp_path / "run"), k=100, n=1, p=50, eval_episodes=2,
+                         summary_episodes=2, b0_episodes=2, b0_policy="m_env", dqn=dict(TINY_DQN))
+    res = loop.init_run(cfg)
+    assert res["b0_policy"] == "m_env" and res["buffer_size"] > 0
+    assert (tmp_path / "run/feedback/iter_0/buffer.npz").exists()
+    c = cfg.resolved()
+    task = loop.get_task("gridworld")
+    m_env = baseline_model_path(c.artifacts, "env", task, c.env_kwargs, c.seed, c.k, c.n, c.dqn, c.eval_episodes)
+    DQN.load(m_env, device="cpu")  # still a model, not overwritten by the buffer
+    assert loop.apply_feedback(cfg, 1, [])["buffer_size"] == res["buffer_size"]

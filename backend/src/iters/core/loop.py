@@ -156,8 +156,8 @@ def init_run(cfg: RunConfig) -> dict[str, Any]:
         from iters.core.baselines import baseline_model_path, train_baseline
         from stable_baselines3 import DQN
         train_baseline(task, "env", c.env_kwargs, c.seed, c.k, c.n, c.artifacts, c.dqn, c.eval_episodes)
-        path = baseline_model_path(c.artifacts, "env", task, c.env_kwargs, c.seed, c.k, c.n, c.dqn, c.eval_episodes)
-        act = policy_act(DQN.load(path, device="cpu"), deterministic=False)
+        m_env = baseline_model_path(c.artifacts, "env", task, c.env_kwargs, c.seed, c.k, c.n, c.dqn, c.eval_episodes)
+        act = policy_act(DQN.load(m_env, device="cpu"), deterministic=False)
     else:
         act = random_act(task.n_actions, _seed(c, 0, 1))
     trajs = unroll(task, c.env_kwargs, act, c.b0_episodes, _seed(c, 0, 2), codec, record_frames=False)
