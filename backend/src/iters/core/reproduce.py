@@ -164,6 +164,9 @@ def summarize_rows(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return res
 
 
+REFERENCE_COLUMNS = {"iter": "Iteration", "true_reward": "True reward"}
+
+
 def reference_frames(env: str) -> dict[str, Any]:
     import pandas as pd
 
@@ -172,7 +175,8 @@ def reference_frames(env: str) -> dict[str, Any]:
     for name, rel in (("IRS", "best_summary_expl/IRS.csv"), ("M_env", "model_env.csv"), ("M_true", "expert.csv")):
         path = root / rel
         if path.exists():
-            out[name] = pd.read_csv(path)
+            # the published CSVs name the same columns differently per env (GridWorld/Inventory vs Highway)
+            out[name] = pd.read_csv(path).rename(columns=REFERENCE_COLUMNS)
     return out
 
 
@@ -186,6 +190,8 @@ def reference_summary(env: str) -> dict[str, Any]:
                          for lm, g in last.groupby("lmbda")}
         else:
             res[name] = {"true_return": float(last["True reward"].mean())}
+        if "lane_changed" in df:  # Highway: the paper plots lane changes per 5-step window
+            res[name]["lane_changes_per_window"] = float(last["lane_changed"].mean())
     return res
 
 
