@@ -241,7 +241,7 @@ class MarkPatch(BaseModel):
     explanation: ExplanationIn | None = None
 
 
-class MarkOut(BaseModel):
+class MarkBase(BaseModel):
     id: int
     iteration: int
     trajectory_id: int
@@ -251,6 +251,9 @@ class MarkOut(BaseModel):
     explanation: dict[str, Any]
     author: str | None
     created_at: datetime
+
+
+class MarkOut(MarkBase):
     updated_at: datetime
 
 
@@ -281,16 +284,8 @@ class RuleValidateOut(BaseModel):
 
 
 # ---- events and export -------------------------------------------------------------------------
-class ExportMark(BaseModel):
-    id: int
-    iteration: int
-    trajectory_id: int
-    trajectory_rank: int
-    start_step: int
-    end_step: int
-    explanation: dict[str, Any]
-    author: str | None
-    created_at: datetime
+class ExportMark(MarkBase):  # a mark as exported: no edit time
+    pass
 
 
 class RunExport(BaseModel):
