@@ -31,6 +31,10 @@ RUN_STATUSES = ("queued", "running", "awaiting_feedback", "stopped", "done", "fa
 RUN_TERMINAL = ("stopped", "done", "failed")
 ITERATION_STATUSES = ("training", "awaiting_feedback", "shaping", "done", "failed")
 BASELINE_KINDS = ("m_env", "m_true")
+# Runs can be deleted: SQLite would hand a deleted row's id (max + 1) to the next row, and with it a
+# deleted run's artifact directory or an iteration's cache key. AUTOINCREMENT (migration 0002) never
+# reuses one, like PostgreSQL's sequences.
+NEVER_REUSE_IDS = {"sqlite_autoincrement": True}
 
 
 class UTCDateTime(TypeDecorator[datetime]):
@@ -77,7 +81,7 @@ class Run(Base):
     """One ITERS run: environment, ITERS and DQN parameters, seed and lifecycle status."""
 
     __tablename__ = "runs"
-    __table_args__ = (Index("ix_runs_owner_id_id", "owner_id", "id"),)
+    __table_args__ = (Index("ix_runs_owner_id_id", "owner_id", "id"), NEVER_REUSE_IDS)
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     owner_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"))
@@ -112,7 +116,7 @@ class Iteration(Base):
     """One ITERS iteration of a run (1-based), with the worker's claim on its current phase."""
 
     __tablename__ = "iterations"
-    __table_args__ = (UniqueConstraint("run_id", "index", name="uq_iterations_run_index"),)
+    __table_args__ = (UniqueConstraint("run_id", "index", name="uq_iterations_run_index"), NEVER_REUSE_IDS)
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), index=True)
@@ -156,7 +160,8 @@ class TrajectoryRow(Base):
     """
 
     __tablename__ = "trajectories"
-    __table_args__ = (UniqueConstraint("iteration_id", "rank", name="uq_trajectories_iteration_rank"),)
+    __table_args__ = (UniqueConstraint("iteration_id", "rank", name="uq_trajectories_iteration_rank"),
+                      NEVER_REUSE_IDS)
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     iteration_id: Mapped[int] = mapped_column(
@@ -178,6 +183,7 @@ class Mark(Base):
     """A marked inclusive step range of one trajectory with its explanation (feature|action|rule)."""
 
     __tablename__ = "marks"
+    __table_args__ = NEVER_REUSE_IDS
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     iteration_id: Mapped[int] = mapped_column(

@@ -36,10 +36,24 @@ def run_migrations_online() -> None:
     engine = make_engine(_url())
     try:
         with engine.connect() as conn:
-            context.configure(connection=conn, target_metadata=target_metadata, render_as_batch=True)
-            with context.begin_transaction():
-                context.run_migrations()
-            conn.commit()
+            sqlite = conn.dialect.name == "sqlite"
+            if sqlite:
+                # SQLite's table-rebuild procedure: foreign keys off (a DROP TABLE would otherwise
+                # cascade-delete the child rows), set outside any transaction (a no-op inside one),
+                # checked before the commit.
+                conn.connection.dbapi_connection.execute("PRAGMA foreign_keys=OFF")
+            try:
+                context.configure(connection=conn, target_metadata=target_metadata, render_as_batch=True)
+                with context.begin_transaction():
+                    context.run_migrations()
+                    if sqlite:
+                        broken = conn.exec_driver_sql("PRAGMA foreign_key_check").fetchall()
+                        if broken:
+                            raise RuntimeError(f"foreign keys broken by the migration: {broken[:10]}")
+                conn.commit()
+            finally:
+                if sqlite:
+                    conn.connection.dbapi_connection.execute("PRAGMA foreign_keys=ON")
     finally:
         engine.dispose()
 
