@@ -15,6 +15,8 @@ from iters.settings import Settings, get_settings
 START_RUN = "iters.start_run"
 TRAIN_ITERATION = "iters.train_iteration"
 APPLY_FEEDBACK = "iters.apply_feedback"
+# After a run was deleted: remove its artifact directory on the worker side (kwargs: run_id).
+DELETE_RUN_FILES = "iters.delete_run_files"
 TRAINING_QUEUE = "training"
 
 

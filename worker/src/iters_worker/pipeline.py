@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import shutil
 import threading
 import time
 import traceback
@@ -28,6 +29,7 @@ from iters.store import iterations as its
 from iters.store import runs as runs_repo
 from iters.store.models import RUN_TERMINAL, Run
 from iters_worker import store_ops as ops
+from iters.settings import Settings
 from iters_worker.config import WorkerSettings, run_dir
 
 log = logging.getLogger("iters_worker")
@@ -117,6 +119,15 @@ def _run(ctx: Context, run_id: int) -> Run:
         return run
 
 
+def _run_exists(ctx: Context, run_id: int) -> bool:
+    try:
+        with _session(ctx) as s:
+            return s.get(Run, run_id) is not None
+    except Exception:  # the store is unreachable: treat the error as a real one
+        log.exception("could not check whether run %s exists", run_id)
+        return True
+
+
 def _check_active(ctx: Context, claim: ops.Claim, hb: _Heartbeat | None = None) -> None:
     """The safe-point check: raise if our claim was taken over or the run was stopped."""
     if hb is not None and hb.lost.is_set():
@@ -152,6 +163,8 @@ def _phase(ctx: Context, claim: ops.Claim) -> Iterator[_Heartbeat]:
                 ops.release_with_error(s, claim, f"stopped: {exc}")
             raise
         except Exception as exc:
+            if not _run_exists(ctx, claim.run_id):  # deleted meanwhile: its rows are gone, nothing to record
+                raise RunStopped(f"run {claim.run_id} was deleted") from exc
             tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__)[-6:])
             msg = f"{claim.phase} attempt {claim.attempt} on {ctx.worker}: {type(exc).__name__}: {exc}\n{tb}"
             final = claim.attempt >= ctx.settings.max_attempts
@@ -327,6 +340,34 @@ def recover(ctx: Context) -> list[NextTask]:
     if out:
         log.warning("recovery: re-enqueueing %s", out)
     return out
+
+
+def remove_run_files(settings: Settings, run_id: int, session_factory: sessionmaker[Session] | None = None) -> bool:
+    """Remove a deleted run's artifact directory (``artifacts_dir/run_<id>``); False if there was none.
+
+    Only that directory, computed from the integer id, is touched: a symlink in its place is
+    unlinked, not followed. With ``session_factory``, a run that still exists keeps its files
+    (a stray message must not wipe a live run's checkpoints).
+    """
+    if isinstance(run_id, bool) or not isinstance(run_id, int) or run_id < 1:
+        raise ValueError(f"not a run id: {run_id!r}")
+    if session_factory is not None:
+        with session_factory() as s:
+            if s.get(Run, run_id) is not None:
+                log.warning("run %s still exists: its files are kept", run_id)
+                return False
+    base = Path(settings.artifacts_dir).resolve()
+    target = run_dir(settings, run_id)
+    if target.parent.resolve() != base or target.name != f"run_{run_id}":
+        raise ValueError(f"{target} is not a run directory under {base}")
+    if target.is_symlink() or target.is_file():
+        target.unlink()
+        return True
+    if not target.exists():
+        return False
+    shutil.rmtree(target)
+    log.info("run %s: removed %s", run_id, target)
+    return True
 
 
 # ---- helpers -------------------------------------------------------------------------------

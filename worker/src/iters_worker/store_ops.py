@@ -65,7 +65,11 @@ def claim(
     if run is None or run.status in RUN_TERMINAL:
         session.rollback()
         return ClaimRefused("stopped", f"run {run_id} is {run.status if run else 'missing'}")
-    it = its.ensure_iteration(session, run_id, index)
+    try:
+        it = its.ensure_iteration(session, run_id, index)
+    except LookupError:  # deleted since the check above
+        session.rollback()
+        return ClaimRefused("stopped", f"run {run_id} is missing")
     if phase in _phases_done(it) or it.status in ("done", "failed"):
         return ClaimRefused("done", f"iteration {index} is {it.status}; {phase} done")
     if phase == "init" and it.status != "training":

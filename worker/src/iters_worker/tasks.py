@@ -4,7 +4,8 @@ Each task runs one phase and enqueues its follow-ups after the phase committed. 
 duplicate message is a no-op (the DB claim). A failed phase is retried up to ``max_attempts`` in all
 (the claim log in the iteration counts attempts, so retries and redeliveries share the cap) with the
 reason recorded in ``iteration.last_error``; then the iteration and the run are failed.
-A stopped run ends at the next safe point (progress callback, between phases).
+A stopped run ends at the next safe point (progress callback, between phases); a task for a deleted run
+finds nothing to claim and ends quietly. ``iters.delete_run_files`` removes a deleted run's artifacts.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from typing import Any, Callable
 from celery import Task
 from sqlalchemy.exc import OperationalError
 
-from iters.queue import APPLY_FEEDBACK, START_RUN, TRAIN_ITERATION, TRAINING_QUEUE
+from iters.queue import APPLY_FEEDBACK, DELETE_RUN_FILES, START_RUN, TRAIN_ITERATION, TRAINING_QUEUE
 from iters_worker import pipeline
 from iters_worker.app import app
 from iters_worker.config import get_worker_settings, worker_id
@@ -83,6 +84,15 @@ def train_iteration(self: Task, run_id: int, iteration: int) -> str:
 def apply_feedback(self: Task, run_id: int, iteration: int) -> str:
     """Apply the iteration's marks, retrain R_s, then enqueue the next chunk or finish the run."""
     return _execute(self, pipeline.apply_feedback, int(run_id), int(iteration))
+
+
+@app.task(name=DELETE_RUN_FILES, **_opts)
+def delete_run_files(self: Task, run_id: int) -> str:
+    """Remove a deleted run's artifact directory (sent by the API after the delete; no torch)."""
+    from iters_worker.db import session_factory
+
+    removed = pipeline.remove_run_files(get_worker_settings(), int(run_id), session_factory())
+    return "removed" if removed else "nothing to remove"
 
 
 def sweep_abandoned() -> list[pipeline.NextTask]:

@@ -44,7 +44,10 @@ def list_iterations(session: Session, run_id: int) -> list[Iteration]:
 
 
 def ensure_iteration(session: Session, run_id: int, index: int, commit: bool = True) -> Iteration:
-    """Get or create iteration ``index`` (status ``training``); safe when two processes race."""
+    """Get or create iteration ``index`` (status ``training``); safe when two processes race.
+
+    Raises ``LookupError`` if the run does not exist (e.g. it was deleted meanwhile).
+    """
     it = get_iteration(session, run_id, index)
     if it is None:
         try:
@@ -53,7 +56,8 @@ def ensure_iteration(session: Session, run_id: int, index: int, commit: bool = T
                 session.add(it)
         except IntegrityError:
             it = get_iteration(session, run_id, index)
-            assert it is not None
+            if it is None:  # not a racing insert: the run's foreign key failed
+                raise LookupError(f"run {run_id} does not exist") from None
     if commit:
         session.commit()
     return it

@@ -1,12 +1,22 @@
-"""Runs: creation, listing with pagination, lookup scoped to the owner, status changes."""
+"""Runs: creation, listing with pagination, lookup scoped to the owner, status changes, deletion."""
 from __future__ import annotations
 
-from typing import Any
+from datetime import timedelta
+from typing import Any, Literal
 
-from sqlalchemy import func, select, update
+from sqlalchemy import delete, exists, func, select, update
 from sqlalchemy.orm import Session
 
-from iters.store.models import RUN_STATUSES, RUN_TERMINAL, Run, utcnow
+from iters.store.models import RUN_STATUSES, RUN_TERMINAL, Iteration, Run, utcnow
+
+
+class RunNotDeletable(Exception):
+    """The run cannot be deleted now: ``active`` (not stopped/done/failed) or ``claimed`` (a live
+    worker still holds a claim on one of its iterations). ``str(exc)`` says what to do."""
+
+    def __init__(self, reason: Literal["active", "claimed"], message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 def create_run(session: Session, owner_id: int, **fields: Any) -> Run:
@@ -71,3 +81,47 @@ def is_run_active(session: Session, run_id: int) -> bool:
     """False once the run is stopped, done or failed (the worker should end its work)."""
     status = session.scalar(select(Run.status).where(Run.id == run_id))
     return status is not None and status not in RUN_TERMINAL
+
+
+def _live_claim(run_id: int, cutoff: Any) -> Any:
+    """EXISTS: an iteration of the run claimed by a worker whose heartbeat is newer than ``cutoff``."""
+    beat = func.coalesce(Iteration.heartbeat_at, Iteration.claimed_at)
+    return exists().where(Iteration.run_id == run_id, Iteration.claimed_by.is_not(None), beat >= cutoff)
+
+
+def delete_run(
+    session: Session, run_id: int, owner_id: int | None = None, *, stale_after_s: float = 60.0,
+    commit: bool = True,
+) -> bool:
+    """Delete a finished run with its iterations, trajectories and marks. True if deleted.
+
+    False if the run does not exist (or, with ``owner_id``, is someone else's). Raises
+    :class:`RunNotDeletable` if the run is not stopped/done/failed, or if one of its iterations is
+    still claimed by a worker whose heartbeat is fresher than ``stale_after_s`` (a stopped run's
+    worker ends at its next safe point and releases the claim). One conditional ``DELETE``, so a
+    worker cannot claim in between (claims need an active run); the children go by the foreign
+    keys' ``ON DELETE CASCADE``. Cached baselines are shared by runs of the same configuration and
+    stay. The run's artifact files are not touched here (the worker removes them).
+    """
+    cutoff = utcnow() - timedelta(seconds=stale_after_s)
+    cond = [Run.id == run_id, Run.status.in_(RUN_TERMINAL), ~_live_claim(run_id, cutoff)]
+    if owner_id is not None:
+        cond.append(Run.owner_id == owner_id)
+    res = session.execute(delete(Run).where(*cond).execution_options(synchronize_session=False))
+    if res.rowcount == 1:
+        run = session.get(Run, run_id)  # drop a loaded copy from the session, if any
+        if run is not None:
+            session.expunge(run)
+        if commit:
+            session.commit()
+        return True
+    row = session.execute(select(Run.owner_id, Run.status).where(Run.id == run_id)).first()
+    if row is None or (owner_id is not None and row.owner_id != owner_id):
+        return False
+    if row.status not in RUN_TERMINAL:
+        raise RunNotDeletable("active", f"run {run_id} is {row.status}; stop it first "
+                                        f"(POST /runs/{run_id}/stop), then delete it")
+    index = session.scalar(select(Iteration.index).where(
+        Iteration.run_id == run_id, Iteration.claimed_by.is_not(None)).order_by(Iteration.index.desc()))
+    raise RunNotDeletable("claimed", f"run {run_id} is {row.status}, but a worker is still finishing a chunk "
+                                     f"of iteration {index or '?'}; retry in a few seconds")

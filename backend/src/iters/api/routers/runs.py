@@ -1,4 +1,4 @@
-"""Runs: create (validated against the environment), list, get, stop, export."""
+"""Runs: create (validated against the environment), list, get, stop, delete, export."""
 from __future__ import annotations
 
 import csv
@@ -12,11 +12,11 @@ from fastapi.responses import JSONResponse
 from sqlalchemy import select
 
 from iters.api.deps import DbSession, ReadSession, State, UserDep
-from iters.api.errors import ApiError, invalid, responses
+from iters.api.errors import ApiError, invalid, not_found, responses
 from iters.api.routers.common import RunId, iteration_out, mark_counts, owned_run, run_out
 from iters.api.schemas import ExportMark, Page, RunCreate, RunExport, RunOut
 from iters.core.spec import TaskSpec
-from iters.queue import START_RUN
+from iters.queue import DELETE_RUN_FILES, START_RUN
 from iters.store import iterations as it_repo
 from iters.store import marks as marks_repo
 from iters.store import runs as runs_repo
@@ -162,6 +162,31 @@ def stop_run(run_id: RunId, session: DbSession, user: UserDep) -> RunOut:
     runs_repo.stop_run(session, run.id)
     session.refresh(run)
     return run_out(run)
+
+
+@router.delete("/runs/{run_id}", status_code=204, responses=responses(409))
+def delete_run(run_id: RunId, state: State, session: DbSession, user: UserDep) -> Response:
+    """Delete a stopped, done or failed run with its iterations, trajectories and marks.
+
+    A run still in progress is a 409: stop it first (``POST /runs/{id}/stop``). So is a stopped run
+    whose worker is still finishing a chunk (its claim has a fresh heartbeat): retry shortly. The
+    run's files are removed by the worker afterwards (``iters.delete_run_files``); if the task queue
+    is unreachable the run is deleted all the same and its files stay behind.
+    """
+    run = owned_run(session, run_id, user.id)
+    try:
+        deleted = runs_repo.delete_run(session, run.id, user.id, stale_after_s=state.settings.stale_after_s)
+    except runs_repo.RunNotDeletable as exc:
+        headers = {"Retry-After": "5"} if exc.reason == "claimed" else None
+        raise ApiError(409, "conflict", str(exc), headers=headers) from None
+    if not deleted:  # deleted by a concurrent request
+        raise not_found(f"run {run_id}")
+    try:
+        state.queue.enqueue(DELETE_RUN_FILES, run_id=run_id)
+    except Exception as exc:  # the files only take disk space; nothing reads them any more
+        log.warning("run %s deleted, but enqueueing %s failed (its files stay): %s", run_id,
+                    DELETE_RUN_FILES, exc)
+    return Response(status_code=204)
 
 
 @router.get(
