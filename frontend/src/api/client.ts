@@ -65,6 +65,10 @@ export const api = {
   getRun: async (id: number) => toRun(await call(client.GET("/api/v1/runs/{run_id}", { params: runPath(id) }))),
   createRun: async (body: NewRun) => toRun(await call(client.POST("/api/v1/runs", { body: { ...body, name: body.name ?? "" } }))),
   stopRun: async (id: number) => toRun(await call(client.POST("/api/v1/runs/{run_id}/stop", { params: runPath(id) }))),
+  /** Delete a stopped/done/failed run with its iterations and marks (409 with the reason otherwise). */
+  deleteRun: async (id: number): Promise<void> => {
+    await call(client.DELETE("/api/v1/runs/{run_id}", { params: runPath(id) }));
+  },
   listIterations: async (id: number): Promise<Iteration[]> =>
     (await call(client.GET("/api/v1/runs/{run_id}/iterations", { params: runPath(id) }))).items.map(toIteration),
   getIteration: async (id: number, i: number) =>

@@ -1,11 +1,15 @@
 import { api } from "../api/client";
-import type { EnvInfo, Run } from "../api/types";
+import { ApiError, errorText } from "../api/errors";
+import type { EnvInfo, Run, RunStatus } from "../api/types";
 import { NewRunForm } from "../components/NewRunForm";
 import { ErrorNote, ProgressBar, StatusBadge } from "../components/StatusBadge";
 import { fmtSteps, fmtTime } from "../lib/format";
 import { href, navigate } from "../lib/router";
 import { useAsync } from "../lib/useAsync";
-import { useEffect } from "react";
+import { useEffect, useState } from "react";
+
+/** Runs that may be deleted: the API answers 409 for the others (stop them first). */
+const DELETABLE: RunStatus[] = ["stopped", "done", "failed"];
 
 function runProgress(r: Run): number {
   const base = Math.max(0, (r.current_iteration || 1) - 1);
@@ -20,6 +24,29 @@ export function RunsPage({ envs, showForm }: { envs: EnvInfo[]; showForm: boolea
     return () => clearInterval(t);
   }, [runs.reload]);
   const list = [...(runs.data ?? [])].sort((a, b) => b.id - a.id);
+  const [confirming, setConfirming] = useState<number | null>(null);
+  const [deleting, setDeleting] = useState<number | null>(null);
+  const [deleteError, setDeleteError] = useState<string | null>(null);
+
+  async function deleteRun(id: number) {
+    setDeleting(id);
+    setDeleteError(null);
+    try {
+      await api.deleteRun(id);
+    } catch (e) {
+      if (!(e instanceof ApiError && e.status === 404)) {
+        // e.g. 409 "run 3 is running; stop it first ..." or "a worker is still finishing a chunk ...": the API's words
+        setDeleteError(errorText(e));
+        setDeleting(null);
+        return;
+      }
+      // 404: already gone (deleted elsewhere): drop the row all the same
+    }
+    runs.setData((rows) => rows?.filter((r) => r.id !== id));
+    setConfirming(null);
+    setDeleting(null);
+    void runs.reload(); // also supersedes a poll that started before the delete
+  }
   const envTitle = (n: string) => envs.find((e) => e.name === n)?.title || n;
 
   return (
@@ -42,6 +69,7 @@ export function RunsPage({ envs, showForm }: { envs: EnvInfo[]; showForm: boolea
           )}
         </div>
         <ErrorNote error={runs.error} />
+        <ErrorNote error={deleteError} onDismiss={() => setDeleteError(null)} />
         {list.length === 0 && !runs.loading && !runs.error && (
           <div className="empty">
             <p>No runs yet.</p>
@@ -60,6 +88,9 @@ export function RunsPage({ envs, showForm }: { envs: EnvInfo[]; showForm: boolea
                 <th className="w-progress">Progress</th>
                 <th>Parameters</th>
                 <th>Created</th>
+                <th>
+                  <span className="sr-only">Actions</span>
+                </th>
               </tr>
             </thead>
             <tbody>
@@ -84,6 +115,37 @@ export function RunsPage({ envs, showForm }: { envs: EnvInfo[]; showForm: boolea
                     k={fmtSteps(r.k)} m={r.m} l={r.l} λ={r.lmbda}
                   </td>
                   <td className="small muted">{fmtTime(r.created_at)}</td>
+                  <td className="row-actions" onClick={(e) => e.stopPropagation()}>
+                    {DELETABLE.includes(r.status) &&
+                      (confirming === r.id ? (
+                        <span className="confirm-delete" role="group" aria-label={`Confirm deleting run ${r.id}`}>
+                          <span className="small">Delete with its feedback?</span>
+                          <button
+                            type="button"
+                            className="btn danger-ghost small"
+                            onClick={() => void deleteRun(r.id)}
+                            disabled={deleting === r.id}
+                          >
+                            {deleting === r.id ? "Deleting…" : "Delete"}
+                          </button>
+                          <button type="button" className="btn ghost small" onClick={() => setConfirming(null)} disabled={deleting === r.id}>
+                            Cancel
+                          </button>
+                        </span>
+                      ) : (
+                        <button
+                          type="button"
+                          className="btn ghost small danger-text"
+                          onClick={() => {
+                            setConfirming(r.id);
+                            setDeleteError(null);
+                          }}
+                          aria-label={`Delete run ${r.id}`}
+                        >
+                          Delete
+                        </button>
+                      ))}
+                  </td>
                 </tr>
               ))}
             </tbody>
