@@ -219,7 +219,7 @@ def bench_env(env: str, bcfg: dict[str, Any], seed: int = 0, profile_it: bool = 
     tmp = Path(tempfile.mkdtemp(prefix=f"iters-bench-{env}-"))
     try:
         kw: dict[str, Any] = {"k": k, "n": pairs + 1, "seed": seed}
-        for key in ("p", "eval_episodes", "summary_episodes"):
+        for key in ("p", "eval_episodes", "summary_episodes", "rs_fit"):
             if bcfg.get(key) is not None:
                 kw[key] = bcfg[key]
         if env in bcfg["b0_episodes"]:
@@ -262,15 +262,15 @@ def bench_env(env: str, bcfg: dict[str, Any], seed: int = 0, profile_it: bool = 
               "buffer_s", "rs_fit_s"]
     return {"env": env, "k": k, "k_paper": k_paper, "pairs": pairs, "config": {
         key: getattr(c, key) for key in ("k", "n", "m", "l", "p", "lmbda", "eval_episodes", "summary_episodes",
-                                         "b0_episodes", "b0_policy")},
+                                         "b0_episodes", "b0_policy", "rs_fit")},
             "init_run_s": t_init, "first_iteration": first, "rows": rows, "ratio": ratio,
             "ratio_projected_paper_k": projected, "phase_medians_s": {p: med(p) for p in phases},
             "plain_median_s": plain_med, "profile_iteration_1": profile}
 
 
-def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR) -> dict[str, Any]:
+def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR, rs_fit: str | None = None) -> dict[str, Any]:
     """Benches each env in turn and rewrites the result after each (a time limit keeps what is done)."""
-    bcfg = BUDGETS[budget]
+    bcfg = {**BUDGETS[budget], **({"rs_fit": rs_fit} if rs_fit else {})}
     t_start = time.perf_counter()
     machine = report.machine_info()
     per: dict[str, Any] = {}
@@ -342,7 +342,8 @@ def _result(per: dict[str, Any], bcfg: dict[str, Any], budget: str, machine: dic
         notes.append(f"Budget {budget}: k and B⁽⁰⁾ smaller than the paper's ({bcfg['k']}, b0_episodes "
                      f"{bcfg['b0_episodes']}); the ratio at small k overstates the overhead, see the projection.")
     res = {"title": "Item 2 — ITERS overhead per iteration (whole iteration / plain DQN.learn(k))", "budget": budget,
-           "machine": machine, "config": bcfg, "command": f"python bench/iteration_overhead.py --budget {budget}",
+           "machine": machine, "config": bcfg, "command": f"python bench/iteration_overhead.py --budget {budget}"
+           + (f" --rs-fit {bcfg['rs_fit']}" if bcfg.get("rs_fit") else ""),
            "envs": {e: {k: v for k, v in r.items() if k != "profile_iteration_1"} for e, r in per.items()},
            "tables": tables, "targets": targets, "notes": notes, "profile": profile,
            "seconds": time.perf_counter() - t_start}
@@ -351,8 +352,11 @@ def _result(per: dict[str, Any], bcfg: dict[str, Any], budget: str, machine: dic
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    a = report.bench_args(__doc__.split("\n")[0], argv)
-    res = run(a.budget, a.out)
+    def extra(ap: Any) -> None:
+        ap.add_argument("--rs-fit", choices=("full", "incremental"), default=None,
+                        help="R_s refit mode of the ITERS iterations (default: RunConfig's)")
+    a = report.bench_args(__doc__.split("\n")[0], argv, extra=extra)
+    res = run(a.budget, a.out, rs_fit=a.rs_fit)
     for t in res["targets"]:
         print(t["item"], report._cell(t["measured"]), t["met"])
     for n in res["notes"]:

@@ -1,6 +1,7 @@
 """A tiny end-to-end ITERS loop on GridWorld, and resuming it after the process is killed mid-chunk."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -134,3 +135,16 @@ def test_b0_from_m_env_keeps_the_buffer_and_the_baseline(tmp_path: Path) -> None
     m_env = baseline_model_path(c.artifacts, "env", task, c.env_kwargs, c.seed, c.k, c.n, c.dqn, c.eval_episodes)
     DQN.load(m_env, device="cpu")  # still a model, not overwritten by the buffer
     assert loop.apply_feedback(cfg, 1, [])["buffer_size"] == res["buffer_size"]
+
+
+def test_incremental_rs_fit_refits_on_the_changed_rows(tmp_path: Path) -> None:
+    """rs_fit="incremental": the second refit trains on the new/recounted rows plus rehearsal, not all of B."""
+    cfg = dataclasses.replace(tiny_cfg(tmp_path / "run"), rs_fit="incremental")
+    rows = loop.run_iters(cfg, always_mark, progress=False)
+    fb1 = json.loads((tmp_path / "run/feedback/iter_1/result.json").read_text())
+    fb2 = json.loads((tmp_path / "run/feedback/iter_2/result.json").read_text())
+    assert "n_per_epoch" not in fb1  # the first fit has nothing to rehearse against: all of B
+    assert fb2["mark_counts"] == [2.0] and fb2["n"] == rows[1]["buffer_size"]
+    assert 0 < fb2["n_per_epoch"] <= fb2["n"]
+    with pytest.raises(ValueError, match="rs_fit"):
+        loop.RunConfig(env="gridworld", workdir=str(tmp_path), rs_fit="sometimes")

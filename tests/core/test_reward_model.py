@@ -61,3 +61,34 @@ def test_predict_shape_and_save_load(tmp_path) -> None:
 def test_same_seed_same_init() -> None:
     x = np.ones((2, 8), np.float32)
     np.testing.assert_array_equal(RewardModel(8, seed=5).predict(x), RewardModel(8, seed=5).predict(x))
+
+
+def test_incremental_fit_learns_the_change_and_keeps_the_rest() -> None:
+    """Iteration 2 marks a new pattern: an incremental refit learns it from the changed rows plus a
+    rehearsal sample, per epoch touches far fewer rows than |B|, and keeps the old targets."""
+    rng = np.random.default_rng(0)
+    n_old, n_new, size = 12_000, 1_000, 16
+    w = rng.integers(0, 2, size=(n_old + n_new, size)).astype(np.float32)
+    w[:n_old, 5] = 0.0
+    m = np.zeros(n_old + n_new, np.float32)
+    m[:1500], w[:1500, :4] = 1.0, 1.0  # pattern A, marked in iteration 1
+    w[1500:n_old, 0] = 0.0  # unmarked rows never show pattern A
+    model = RewardModel(size, seed=0, epochs=10, batch_size=256)
+    model.fit(ToyBuffer(w[:n_old], m[:n_old]))
+    w[n_old:, 5], m[n_old:] = 2.0, 2.0  # pattern B (feature 5 == 2), marked twice in iteration 2
+    res = model.fit_incremental(w, -m, np.arange(n_old, n_old + n_new), min_rehearsal=1000)
+    assert res["n"] == n_old + n_new and res["n_per_epoch"] < (n_old + n_new) / 4
+    pred = model.predict(w)
+    assert abs(pred[n_old:].mean() + 2.0) < 0.25, pred[n_old:].mean()
+    assert abs(pred[:1500].mean() + 1.0) < 0.25, pred[:1500].mean()
+    assert abs(pred[1500:n_old].mean()) < 0.25, pred[1500:n_old].mean()
+
+
+def test_first_fit_ignores_changed_and_full_fit_is_unchanged() -> None:
+    """Before any fit there is nothing to rehearse against: ``changed`` falls back to a full fit."""
+    buf = toy_buffer(n=1200)
+    a, b = RewardModel(16, seed=2, epochs=3), RewardModel(16, seed=2, epochs=3)
+    ra = a.fit(buf)
+    rb = b.fit(buf, changed=np.arange(10))
+    assert "n_per_epoch" not in rb and ra == rb
+    np.testing.assert_array_equal(a.predict(buf.windows), b.predict(buf.windows))

@@ -5,6 +5,7 @@ import os
 import socket
 from functools import lru_cache
 from pathlib import Path
+from typing import Literal
 
 from iters.settings import Settings
 
@@ -30,6 +31,9 @@ class WorkerSettings(Settings):
     summary_episodes: int = 50
     eval_episodes: int = 100
     torch_threads: int = 1
+    # R_s refit after feedback: "full" (all of B every epoch, the reference) or "incremental"
+    # (changed rows + rehearsal; bench/rs_refit_modes.py compares them).
+    rs_fit: Literal["full", "incremental"] = "full"
     # Episodes of B⁽⁰⁾ (None: the task's default, e.g. 100 for GridWorld); small in tests.
     b0_episodes: int | None = None
     # "module:Class" of the core steps (tests substitute a fake to exercise the queue machinery).

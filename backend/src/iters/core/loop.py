@@ -71,6 +71,7 @@ class RunConfig:
     deterministic_summary: bool = True
     artifacts: str | None = None  # shared cache (baselines); default workdir/artifacts
     threads: int = 1
+    rs_fit: str = "full"  # "full": every epoch over all of B (reference) | "incremental": changed rows + rehearsal
     prune: bool = True  # drop replay buffers / feedback buffers older than the previous iteration
 
     def resolved(self) -> "RunConfig":
@@ -84,6 +85,10 @@ class RunConfig:
             noise_std=float(pick(self.noise_std, "noise_std", 0.001)),
             env_kwargs={**(d.get("env_kwargs") or {}), **self.env_kwargs},
             artifacts=self.artifacts or str(Path(self.workdir) / "artifacts"))
+
+    def __post_init__(self) -> None:
+        if self.rs_fit not in ("full", "incremental"):
+            raise ValueError(f"rs_fit must be 'full' or 'incremental', not {self.rs_fit!r}")
 
     @classmethod
     def from_json(cls, path: str | Path) -> "RunConfig":
@@ -252,6 +257,7 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, A
     aug = [augment_mark(t.states, t.actions, int(s), int(e), expl, codec, c.p, rng, c.noise_std)
            for t, s, e, expl in marks]
     t_aug = time.perf_counter()
+    n_before, counts_before = len(buf), buf.counts.copy()
     stats = buf.add_iteration(aug) if aug else {"matched": 0, "new": 0, "mark_counts": [], "size": len(buf)}
     t_buf = time.perf_counter()
     res: dict[str, Any] = {"iteration": i, "marks": len(marks), "buffer_size": len(buf), **{
@@ -261,7 +267,11 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, A
         if rs is None:
             rs = RewardModel(codec.size, seed=c.seed)
         configure_torch_threads(c.threads)
-        res.update(rs.fit(buf))
+        changed = None
+        if c.rs_fit == "incremental":
+            changed = np.concatenate([np.flatnonzero(buf.counts[:n_before] != counts_before),
+                                      np.arange(n_before, len(buf))])
+        res.update(rs.fit(buf, changed=changed))
         keys = np.stack([a.key_window for a in aug])
         res["rs_marked_mean"] = float(rs.predict(keys).mean())
         res["rs_augmented_mean"] = float(np.mean([rs.predict(a.windows[:256]).mean() for a in aug]))

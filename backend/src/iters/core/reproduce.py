@@ -42,6 +42,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--no-baselines", action="store_true")
     p.add_argument("--baseline-n", type=int, default=None, help="iterations of the baselines (default n)")
     p.add_argument("--no-relabel", action="store_true", help="keep stale shaped rewards in the replay buffer")
+    p.add_argument("--rs-fit", choices=("full", "incremental"), default="full",
+                   help="R_s refit: all of B every epoch (reference) or changed rows + rehearsal")
     p.add_argument("--jobs", type=int, default=1, help="runs in parallel (processes)")
     p.add_argument("--out", default=None, help="results directory (default bench/results/repro-<env>)")
     p.add_argument("--workdir", default=None, help="run directories (default <repo>/runs/reproduce)")
@@ -52,8 +54,9 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=main)
 
 
-def _tag(env: str, lmbda: float, seed: int, k: int, n: int, relabel: bool) -> str:
-    return f"{env}-l{lmbda:g}-s{seed}-k{k}-n{n}{'' if relabel else '-norelabel'}"
+def _tag(env: str, lmbda: float, seed: int, k: int, n: int, relabel: bool, rs_fit: str = "full") -> str:
+    return (f"{env}-l{lmbda:g}-s{seed}-k{k}-n{n}{'' if relabel else '-norelabel'}"
+            f"{'' if rs_fit == 'full' else '-rs' + rs_fit}")
 
 
 def _job(spec: dict[str, Any]) -> list[dict[str, Any]]:
@@ -105,7 +108,8 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
     artifacts = str(args.artifacts or REPO_ROOT / "artifacts")
     base = {"env": args.env, "k": k, "n": n, "m": args.m, "l": args.l, "p": args.p,
             "eval_episodes": args.eval_episodes or 100, "summary_episodes": args.summary_episodes or 50,
-            "b0_episodes": args.b0_episodes, "relabel": not args.no_relabel, "artifacts": artifacts}
+            "b0_episodes": args.b0_episodes, "relabel": not args.no_relabel, "artifacts": artifacts,
+            "rs_fit": getattr(args, "rs_fit", "full")}
     jobs: list[dict[str, Any]] = []
     baselines: list[dict[str, Any]] = []
     if not args.no_baselines:
@@ -117,7 +121,7 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
     for lmbda in lambdas:
         for seed in args.seeds:
             cfg = {**base, "lmbda": lmbda, "seed": seed,
-                   "workdir": str(workdir / _tag(args.env, lmbda, seed, k, n, base["relabel"]))}
+                   "workdir": str(workdir / _tag(args.env, lmbda, seed, k, n, base["relabel"], base["rs_fit"]))}
             jobs.append({"kind": "iters", "env": args.env, "quiet": args.quiet, "cfg": cfg})
     for j in jobs + baselines:
         j["collect"] = bool(getattr(args, "collect", False))

@@ -2,7 +2,8 @@
 
 Architecture and training follow the reference: size→128→512→128→1 (ReLU), RMSprop lr 1e-3, MSE,
 20 epochs, batch 512, 80/20 train/validation split. ``fit`` continues from the current weights
-(``R_s = update(R_s, B, M)`` of Algorithm 1).
+(``R_s = update(R_s, B, M)`` of Algorithm 1), either over all of B each epoch (the reference) or, given
+the rows that changed, over those plus a rehearsal sample of the rest (``fit_incremental``).
 """
 from __future__ import annotations
 
@@ -66,49 +67,99 @@ class RewardModel:
         self.net.eval()
 
     # ------------------------------------------------------------------ training
-    def fit(self, buffer: Any) -> dict[str, float]:
-        """Train on the buffer (windows -> -M) for ``epochs``; returns train/val MSE and N."""
+    def fit(self, buffer: Any, changed: np.ndarray | None = None) -> dict[str, float]:
+        """Train on the buffer (windows -> -M); returns train/val MSE and N.
+
+        ``changed`` (row indices that are new or whose M changed since the last fit) switches a model
+        that has been fitted before to :meth:`fit_incremental`; without it every epoch covers all of B
+        (the reference's behaviour).
+        """
         x_np, m_np = buffer_arrays(buffer)
+        if changed is not None and self.n_fits > 0:
+            return self.fit_incremental(x_np, -m_np, changed)
         return self.fit_arrays(x_np, -m_np)
 
     def fit_arrays(self, x_np: np.ndarray, y_np: np.ndarray) -> dict[str, float]:
-        """Train on explicit inputs/targets (the shaping targets are ``-M``)."""
-        n = int(x_np.shape[0])
+        """Train on explicit inputs/targets (the shaping targets are ``-M``), every row in every epoch."""
+        n = self._check(x_np)
         if n == 0:
             return {"train_loss": float("nan"), "val_loss": float("nan"), "n": 0}
-        if x_np.shape[1] != self.input_size:
-            raise ValueError(f"windows have size {x_np.shape[1]}, model expects {self.input_size}")
         rng = np.random.default_rng(self.seed + 7919 * self.n_fits)
         perm = rng.permutation(n)
         n_val = int(round(n * self.val_fraction)) if n >= 5 else 0
         val_idx, train_idx = perm[:n_val], perm[n_val:]
+        return self._train(x_np, y_np, lambda _epoch: train_idx, val_idx, n)
+
+    def fit_incremental(self, x_np: np.ndarray, y_np: np.ndarray, changed: np.ndarray,
+                        rehearsal: float = 1.0, min_rehearsal: int = 4096) -> dict[str, float]:
+        """Continue from the current weights on the ``changed`` rows plus rehearsal of the others.
+
+        Each epoch trains on the changed rows (minus their validation share) and a fresh random sample
+        of the unchanged rows, ``max(rehearsal * len(changed), min_rehearsal)`` of them, so the old
+        targets stay learnt while a refit costs O(changed) instead of O(|B|). The validation set is the
+        same split of both parts (the unchanged part capped to the rehearsal size).
+        """
+        n = self._check(x_np)
+        changed = np.unique(np.asarray(changed, dtype=np.int64))
+        if n == 0 or len(changed) == 0:
+            return {"train_loss": float("nan"), "val_loss": float("nan"), "n": n, "n_per_epoch": 0}
+        rng = np.random.default_rng(self.seed + 7919 * self.n_fits)
+        is_changed = np.zeros(n, bool)
+        is_changed[changed] = True
+        old = np.flatnonzero(~is_changed)
+        n_old = min(len(old), max(int(rehearsal * len(changed)), min_rehearsal))
+        new_perm = rng.permutation(changed)
+        old_perm = rng.permutation(old)
+        nv_new = int(round(len(new_perm) * self.val_fraction))
+        nv_old = int(round(n_old * self.val_fraction))
+        val_idx = np.concatenate([new_perm[:nv_new], old_perm[:nv_old]])
+        new_tr, old_pool = new_perm[nv_new:], old_perm[nv_old:]
+        per_epoch = n_old - nv_old
+
+        def rows(_epoch: int) -> np.ndarray:
+            return np.concatenate([new_tr, rng.choice(old_pool, per_epoch, replace=False)]) \
+                if per_epoch and len(old_pool) else new_tr
+
+        res = self._train(x_np, y_np, rows, val_idx, n)
+        res["n_per_epoch"] = len(new_tr) + (per_epoch if len(old_pool) else 0)
+        return res
+
+    def _check(self, x_np: np.ndarray) -> int:
+        if x_np.shape[0] and x_np.shape[1] != self.input_size:
+            raise ValueError(f"windows have size {x_np.shape[1]}, model expects {self.input_size}")
+        return int(x_np.shape[0])
+
+    def _train(self, x_np: np.ndarray, y_np: np.ndarray, epoch_rows: Callable[[int], np.ndarray],
+               val_idx: np.ndarray, n: int) -> dict[str, float]:
+        """``epochs`` passes of minibatch RMSprop over ``epoch_rows(epoch)``; MSE on ``val_idx``."""
         x = torch.from_numpy(np.ascontiguousarray(x_np, dtype=np.float32))
         y = torch.from_numpy(np.ascontiguousarray(y_np, dtype=np.float32)).reshape(-1, 1)
-        x_tr, y_tr = x[train_idx], y[train_idx]
         gen = torch.Generator().manual_seed(self.seed + self.n_fits)
         loss_fn = nn.MSELoss()
         self.net.train()
         train_loss = float("nan")
-        for _ in range(self.epochs):
-            order = torch.randperm(x_tr.shape[0], generator=gen)
+        for epoch in range(self.epochs):
+            idx = torch.from_numpy(np.asarray(epoch_rows(epoch), dtype=np.int64))
+            idx = idx[torch.randperm(len(idx), generator=gen)]
+            x_ep, y_ep = x[idx], y[idx]
             total, count = 0.0, 0
-            for s in range(0, x_tr.shape[0], self.batch_size):
-                b = order[s:s + self.batch_size]
-                xb, yb = x_tr[b], y_tr[b]
+            for s in range(0, len(idx), self.batch_size):
+                xb, yb = x_ep[s:s + self.batch_size], y_ep[s:s + self.batch_size]
                 self.optimizer.zero_grad(set_to_none=True)
                 loss = loss_fn(self.net(xb), yb)
                 loss.backward()
                 self.optimizer.step()
-                total += float(loss.detach()) * len(b)
-                count += len(b)
+                total += float(loss.detach()) * len(xb)
+                count += len(xb)
             train_loss = total / max(count, 1)
         self.net.eval()
         self.n_fits += 1
         self.version += 1
         val_loss = float("nan")
-        if n_val:
+        if len(val_idx):
             with torch.inference_mode():
-                val_loss = float(loss_fn(self.net(x[val_idx]), y[val_idx]))
+                vi = torch.from_numpy(np.asarray(val_idx, dtype=np.int64))
+                val_loss = float(loss_fn(self.net(x[vi]), y[vi]))
         return {"train_loss": train_loss, "val_loss": val_loss, "n": n}
 
     # ---------------------------------------------------------------- inference
