@@ -455,7 +455,7 @@ export interface components {
         FinalStateOut: {
             /** Features */
             features: {
-                [key: string]: number;
+                [key: string]: number | null;
             } | null;
             /** Frame */
             frame: {
@@ -791,20 +791,29 @@ export interface components {
         StepOut: {
             /** T */
             t: number;
-            /** Features */
+            /**
+             * Features
+             * @description null where a value is NaN
+             */
             features: {
-                [key: string]: number;
+                [key: string]: number | null;
             };
             /** Action */
             action: number;
             /** Action Name */
             action_name: string;
-            /** Env Reward */
-            env_reward: number;
+            /**
+             * Env Reward
+             * @description null if NaN
+             */
+            env_reward: number | null;
             /** True Reward */
             true_reward: number | null;
-            /** Train Reward */
-            train_reward: number;
+            /**
+             * Train Reward
+             * @description null if NaN (e.g. a diverged R_s)
+             */
+            train_reward: number | null;
             /**
              * Shaping
              * @description R_s penalty at this step, once R_s exists
@@ -842,12 +851,18 @@ export interface components {
             id: number;
             /** Rank */
             rank: number;
-            /** Env Return */
-            env_return: number;
+            /**
+             * Env Return
+             * @description null if NaN
+             */
+            env_return: number | null;
             /** True Return */
             true_return: number | null;
-            /** Train Return */
-            train_return: number;
+            /**
+             * Train Return
+             * @description null if NaN
+             */
+            train_return: number | null;
             /** Length */
             length: number;
             /** Metrics */

@@ -1,4 +1,4 @@
-import type { FeatureInfo } from "../api/types";
+import type { FeatureInfo, Step } from "../api/types";
 
 export function fmt(v: unknown, digits = 3): string {
   if (typeof v === "number") return Number.isInteger(v) ? String(v) : v.toFixed(digits);
@@ -7,7 +7,7 @@ export function fmt(v: unknown, digits = 3): string {
 }
 
 /** The generic player: the feature vector of the current state. */
-export function FeatureTable({ features, values, prev }: { features: FeatureInfo[]; values: Record<string, number>; prev?: Record<string, number> }) {
+export function FeatureTable({ features, values, prev }: { features: FeatureInfo[]; values: Step["features"]; prev?: Step["features"] }) {
   return (
     <table className="table compact" data-testid="feature-table">
       <thead>
@@ -20,7 +20,8 @@ export function FeatureTable({ features, values, prev }: { features: FeatureInfo
       <tbody>
         {features.map((f) => {
           const v = values[f.name];
-          const d = prev && typeof prev[f.name] === "number" && typeof v === "number" ? v - prev[f.name] : null;
+          const p = prev?.[f.name];
+          const d = typeof p === "number" && typeof v === "number" ? v - p : null; // a NaN is sent as null: no Δ
           return (
             <tr key={f.name}>
               <td className="mono" title={f.description}>{f.name}</td>

@@ -1,3 +1,5 @@
+import type { Step } from "../api/types";
+
 type Frame = Record<string, unknown> | null | undefined;
 
 function pair(v: unknown): [number, number] | null {
@@ -6,7 +8,7 @@ function pair(v: unknown): [number, number] | null {
 }
 
 /** Agent, goal and heading from a GridWorld frame, falling back to the state features. */
-export function gridState(frame: Frame, features: Record<string, number> = {}) {
+export function gridState(frame: Frame, features: Step["features"] = {}) {
   const f = frame ?? {};
   const agent = pair(f.agent) ?? [features.agent_x ?? 0, features.agent_y ?? 0];
   const goal = pair(f.goal) ?? [features.goal_x ?? 0, features.goal_y ?? 0];
@@ -18,7 +20,7 @@ export function gridState(frame: Frame, features: Record<string, number> = {}) {
 const ORIENT = ["north", "east", "south", "west"];
 
 /** A 5×5 (or size×size) grid: y grows downwards; orientation 0 north, clockwise. */
-export function GridWorldView({ frame, features, trail = [] }: { frame: Frame; features?: Record<string, number>; trail?: [number, number][] }) {
+export function GridWorldView({ frame, features, trail = [] }: { frame: Frame; features?: Step["features"]; trail?: [number, number][] }) {
   const { agent, goal, orient, size } = gridState(frame, features);
   const cell = 56;
   const w = size * cell;

@@ -141,6 +141,8 @@ class RunOut(BaseModel):
 
 
 # ---- iterations and trajectories -----------------------------------------------------------------
+# Numbers of a trajectory come from the environment and the learned R_s: one that is NaN or infinite
+# (e.g. a diverged R_s) is sent as null, since JSON has no NaN -- hence ``float | None`` below.
 class IterationOut(BaseModel):
     model_config = ConfigDict(from_attributes=True)
 
@@ -162,27 +164,27 @@ class StepOut(BaseModel):
     """One step: the state's features before the action, the action, the rewards, and a frame to draw."""
 
     t: int
-    features: dict[str, float]
+    features: dict[str, float | None] = Field(..., description="null where a value is NaN")
     action: int
     action_name: str
-    env_reward: float
+    env_reward: float | None = Field(..., description="null if NaN")
     true_reward: float | None
-    train_reward: float
+    train_reward: float | None = Field(..., description="null if NaN (e.g. a diverged R_s)")
     shaping: float | None = Field(None, description="R_s penalty at this step, once R_s exists")
     frame: dict[str, Any] | None
 
 
 class FinalStateOut(BaseModel):
-    features: dict[str, float] | None
+    features: dict[str, float | None] | None
     frame: dict[str, Any] | None
 
 
 class TrajectoryOut(BaseModel):
     id: int
     rank: int
-    env_return: float
+    env_return: float | None = Field(..., description="null if NaN")
     true_return: float | None
-    train_return: float
+    train_return: float | None = Field(..., description="null if NaN")
     length: int
     metrics: dict[str, Any]
     steps: list[StepOut]
