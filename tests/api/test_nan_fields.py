@@ -35,3 +35,18 @@ def test_non_finite_rewards_and_features_are_null_and_match_the_schema(sqlite_wo
     assert t["train_return"] is None and t["env_return"] is None and t["true_return"] is None
     assert t["steps"][1]["train_reward"] is None and t["steps"][2]["env_reward"] is None
     assert t["steps"][0]["train_reward"] == -1.0 and t["steps"][1]["features"]["agent_x"] is None
+
+
+def test_run_parameters_must_be_finite(world: World) -> None:
+    """A JSON body may carry NaN/Infinity: a run parameter must not be stored as one (and sent back as null)."""
+    cases = [
+        ('{"env": "gridworld", "dqn": {"learning_rate": NaN}}', "dqn.learning_rate"),
+        ('{"env": "gridworld", "dqn": {"gamma": Infinity}}', "dqn.gamma"),
+        ('{"env": "inventory", "env_kwargs": {"demand_mean": NaN}}', "env_kwargs.demand_mean"),
+        ('{"env": "gridworld", "lmbda": NaN}', "lmbda"),
+    ]
+    for body, field in cases:
+        r = world.client.post(f"{API}/runs", content=body, headers={"content-type": "application/json"})
+        assert r.status_code == 422, (body, r.text)
+        assert r.json()["field"] == field, (body, r.json())
+    assert world.client.get(f"{API}/runs").json()["total"] == 0

@@ -5,6 +5,7 @@ import csv
 import io
 import json
 import logging
+import math
 from typing import Any, Literal
 
 from fastapi import APIRouter, Query, Response
@@ -61,6 +62,8 @@ def _check_number(field: str, value: Any, kind: type, low: float | None, high: f
         return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise invalid(f"{field} must be a number", field=field)
+    if not math.isfinite(value):  # JSON bodies may carry NaN/Infinity; they would be stored and sent back as null
+        raise invalid(f"{field} must be a finite number, got {value}", field=field)
     if kind is int and (not isinstance(value, int) and not float(value).is_integer()):
         raise invalid(f"{field} must be a whole number", field=field)
     if (low is not None and value < low) or (high is not None and value > high):
@@ -96,6 +99,8 @@ def resolve_params(task: TaskSpec, body: RunCreate) -> dict[str, Any]:
         ) or (isinstance(default, str) and not isinstance(value, str)):
             raise invalid(f"env_kwargs.{key} must be of type {type(default).__name__} "
                           f"(default {default!r})", field=f"env_kwargs.{key}")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise invalid(f"env_kwargs.{key} must be a finite number, got {value}", field=f"env_kwargs.{key}")
         env_kwargs[key] = value
     dqn = dict(defaults.get("dqn") or {})
     for key, value in body.dqn.items():
