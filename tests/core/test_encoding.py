@@ -136,3 +136,12 @@ def test_important_mask(codec):
     assert np.flatnonzero(codec.important_mask(RuleExplanation("COUNT(x > 1) > 0"), 3)).tolist() == [codec.size - 1]
     with pytest.raises(ValueError, match="unknown feature 'z'"):
         codec.important_mask(FeatureExplanation(("z",)), 1)
+
+
+def test_bounds_cover_every_window_element(codec):
+    """Every element of real and padded windows lies within ``bounds()`` (what R_s input scaling uses)."""
+    low, high = codec.bounds()
+    assert low.shape == high.shape == (codec.size,)
+    w = codec.random_windows(500, np.random.default_rng(0).integers(1, codec.l + 1, 500), np.random.default_rng(1))
+    assert np.all(w >= low) and np.all(w <= high)
+    assert high[-1] == codec.l and high[codec.actions_slice].max() == codec.n_actions - 1

@@ -137,14 +137,18 @@ def test_b0_from_m_env_keeps_the_buffer_and_the_baseline(tmp_path: Path) -> None
     assert loop.apply_feedback(cfg, 1, [])["buffer_size"] == res["buffer_size"]
 
 
-def test_incremental_rs_fit_refits_on_the_changed_rows(tmp_path: Path) -> None:
-    """rs_fit="incremental": the second refit trains on the new/recounted rows plus rehearsal, not all of B."""
-    cfg = dataclasses.replace(tiny_cfg(tmp_path / "run"), rs_fit="incremental")
+def test_incremental_scaled_rs_fit_refits_on_the_changed_rows(tmp_path: Path) -> None:
+    """rs_fit="incremental": the second refit trains on the new/recounted rows plus rehearsal, not all of B;
+    rs_scale_inputs: the saved R_s carries the input scaling."""
+    from iters.core.reward_model import RewardModel
+
+    cfg = dataclasses.replace(tiny_cfg(tmp_path / "run"), rs_fit="incremental", rs_scale_inputs=True)
     rows = loop.run_iters(cfg, always_mark, progress=False)
     fb1 = json.loads((tmp_path / "run/feedback/iter_1/result.json").read_text())
     fb2 = json.loads((tmp_path / "run/feedback/iter_2/result.json").read_text())
     assert "n_per_epoch" not in fb1  # the first fit has nothing to rehearse against: all of B
     assert fb2["mark_counts"] == [2.0] and fb2["n"] == rows[1]["buffer_size"]
     assert 0 < fb2["n_per_epoch"] <= fb2["n"]
+    assert RewardModel.load(tmp_path / "run/feedback/iter_2/rs.pt").scaled
     with pytest.raises(ValueError, match="rs_fit"):
         loop.RunConfig(env="gridworld", workdir=str(tmp_path), rs_fit="sometimes")

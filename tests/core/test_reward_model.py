@@ -92,3 +92,36 @@ def test_first_fit_ignores_changed_and_full_fit_is_unchanged() -> None:
     rb = b.fit(buf, changed=np.arange(10))
     assert "n_per_epoch" not in rb and ra == rb
     np.testing.assert_array_equal(a.predict(buf.windows), b.predict(buf.windows))
+
+
+def test_input_scaling_fast_forward_and_save_load(tmp_path) -> None:
+    """A scaled model: the numpy fast forward (scaling folded into layer 1) equals predict, and save/load
+    keeps the bounds; bounds of the wrong shape are refused."""
+    low, high = np.zeros(6, np.float32), np.array([50, 50, 4, 4, 1, 7], np.float32)
+    model = RewardModel(6, seed=1, epochs=2, input_bounds=(low, high))
+    x = (np.random.default_rng(0).random((300, 6)) * high).astype(np.float32)
+    model.fit_arrays(x, -(x[:, 0] > 25).astype(np.float32))
+    np.testing.assert_allclose(model.fast_forward(300)(x), model.predict(x), rtol=1e-4, atol=1e-5)
+    model.save(tmp_path / "rs.pt")
+    again = RewardModel.load(tmp_path / "rs.pt")
+    assert again.scaled
+    np.testing.assert_allclose(again.predict(x), model.predict(x), rtol=1e-6)
+    with pytest.raises(ValueError, match="input_bounds"):
+        RewardModel(6, input_bounds=(low[:3], high[:3]))
+
+
+def test_input_scaling_fits_a_threshold_on_raw_scale_inputs_better() -> None:
+    """Stock-like inputs (0–50) beside small ones: the [0, 1]-scaled model fits a count threshold far
+    better than the raw one with the same budget (the reason the option exists)."""
+    rng = np.random.default_rng(0)
+    n, l = 6000, 7
+    stock = rng.integers(0, 51, size=(n, l + 1)).astype(np.float32)
+    acts = rng.integers(0, 5, size=(n, l)).astype(np.float32)
+    x = np.concatenate([stock, acts, np.full((n, 1), l, np.float32)], axis=1)
+    y = -((acts > 0).sum(1) > 5).astype(np.float32)
+    low = np.zeros(x.shape[1], np.float32)
+    high = np.concatenate([np.full(l + 1, 50), np.full(l, 4), [l]]).astype(np.float32)
+    raw = RewardModel(x.shape[1], seed=0, epochs=8)
+    scaled = RewardModel(x.shape[1], seed=0, epochs=8, input_bounds=(low, high))
+    r, s = raw.fit_arrays(x, y), scaled.fit_arrays(x, y)
+    assert s["val_loss"] < 0.7 * r["val_loss"], (s, r)  # measured 0.13 vs 0.25 (= the variance of y)

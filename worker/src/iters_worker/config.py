@@ -34,6 +34,8 @@ class WorkerSettings(Settings):
     # R_s refit after feedback: "full" (all of B every epoch, the reference) or "incremental"
     # (changed rows + rehearsal; bench/rs_refit_modes.py compares them).
     rs_fit: Literal["full", "incremental"] = "full"
+    # R_s inputs scaled to [0, 1] by the window bounds (the reference feeds raw values).
+    rs_scale_inputs: bool = False
     # Episodes of B⁽⁰⁾ (None: the task's default, e.g. 100 for GridWorld); small in tests.
     b0_episodes: int | None = None
     # "module:Class" of the core steps (tests substitute a fake to exercise the queue machinery).

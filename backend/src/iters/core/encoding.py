@@ -191,6 +191,16 @@ class WindowCodec:
     def important_mask(self, explanation: object, L: int) -> np.ndarray:
         return important_mask(explanation, L, self.l, self.d, self.feature_index)
 
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) of every window element: state bounds, actions 0..n_actions-1, L 0..l."""
+        states = (self.l + 1) * self.d
+        low = np.zeros(self.size, dtype=np.float32)
+        high = np.empty(self.size, dtype=np.float32)
+        low[:states], high[:states] = np.tile(self.lows, self.l + 1), np.tile(self.highs, self.l + 1)
+        high[self.actions_slice] = max(self.n_actions - 1, 1)
+        high[-1] = self.l
+        return low, high
+
     # --- windows of trajectories ---
     def segment_windows(self, states: np.ndarray, actions: np.ndarray, starts: np.ndarray,
                         lengths: np.ndarray, rng: np.random.Generator) -> np.ndarray:

@@ -72,6 +72,7 @@ class RunConfig:
     artifacts: str | None = None  # shared cache (baselines); default workdir/artifacts
     threads: int = 1
     rs_fit: str = "full"  # "full": every epoch over all of B (reference) | "incremental": changed rows + rehearsal
+    rs_scale_inputs: bool = False  # R_s sees window elements scaled to [0, 1] by their bounds (reference: raw)
     prune: bool = True  # drop replay buffers / feedback buffers older than the previous iteration
 
     def resolved(self) -> "RunConfig":
@@ -265,7 +266,7 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, A
     rs = _reward_model_before(wd, i)
     if aug:
         if rs is None:
-            rs = RewardModel(codec.size, seed=c.seed)
+            rs = RewardModel(codec.size, seed=c.seed, input_bounds=codec.bounds() if c.rs_scale_inputs else None)
         configure_torch_threads(c.threads)
         changed = None
         if c.rs_fit == "incremental":

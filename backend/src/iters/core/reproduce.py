@@ -44,6 +44,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--no-relabel", action="store_true", help="keep stale shaped rewards in the replay buffer")
     p.add_argument("--rs-fit", choices=("full", "incremental"), default="full",
                    help="R_s refit: all of B every epoch (reference) or changed rows + rehearsal")
+    p.add_argument("--rs-scale-inputs", action="store_true", help="R_s inputs scaled to [0, 1] by their bounds")
     p.add_argument("--jobs", type=int, default=1, help="runs in parallel (processes)")
     p.add_argument("--out", default=None, help="results directory (default bench/results/repro-<env>)")
     p.add_argument("--workdir", default=None, help="run directories (default <repo>/runs/reproduce)")
@@ -54,9 +55,10 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=main)
 
 
-def _tag(env: str, lmbda: float, seed: int, k: int, n: int, relabel: bool, rs_fit: str = "full") -> str:
+def _tag(env: str, lmbda: float, seed: int, k: int, n: int, relabel: bool, rs_fit: str = "full",
+         rs_scaled: bool = False) -> str:
     return (f"{env}-l{lmbda:g}-s{seed}-k{k}-n{n}{'' if relabel else '-norelabel'}"
-            f"{'' if rs_fit == 'full' else '-rs' + rs_fit}")
+            f"{'' if rs_fit == 'full' else '-rs' + rs_fit}{'-rsscaled' if rs_scaled else ''}")
 
 
 def _job(spec: dict[str, Any]) -> list[dict[str, Any]]:
@@ -109,7 +111,7 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
     base = {"env": args.env, "k": k, "n": n, "m": args.m, "l": args.l, "p": args.p,
             "eval_episodes": args.eval_episodes or 100, "summary_episodes": args.summary_episodes or 50,
             "b0_episodes": args.b0_episodes, "relabel": not args.no_relabel, "artifacts": artifacts,
-            "rs_fit": getattr(args, "rs_fit", "full")}
+            "rs_fit": getattr(args, "rs_fit", "full"), "rs_scale_inputs": bool(getattr(args, "rs_scale_inputs", False))}
     jobs: list[dict[str, Any]] = []
     baselines: list[dict[str, Any]] = []
     if not args.no_baselines:
@@ -121,7 +123,8 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
     for lmbda in lambdas:
         for seed in args.seeds:
             cfg = {**base, "lmbda": lmbda, "seed": seed,
-                   "workdir": str(workdir / _tag(args.env, lmbda, seed, k, n, base["relabel"], base["rs_fit"]))}
+                   "workdir": str(workdir / _tag(args.env, lmbda, seed, k, n, base["relabel"], base["rs_fit"],
+                                                  base["rs_scale_inputs"]))}
             jobs.append({"kind": "iters", "env": args.env, "quiet": args.quiet, "cfg": cfg})
     for j in jobs + baselines:
         j["collect"] = bool(getattr(args, "collect", False))

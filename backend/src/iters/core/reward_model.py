@@ -41,11 +41,31 @@ def buffer_arrays(buffer: Any) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(windows, dtype=np.float32), np.asarray(counts, dtype=np.float32)
 
 
+class InputScale(nn.Module):
+    """Fixed (not trained) affine map of each window element from [low, high] to [0, 1]."""
+
+    def __init__(self, low: np.ndarray, high: np.ndarray) -> None:
+        super().__init__()
+        low = np.asarray(low, dtype=np.float32)
+        span = np.asarray(high, dtype=np.float32) - low
+        self.register_buffer("low", torch.from_numpy(low.copy()))
+        self.register_buffer("inv_span", torch.from_numpy(np.where(span > 0, 1.0 / np.maximum(span, 1e-12), 1.0)
+                                                          .astype(np.float32)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.low) * self.inv_span
+
+
 class RewardModel:
-    """Torch MLP R_s with ``fit(buffer)``, ``predict(windows)`` and atomic ``save``/``load``."""
+    """Torch MLP R_s with ``fit(buffer)``, ``predict(windows)`` and atomic ``save``/``load``.
+
+    ``input_bounds`` (per-element low/high, e.g. ``WindowCodec.bounds()``) puts a fixed [0, 1] scaling in
+    front of the MLP; the reference feeds raw values (stock 0–50 next to actions 0–4 and L 1–7).
+    """
 
     def __init__(self, input_size: int, seed: int = 0, epochs: int = 20, batch_size: int = 512,
-                 lr: float = 1e-3, val_fraction: float = 0.2) -> None:
+                 lr: float = 1e-3, val_fraction: float = 0.2,
+                 input_bounds: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         self.input_size = int(input_size)
         self.seed = int(seed)
         self.epochs = epochs
@@ -61,6 +81,12 @@ class RewardModel:
             nn.Linear(128, 1),
         )
         torch.random.set_rng_state(gen_state)  # do not disturb the caller's global torch RNG
+        self.scaled = input_bounds is not None
+        if input_bounds is not None:
+            low, high = input_bounds
+            if np.shape(low) != (self.input_size,) or np.shape(high) != (self.input_size,):
+                raise ValueError(f"input_bounds must be two arrays of shape ({self.input_size},)")
+            self.net.insert(0, InputScale(low, high))
         self.optimizer = torch.optim.RMSprop(self.net.parameters(), lr=self.lr)
         self.n_fits = 0
         self.version = 0  # bumped whenever the weights change (fit, load): invalidates fast forwards
@@ -179,6 +205,11 @@ class RewardModel:
         """
         layers = [(m.weight.detach().numpy().T.copy(), m.bias.detach().numpy().copy())
                   for m in self.net if isinstance(m, nn.Linear)]
+        if self.scaled:  # fold (x - low) * inv_span into the first layer
+            sc = self.net[0]
+            w0, b0 = layers[0]
+            inv, low = sc.inv_span.numpy(), sc.low.numpy()
+            layers[0] = ((w0 * inv[:, None]).astype(np.float32), (b0 - (low * inv) @ w0).astype(np.float32))
         bufs = [np.empty((rows, w.shape[1]), dtype=np.float32) for w, _ in layers]
         last = len(layers) - 1
 
@@ -199,7 +230,7 @@ class RewardModel:
         return {"input_size": self.input_size, "seed": self.seed, "n_fits": self.n_fits,
                 "net": self.net.state_dict(), "optimizer": self.optimizer.state_dict(),
                 "hparams": {"epochs": self.epochs, "batch_size": self.batch_size, "lr": self.lr,
-                            "val_fraction": self.val_fraction}}
+                            "val_fraction": self.val_fraction}, "scaled": self.scaled}
 
     def save(self, path: str | Path) -> None:
         """Atomic save (tmp file + os.replace)."""
@@ -217,7 +248,10 @@ class RewardModel:
     @classmethod
     def load(cls, path: str | Path) -> "RewardModel":
         st = torch.load(Path(path), map_location="cpu", weights_only=False)
-        model = cls(st["input_size"], st["seed"], **st.get("hparams", {}))
+        bounds = None
+        if st.get("scaled"):  # placeholders: the real low/inv_span come with the state dict
+            bounds = (np.zeros(st["input_size"], np.float32), np.ones(st["input_size"], np.float32))
+        model = cls(st["input_size"], st["seed"], **st.get("hparams", {}), input_bounds=bounds)
         model.net.load_state_dict(st["net"])
         model.optimizer.load_state_dict(st["optimizer"])
         model.n_fits = st["n_fits"]
