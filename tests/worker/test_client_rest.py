@@ -62,3 +62,19 @@ def test_trajectory_from_api_roundtrip():
     assert t.states[-1].tolist() == [2.0, 3.0] and t.actions.tolist() == [1, 0]
     assert np.isnan(t.true_rewards[0]) and t.train_rewards.tolist() == [-0.5, -1.0]
     assert t.info == {"id": 3, "rank": 0} and t.length == 2
+
+
+def test_delete_run_sends_delete_and_keeps_the_409_text():
+    seen = []
+
+    def handler(req: httpx.Request) -> httpx.Response:
+        seen.append((req.method, req.url.path))
+        if len(seen) == 1:
+            return httpx.Response(204)
+        return httpx.Response(409, json={"detail": "run 3 is running: stop it first", "code": "conflict"})
+
+    client = client_with(handler)
+    assert client.delete_run(3) is None
+    with pytest.raises(ApiError, match="stop it first"):
+        client.delete_run(3)
+    assert seen[0] == ("DELETE", "/api/v1/runs/3")

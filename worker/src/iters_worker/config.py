@@ -13,8 +13,6 @@ from iters.settings import Settings
 class WorkerSettings(Settings):
     """``ITERS_*`` variables; the extra ones only matter to the worker."""
 
-    # A claim whose heartbeat is older than this is considered abandoned (worker died).
-    stale_after_s: float = 60.0
     heartbeat_s: float = 5.0
     # Unclaimed work that did not move for this long is re-enqueued (at most once per period).
     requeue_after_s: float = 600.0

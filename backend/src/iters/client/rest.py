@@ -129,6 +129,10 @@ class ItersClient:
     def stop(self, run_id: int) -> dict[str, Any]:
         return self.request("POST", f"/runs/{run_id}/stop", idempotent=True)
 
+    def delete_run(self, run_id: int) -> None:
+        """Delete a stopped/done/failed run (409 while it is active: ``stop`` it first)."""
+        self.request("DELETE", f"/runs/{run_id}")
+
     # ---- iterations ------------------------------------------------------------------------
     def iterations(self, run_id: int) -> list[dict[str, Any]]:
         return _items(self.request("GET", f"/runs/{run_id}/iterations"))
