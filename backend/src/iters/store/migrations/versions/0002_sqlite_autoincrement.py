@@ -11,7 +11,7 @@ foreign keys on would cascade-delete the child rows), and checks them before com
 
 Revision ID: 0002
 Revises: 0001
-Create Date: 2026-12-20 10:00:00
+Create Date: 2026-12-14 04:00:00
 """
 from __future__ import annotations
 
