@@ -13,9 +13,11 @@ PRODUCED_LATER = {"bench/README.md"}  # written by `make bench`
 
 
 def test_every_setting_is_in_the_configuration_reference() -> None:
+    from iters_worker.config import WorkerSettings
+
     reference = README.split("## Configuration reference", 1)[1]
-    missing = [f"ITERS_{name.upper()}" for name in Settings.model_fields
-               if f"`ITERS_{name.upper()}`" not in reference]
+    names = [*Settings.model_fields, *(n for n in WorkerSettings.model_fields if n not in Settings.model_fields)]
+    missing = [f"ITERS_{name.upper()}" for name in names if f"`ITERS_{name.upper()}`" not in reference]
     assert not missing, f"document these in README.md's configuration reference: {missing}"
 
 
