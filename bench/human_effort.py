@@ -132,6 +132,63 @@ def bench_env(env: str, b: dict[str, Any], cache: Path, seed: int = 0, progress:
         "curves": {"m_true": [x.get(metric) for x in base["true"]], "m_env": [x.get(metric) for x in base["env"]]}}
 
 
+def from_reproduction(results: Path) -> dict[str, Any]:
+    """The same match test on the rows of an ``iters reproduce`` results directory (metrics.json), per seed,
+    against that seed's M_true / M_env at their last recorded iteration."""
+    from iters.core.envs.registry import get_task
+
+    summary = json.loads((results / "summary.json").read_text())
+    meta = summary.get("meta", {})
+    rows = json.loads((results / "metrics.json").read_text())
+    env = meta.get("env") or next(iter({r.get("env") for r in rows if r.get("env")}), None) \
+        or results.name.split("-")[1]
+    task = get_task(env)
+    metric = task.primary_metric or "true_return"
+    seeds: dict[str, Any] = {}
+    for seed in sorted({r["seed"] for r in rows if r["method"] == "ITERS"}):
+        it = sorted((r for r in rows if r["method"] == "ITERS" and r["seed"] == seed), key=lambda r: r["iteration"])
+        base = {m: sorted((r for r in rows if r["method"] == m and r["seed"] == seed), key=lambda r: r["iteration"])
+                for m in ("M_true", "M_env")}
+        if not it or not base["M_true"] or not base["M_env"]:
+            continue
+        m_true, m_env = base["M_true"][-1], base["M_env"][-1]
+        tol = _tol(float(m_true[metric]), float(m_env[metric]))
+        ok = [abs(float(r[metric]) - float(m_true[metric])) <= tol for r in it]
+        first = next((r for r, o in zip(it, ok) if o), None)
+        stable = None
+        for r, o in zip(reversed(it), reversed(ok)):
+            if not o:
+                break
+            stable = r
+        seeds[str(seed)] = {"iterations_run": len(it), "m_true": m_true[metric], "m_env": m_env[metric],
+                            "baseline_iterations": len(base["M_true"]), "tolerance": tol,
+                            "match_iteration": first["iteration"] if first else None,
+                            "marks_to_match": first["total_marks"] if first else None,
+                            "stable_from_iteration": stable["iteration"] if stable else None,
+                            "total_marks": it[-1]["total_marks"], "final": it[-1][metric],
+                            "final_true_return": it[-1]["true_return"]}
+    return {"env": env, "metric": metric, "results": str(results), "k": meta.get("k"), "seeds": seeds,
+            "paper_marks": PAPER_MARKS.get(env)}
+
+
+def write_from_reproductions(dirs: Sequence[str], out: str | Path, tag: str) -> dict[str, Any]:
+    per = [from_reproduction(Path(d)) for d in dirs]
+    rows = [[r["env"], r["metric"], r["k"], seed, v["iterations_run"], v["m_true"], v["m_env"], v["tolerance"],
+             v["match_iteration"], v["marks_to_match"], v["stable_from_iteration"], v["total_marks"], v["final"],
+             r["paper_marks"]] for r in per for seed, v in r["seeds"].items()]
+    res = {"title": f"Item 6 — human effort from the `iters reproduce` runs ({tag})", "budget": "full",
+           "command": "python bench/human_effort.py --from-reproduction " + " ".join(dirs) + f" --tag {tag}",
+           "envs": {r["env"]: r for r in per},
+           "tables": [{"title": "per seed: first iteration within 10 % of M_true on the task metric",
+                       "columns": ["env", "metric", "k", "seed", "iterations run", "M_true", "M_env", "± tol",
+                                   "matched at it.", "marks then", "stable from it.", "marks in all", "final",
+                                   "paper marks"], "rows": rows}],
+           "notes": ["Computed from recorded runs (no training here); 'stable from' is the iteration from which the "
+                     "metric stayed within the band until the last iteration run."]}
+    report.write_result(f"{NAME}_{tag}", res, out)
+    return res
+
+
 def _plot(out: Path, per: dict[str, dict[str, Any]], name: str = NAME) -> list[str]:
     import matplotlib
 
@@ -249,8 +306,14 @@ def main(argv: Sequence[str] | None = None) -> None:
         ap.add_argument("--p", type=int, default=None)
         ap.add_argument("--eval-episodes", type=int, default=None)
         ap.add_argument("--all-iterations", action="store_true", help="do not stop at the first match")
+        ap.add_argument("--from-reproduction", nargs="+", default=None, metavar="DIR",
+                        help="train nothing: the match figures of `iters reproduce` results directories")
 
     a = report.bench_args(__doc__.split("\n")[0], argv, extra)
+    if a.from_reproduction:
+        res = write_from_reproductions(a.from_reproduction, a.out, a.tag or "paper")
+        print(json.dumps(res["tables"][0], indent=1, default=str))
+        return
     res = run(a.budget, a.out, a.envs, a.cache, a.progress, a.tag,
               {"k": a.k, "n": a.n, "p": a.p, "eval_episodes": a.eval_episodes,
                "stop_at_match": False if a.all_iterations else None})

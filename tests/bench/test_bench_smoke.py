@@ -76,3 +76,23 @@ def test_run_all_reports_missing_and_unknown(tmp_path: Path) -> None:
     rec = _strict(tmp_path / "_run_all.json")
     assert rec["finished"] and rec["steps"] == []
     assert (tmp_path / "README.md").exists()
+
+
+def test_human_effort_from_a_reproduction(tmp_path: Path) -> None:
+    """Match figures from recorded `iters reproduce` rows: the first iteration within 10 % of M_true's goal
+    rate and the marks given until then, per seed."""
+    import human_effort
+
+    res_dir = tmp_path / "repro-gridworld-x"
+    res_dir.mkdir()
+    rows = [{"method": m, "seed": 0, "iteration": 1, "goal": g, "true_return": r, "total_marks": 0}
+            for m, g, r in (("M_true", 1.0, -5.4), ("M_env", 0.0, -51.0))]
+    rows += [{"method": "ITERS", "seed": 0, "iteration": i, "goal": g, "true_return": -50 + 10 * i, "total_marks": t}
+             for i, g, t in ((1, 0.0, 1), (2, 0.95, 2), (3, 0.5, 3), (4, 0.92, 3), (5, 1.0, 3))]
+    (res_dir / "metrics.json").write_text(json.dumps(rows))
+    (res_dir / "summary.json").write_text(json.dumps({"meta": {"k": 100}}))
+    human_effort.write_from_reproductions([str(res_dir)], tmp_path, "t")
+    d = _strict(tmp_path / "human_effort_t.json")
+    seed = d["envs"]["gridworld"]["seeds"]["0"]
+    assert (seed["match_iteration"], seed["marks_to_match"], seed["stable_from_iteration"]) == (2, 2, 4)
+    assert seed["total_marks"] == 3 and d["tables"][0]["rows"][0][3] == "0"

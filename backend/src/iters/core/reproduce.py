@@ -250,8 +250,9 @@ def main(args: argparse.Namespace) -> int:
     else:
         for j in jobs:
             rows += _job(j)
-    meta.update({"seconds": time.perf_counter() - t0, "seeds": args.seeds, "budget_scale": args.budget_scale,
-                 "relabel": not args.no_relabel, "partial": bool(args.collect), "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+    meta.update({"env": args.env, "seconds": time.perf_counter() - t0, "seeds": args.seeds,
+                 "budget_scale": args.budget_scale, "relabel": not args.no_relabel,
+                 "rs_fit": args.rs_fit, "rs_scale_inputs": args.rs_scale_inputs, "partial": bool(args.collect), "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
                  "command": "iters reproduce " + " ".join(_argv(args))})
     summary = write_results(rows, out, args.env, meta)
     print(json.dumps({k: v for k, v in summary.items() if k != "meta"}, indent=1, default=float))
