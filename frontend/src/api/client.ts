@@ -1,6 +1,7 @@
 // The one place that talks to the backend: openapi-fetch typed by the generated schema
 // (`npm run gen:api` regenerates src/api/schema.d.ts from openapi.json). Components import `api`
 // (easy to mock in tests) and get the UI's domain types (types.ts) back.
+import { EventSource } from "eventsource";
 import createClient, { type Middleware } from "openapi-fetch";
 import { ApiError, messageFromBody } from "./errors";
 import type { components, paths } from "./schema";
@@ -21,20 +22,31 @@ export function setToken(t: string | null) {
   }
 }
 
+/** The headers that authenticate a request: `Authorization: Bearer …` in token mode, none in local mode. */
+export function authHeaders(): Record<string, string> {
+  return token ? { Authorization: `Bearer ${token}` } : {};
+}
+
 const auth: Middleware = {
   onRequest({ request }) {
-    if (token) request.headers.set("Authorization", `Bearer ${token}`);
+    for (const [name, value] of Object.entries(authHeaders())) request.headers.set(name, value);
     return request;
   },
 };
 
-// relative to the page's origin: the backend serves the built app and the API on one URL
-const client = createClient<paths>({ baseUrl: typeof window !== "undefined" ? window.location.origin : "" });
+// relative to the page's origin: the backend serves the built app and the API on one URL.
+// fetch is looked up per request (not captured once), so tests can stub the global.
+const client = createClient<paths>({
+  baseUrl: typeof window !== "undefined" ? window.location.origin : "",
+  fetch: (request: Request) => globalThis.fetch(request),
+});
 client.use(auth);
 
-/** Unwrap an openapi-fetch answer: data on success, an ApiError with readable words otherwise. */
-async function call<T>(p: Promise<{ data?: T; error?: unknown; response: Response }>): Promise<T> {
-  let res: { data?: T; error?: unknown; response: Response };
+type Answer<T> = { data?: T; error?: unknown; response: Response };
+
+/** Await an openapi-fetch answer: the answer on success, an ApiError with readable words otherwise. */
+async function send<T>(p: Promise<Answer<T>>): Promise<Answer<T>> {
+  let res: Answer<T>;
   try {
     res = await p;
   } catch (e) {
@@ -42,8 +54,46 @@ async function call<T>(p: Promise<{ data?: T; error?: unknown; response: Respons
     throw new ApiError(0, messageFromBody(0, null));
   }
   if (!res.response.ok) throw new ApiError(res.response.status, messageFromBody(res.response.status, res.error), res.error);
-  return res.data as T;
+  return res;
 }
+
+/** Unwrap an openapi-fetch answer: data on success, an ApiError with readable words otherwise. */
+async function call<T>(p: Promise<Answer<T>>): Promise<T> {
+  return (await send(p)).data as T;
+}
+
+/**
+ * The file name of a `Content-Disposition: attachment; filename="…"` header (RFC 6266; the
+ * RFC 5987 `filename*=UTF-8''…` form wins), without any directory part; null if there is none.
+ */
+export function filenameFromDisposition(header: string | null | undefined): string | null {
+  if (!header) return null;
+  const clean = (name: string): string | null => {
+    const base = name.split(/[/\\]/).pop()?.replace(/[\u0000-\u001f\u007f]/g, "").trim() ?? "";
+    return base && base !== "." && base !== ".." ? base : null;
+  };
+  const extended = /filename\*\s*=\s*([\w!#$%&+^`{}~.-]*)'[^']*'([^;\s]+)/i.exec(header);
+  if (extended) {
+    try {
+      const name = clean(decodeURIComponent(extended[2]));
+      if (name) return name;
+    } catch {
+      /* malformed percent-encoding: fall back to the plain parameter */
+    }
+  }
+  const plain = /(?:^|;)\s*filename\s*=\s*(?:"((?:\\.|[^"\\])*)"|([^;]*))/i.exec(header);
+  if (!plain) return null;
+  return clean(plain[1] !== undefined ? plain[1].replace(/\\(.)/g, "$1") : plain[2]);
+}
+
+/** A file the API sent for download: its contents and the name to save it under. */
+export interface DownloadedFile {
+  blob: Blob;
+  filename: string;
+}
+
+export type ExportFormat = "json" | "csv";
+export type ExportTable = "marks" | "iterations";
 
 // The domain types are the generated ones (types.ts); these only rename or narrow what the API types loosely.
 const toEnv = (e: S["EnvOut"]): EnvInfo => ({ ...e, defaults: e.defaults as EnvDefaults });
@@ -56,6 +106,7 @@ const toRule = (v: S["RuleValidateOut"]): RuleValidation => ({
   error: v.valid ? null : { message: v.error ?? "This rule is not valid.", line: v.location?.line, column: v.location?.column, pos: v.location?.pos },
 });
 const runPath = (id: number) => ({ path: { run_id: id } });
+const eventsPath = (id: number) => `${API_BASE}/runs/${id}/events`;
 const itPath = (id: number, i: number) => ({ path: { run_id: id, index: i } });
 
 export const api = {
@@ -93,9 +144,32 @@ export const api = {
   submit: async (id: number, i: number) => call(client.POST("/api/v1/runs/{run_id}/iterations/{index}/submit", { params: itPath(id, i) })),
   validateRule: async (body: RuleValidateIn, signal?: AbortSignal) =>
     toRule(await call(client.POST("/api/v1/rules/validate", { body, signal }))),
-  eventsUrl: (id: number) => `${API_BASE}/runs/${id}/events`,
-  exportUrl: (id: number, format: "json" | "csv", table?: "marks" | "iterations") =>
-    `${API_BASE}/runs/${id}/export?format=${format}${table ? `&table=${table}` : ""}`,
+  eventsUrl: eventsPath,
+  /**
+   * Open the run's server-sent event stream (`event: run` / `event: iteration`, JSON data). A
+   * fetch-based EventSource (the `eventsource` package), so that token mode can send the
+   * Authorization header, which the browser's EventSource cannot; it reconnects by itself like
+   * the browser's. Call `close()` to stop it.
+   */
+  openEvents: (id: number): EventSource =>
+    new EventSource(eventsPath(id), {
+      fetch: (url, init) => globalThis.fetch(url, { ...init, headers: { ...init.headers, ...authHeaders() } }),
+    }),
+  /**
+   * Fetch a run's export (JSON: everything; CSV: one table) with the same auth as every other call,
+   * named as the server's Content-Disposition says (fallback `run-<id>.json`, `run-<id>-<table>.csv`).
+   */
+  exportRun: async (id: number, format: ExportFormat, table?: ExportTable): Promise<DownloadedFile> => {
+    const query = format === "csv" && table ? { format, table } : { format };
+    const res = await send(
+      client.GET("/api/v1/runs/{run_id}/export", { params: { path: { run_id: id }, query }, parseAs: "blob" }),
+    );
+    const fallback = format === "json" ? `run-${id}.json` : table ? `run-${id}-${table}.csv` : `run-${id}.csv`;
+    return {
+      blob: res.data as Blob,
+      filename: filenameFromDisposition(res.response.headers.get("Content-Disposition")) ?? fallback,
+    };
+  },
 };
 
 export type Api = typeof api;

@@ -1,5 +1,7 @@
 import { useEffect, useRef, useState } from "react";
+import type { ErrorEvent } from "eventsource";
 import { api } from "../api/client";
+import { statusText } from "../api/errors";
 
 export interface LiveIteration {
   index: number;
@@ -10,6 +12,8 @@ export interface LiveIteration {
 
 export interface LiveState {
   connected: boolean;
+  /** Set when the server refused the stream (e.g. HTTP 401): no reconnecting, the page polls instead. */
+  error?: string | null;
   status?: string;
   currentIteration?: number;
   iterations: Record<number, LiveIteration>;
@@ -18,11 +22,16 @@ export interface LiveState {
 const TERMINAL = ["stopped", "done", "failed"];
 const num = (v: unknown): number | undefined => (typeof v === "number" && Number.isFinite(v) ? v : undefined);
 
+const refused = (code: number | undefined) =>
+  code ? `Live updates are off (HTTP ${code}: ${statusText(code)}); refreshing every few seconds instead.` : "Live updates are off; refreshing every few seconds instead.";
+
 /**
  * Follow a run's server-sent events (`event: run` {status, current_iteration, error} and
  * `event: iteration` {index, status, progress, steps_done}). Each event updates the live state and a
- * status change calls `onChange` (throttled) so that pages refetch what changed. EventSource
- * reconnects by itself; while it is down the page polls instead. Closed once the run has ended.
+ * status change calls `onChange` (throttled) so that pages refetch what changed. The stream is read
+ * with fetch (`api.openEvents`, which sends the bearer token in token mode) and reconnects by itself
+ * after a drop; while it is down, or after the server refused it, the page polls instead. Closed once
+ * the run has ended and when the component unmounts.
  */
 export function useRunEvents(runId: number | null, onChange: () => void): LiveState {
   const [live, setLive] = useState<LiveState>({ connected: false, iterations: {} });
@@ -31,7 +40,7 @@ export function useRunEvents(runId: number | null, onChange: () => void): LiveSt
   cb.current = onChange;
 
   useEffect(() => {
-    if (runId === null || ended || typeof EventSource === "undefined") return;
+    if (runId === null || ended) return;
     let timer: ReturnType<typeof setTimeout> | null = null;
     const kick = () => {
       if (timer) return;
@@ -41,7 +50,7 @@ export function useRunEvents(runId: number | null, onChange: () => void): LiveSt
       }, 300);
     };
     const seen = new Map<number, string | undefined>();
-    const es = new EventSource(api.eventsUrl(runId));
+    const es = api.openEvents(runId);
     const parse = (ev: MessageEvent): Record<string, unknown> => {
       try {
         return JSON.parse(ev.data);
@@ -49,7 +58,7 @@ export function useRunEvents(runId: number | null, onChange: () => void): LiveSt
         return {};
       }
     };
-    es.addEventListener("iteration", ((ev: MessageEvent) => {
+    es.addEventListener("iteration", (ev: MessageEvent) => {
       const d = parse(ev);
       const index = num(d.index);
       if (index === undefined) return;
@@ -63,19 +72,28 @@ export function useRunEvents(runId: number | null, onChange: () => void): LiveSt
         seen.set(index, status);
         kick();
       }
-    }) as EventListener);
-    es.addEventListener("run", ((ev: MessageEvent) => {
+    });
+    es.addEventListener("run", (ev: MessageEvent) => {
       const d = parse(ev);
       const status = typeof d.status === "string" ? d.status : undefined;
       setLive((s) => ({ ...s, connected: true, status, currentIteration: num(d.current_iteration) }));
-      kick();
       if (status && TERMINAL.includes(status)) {
+        // refetch now: ending the stream runs the cleanup below, which would drop a pending kick
+        if (timer) clearTimeout(timer);
+        timer = null;
         es.close();
         setEnded(true);
+        cb.current();
+      } else {
+        kick();
       }
-    }) as EventListener);
-    es.onopen = () => setLive((s) => ({ ...s, connected: true }));
-    es.onerror = () => setLive((s) => ({ ...s, connected: false }));
+    });
+    es.onopen = () => setLive((s) => ({ ...s, connected: true, error: null }));
+    // still CONNECTING: the stream dropped and reconnects by itself; CLOSED: the server refused it
+    es.onerror = (ev: ErrorEvent) => {
+      const failed = es.readyState === es.CLOSED;
+      setLive((s) => ({ ...s, connected: false, error: failed ? refused(ev.code) : s.error }));
+    };
     return () => {
       es.close();
       if (timer) clearTimeout(timer);

@@ -1,9 +1,10 @@
 import { useState } from "react";
-import { api } from "../api/client";
+import { api, type ExportFormat, type ExportTable } from "../api/client";
 import { errorText } from "../api/errors";
 import type { EnvInfo, Iteration } from "../api/types";
 import { ConvergenceChart } from "../components/ConvergenceChart";
 import { ErrorNote, ProgressBar, StatusBadge } from "../components/StatusBadge";
+import { saveBlob } from "../lib/download";
 import { fmtNum, fmtSteps } from "../lib/format";
 import { convergenceRows, references } from "../lib/metrics";
 import { href } from "../lib/router";
@@ -19,6 +20,8 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
   });
   const [stopError, setStopError] = useState<string | null>(null);
   const [stopping, setStopping] = useState(false);
+  const [exporting, setExporting] = useState<string | null>(null);
+  const [exportError, setExportError] = useState<string | null>(null);
 
   const r = run.data;
   const env = envs.find((e) => e.name === r?.env);
@@ -47,6 +50,26 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
     }
   };
 
+  // fetched like every other call (with the bearer token in token mode), then saved from a Blob
+  const download = async (label: string, format: ExportFormat, table?: ExportTable) => {
+    if (!r) return;
+    setExporting(label);
+    setExportError(null);
+    try {
+      const file = await api.exportRun(r.id, format, table);
+      saveBlob(file.blob, file.filename);
+    } catch (e) {
+      setExportError(`The export failed: ${errorText(e)}`);
+    } finally {
+      setExporting(null);
+    }
+  };
+  const exportButtons: { label: string; format: ExportFormat; table?: ExportTable }[] = [
+    { label: "Export JSON", format: "json" },
+    { label: "Marks CSV", format: "csv", table: "marks" },
+    { label: "Metrics CSV", format: "csv", table: "iterations" },
+  ];
+
   if (!r) {
     return (
       <div className="page">
@@ -64,7 +87,12 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
         <div className="run-title">
           <h2>{r.name || `Run ${r.id}`}</h2>
           <StatusBadge status={r.status} />
-          <span className={"live-dot" + (live.connected ? " on" : "")} title={live.connected ? "Live updates connected" : "Live updates reconnecting (polling)"} />
+          <span
+            className={"live-dot" + (live.connected ? " on" : "")}
+            title={live.connected ? "Live updates connected" : live.error ?? "Live updates reconnecting (polling)"}
+            data-testid="live-dot"
+          />
+          {live.error && <span className="muted small">{live.error}</span>}
         </div>
         <div className="kv-row mono small">
           <span>{env?.title ?? r.env}</span>
@@ -100,15 +128,18 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
             </a>
           ))}
           <span className="spacer" />
-          <a className="btn ghost small" href={api.exportUrl(r.id, "json")} download={`run-${r.id}.json`}>
-            Export JSON
-          </a>
-          <a className="btn ghost small" href={api.exportUrl(r.id, "csv", "marks")} download={`run-${r.id}-marks.csv`}>
-            Marks CSV
-          </a>
-          <a className="btn ghost small" href={api.exportUrl(r.id, "csv", "iterations")} download={`run-${r.id}-iterations.csv`}>
-            Metrics CSV
-          </a>
+          {exportButtons.map((b) => (
+            <button
+              key={b.label}
+              type="button"
+              className="btn ghost small"
+              onClick={() => void download(b.label, b.format, b.table)}
+              disabled={exporting !== null}
+              aria-busy={exporting === b.label}
+            >
+              {exporting === b.label ? "Exporting…" : b.label}
+            </button>
+          ))}
           {!terminal && (
             <button type="button" className="btn danger-ghost" onClick={stop} disabled={stopping}>
               {stopping ? "Stopping…" : "Stop run"}
@@ -116,6 +147,7 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
           )}
         </div>
         <ErrorNote error={stopError} onDismiss={() => setStopError(null)} />
+        <ErrorNote error={exportError} onDismiss={() => setExportError(null)} />
       </section>
 
       <section className="card">

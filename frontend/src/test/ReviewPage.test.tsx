@@ -31,6 +31,8 @@ vi.mock("../api/client", () => ({
     stopRun: vi.fn(async () => run),
     validateRule: vi.fn(async () => ({ valid: true, matching_steps: [1, 2] })),
     eventsUrl: () => "/events",
+    // an event stream that never sends anything (the page polls)
+    openEvents: () => Object.assign(new EventTarget(), { readyState: 0, CLOSED: 2, close: () => {} }),
   },
 }));
 
