@@ -68,11 +68,14 @@ def test_local_mode_uses_the_local_user_and_accepts_tokens(world: World) -> None
     assert world.client.get(f"{API}/runs", headers={"Authorization": "Bearer bad"}).status_code == 401
 
 
-def test_events_accept_a_query_token_other_endpoints_do_not(auth_world: World) -> None:
+def test_tokens_are_only_taken_from_the_header(auth_world: World) -> None:
+    """The UI streams events with fetch + header; a token in the URL (it would land in logs) is refused."""
     w = auth_world
     alice = w.new_user("alice")
     run = w.create_run(headers=alice)
     token = alice["Authorization"].split()[1]
-    r = w.client.get(f"{API}/runs/{run['id']}/events", params={"timeout": 0.2, "access_token": token})
+    r = w.client.get(f"{API}/runs/{run['id']}/events", params={"timeout": 0.2}, headers=alice)
     assert r.status_code == 200 and "event: run" in r.text
-    assert w.client.get(f"{API}/runs/{run['id']}", params={"access_token": token}).status_code == 401
+    for path in ("events", ""):
+        url = f"{API}/runs/{run['id']}" + (f"/{path}" if path else "")
+        assert w.client.get(url, params={"timeout": 0.2, "access_token": token}).status_code == 401

@@ -2217,8 +2217,6 @@ export interface operations {
             query?: {
                 /** @description seconds before the stream ends */
                 timeout?: number;
-                /** @description bearer token (EventSource cannot send headers) */
-                access_token?: string | null;
             };
             header?: never;
             path: {

@@ -106,10 +106,7 @@ def _bearer(request: Request) -> str | None:
             raise ApiError(401, "unauthorized", "the Authorization header must be 'Bearer <token>'",
                            headers={"WWW-Authenticate": "Bearer"})
         return token.strip()
-    # EventSource cannot send headers: the events stream (only) also accepts ?access_token=
-    if request.url.path.endswith("/events"):
-        return request.query_params.get("access_token") or None
-    return None
+    return None  # tokens only in the header: a token in the URL ends up in proxy and access logs
 
 
 TOKEN_CACHE_S = 30.0

@@ -52,7 +52,6 @@ async def run_events(
     state: State,
     user: UserDep,
     timeout: float = Query(600.0, gt=0, le=3600.0, description="seconds before the stream ends"),
-    access_token: str | None = Query(None, max_length=200, description="bearer token (EventSource cannot send headers)"),
 ) -> EventSourceResponse:
     """Live status and progress of a run (``event: run`` / ``event: iteration``, JSON data)."""
     with state.read_sessions() as session:
