@@ -82,10 +82,9 @@ def run_env(name: str, iterations: int, p: int, seed: int) -> dict:
     rows = []
     for it, (traj, s, e, expl) in enumerate(chosen, start=1):
         aug = augment_mark(traj.states, traj.actions, s, e, expl, codec, p, rng)
-        n_before, counts_before = len(buf), buf.counts.copy()
+        n_before = len(buf)
         stats = buf.add_iteration([aug])
-        changed = np.concatenate([np.flatnonzero(buf.counts[:n_before] != counts_before),
-                                  np.arange(n_before, len(buf))])
+        changed = buf.last_changed
         key_list.append(aug.key_window)
         aug_rows.append(n_before)  # first augmented copy of this mark: carries the mark's M from now on
         keys, key_rows = np.stack(key_list), np.array(aug_rows)

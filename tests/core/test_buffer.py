@@ -193,3 +193,17 @@ def test_augment_mark_then_buffer():
     buf = FeedbackBuffer(codec)
     am = augment_mark(states, actions, 0, 3, ActionExplanation(), codec, 20, rng)
     assert buf.add_iteration([am]) == {"matched": 0, "new": 20, "mark_counts": [1.0], "size": 20}
+
+
+def test_last_changed_lists_the_appended_and_recounted_rows():
+    """What an incremental R_s refit trains on: rows whose M the call incremented, then the new ones."""
+    codec = make_codec()
+    rng = np.random.default_rng(3)
+    expl = RuleExplanation("COUNT(action > 0) > 2")
+    buf = FeedbackBuffer(codec)
+    buf.add_initial(np.stack([seg(codec, rng, [1, 2, 1, 0]), seg(codec, rng, [0, 2, 0, 1])]))
+    key = seg(codec, rng, [2, 2, 2, 2])
+    before = buf.counts.copy()
+    buf.add_iteration([mark(codec, key, expl, 3, rng)])
+    recounted = np.flatnonzero(buf.counts[:2] != before)
+    assert buf.last_changed.tolist() == [*recounted.tolist(), 2, 3, 4] and recounted.tolist() == [0]

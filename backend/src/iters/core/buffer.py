@@ -49,6 +49,7 @@ class FeedbackBuffer:
         self._w = np.empty((max(1, capacity), codec.size), dtype=np.float32)
         self._m = np.empty(max(1, capacity), dtype=np.float32)
         self._n = 0
+        self.last_changed = np.zeros(0, dtype=np.int64)  # rows the last add_iteration appended or re-counted
         ranges = (codec.highs - codec.lows).astype(np.float64)
         tol = np.zeros(codec.size)
         tol[:(codec.l + 1) * codec.d] = np.tile(np.where(codec.discrete_mask, 0.0, self.rtol * ranges),
@@ -122,7 +123,8 @@ class FeedbackBuffer:
         """Apply one iteration of Algorithm 1 for this iteration's marks; returns stats.
 
         ``matched``: existing entries whose M was incremented; ``new``: windows appended;
-        ``mark_counts``: M_A given to each mark's windows.
+        ``mark_counts``: M_A given to each mark's windows. ``last_changed`` then holds the indices of
+        the rows this call appended or re-counted (what an incremental R_s refit trains on).
         """
         n_old = self._n
         old_m = self._m[:n_old]
@@ -137,6 +139,7 @@ class FeedbackBuffer:
         for mark, m_a in zip(marks, m_as):
             self._append(mark.windows, m_a)
             new += int(np.asarray(mark.windows).shape[0])
+        self.last_changed = np.concatenate([np.flatnonzero(hit), np.arange(n_old, self._n)])
         return {"matched": int(hit.sum()), "new": new, "mark_counts": m_as, "size": self._n}
 
     # --- persistence ---

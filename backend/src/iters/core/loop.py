@@ -258,7 +258,6 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, A
     aug = [augment_mark(t.states, t.actions, int(s), int(e), expl, codec, c.p, rng, c.noise_std)
            for t, s, e, expl in marks]
     t_aug = time.perf_counter()
-    n_before, counts_before = len(buf), buf.counts.copy()
     stats = buf.add_iteration(aug) if aug else {"matched": 0, "new": 0, "mark_counts": [], "size": len(buf)}
     t_buf = time.perf_counter()
     res: dict[str, Any] = {"iteration": i, "marks": len(marks), "buffer_size": len(buf), **{
@@ -268,11 +267,7 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, A
         if rs is None:
             rs = RewardModel(codec.size, seed=c.seed, input_bounds=codec.bounds() if c.rs_scale_inputs else None)
         configure_torch_threads(c.threads)
-        changed = None
-        if c.rs_fit == "incremental":
-            changed = np.concatenate([np.flatnonzero(buf.counts[:n_before] != counts_before),
-                                      np.arange(n_before, len(buf))])
-        res.update(rs.fit(buf, changed=changed))
+        res.update(rs.fit(buf, changed=buf.last_changed if c.rs_fit == "incremental" else None))
         keys = np.stack([a.key_window for a in aug])
         res["rs_marked_mean"] = float(rs.predict(keys).mean())
         res["rs_augmented_mean"] = float(np.mean([rs.predict(a.windows[:256]).mean() for a in aug]))
