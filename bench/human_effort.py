@@ -140,8 +140,7 @@ def from_reproduction(results: Path) -> dict[str, Any]:
     summary = json.loads((results / "summary.json").read_text())
     meta = summary.get("meta", {})
     rows = json.loads((results / "metrics.json").read_text())
-    env = meta.get("env") or next(iter({r.get("env") for r in rows if r.get("env")}), None) \
-        or results.name.split("-")[1]
+    env = meta.get("env") or results.name.split("-")[1]  # older results: repro-<env>-...
     task = get_task(env)
     metric = task.primary_metric or "true_return"
     seeds: dict[str, Any] = {}
