@@ -119,6 +119,24 @@ def test_reproduce_cli_writes_metrics_and_plot(tmp_path: Path) -> None:
     assert "ITERS λ=0.1" in summary and summary["meta"]["k"] == 250
 
 
+def test_reproduce_run_directories_differ_by_the_options_given() -> None:
+    """A rerun with another --p or --summary-episodes must not resume a run made with other settings."""
+    import argparse
+
+    from iters.core import reproduce
+
+    parser = argparse.ArgumentParser()
+    reproduce.register(parser.add_subparsers())
+
+    def workdirs(*extra: str) -> list[str]:
+        args = parser.parse_args(["reproduce", "--env", "gridworld", "--seeds", "0", "--workdir", "/r", *extra])
+        return [j["cfg"]["workdir"] for j in reproduce.plan(args)[0] if j["kind"] == "iters"]
+
+    plain, se10, p100 = workdirs(), workdirs("--summary-episodes", "10"), workdirs("--p", "100")
+    assert len({plain[0], se10[0], p100[0]}) == 3
+    assert plain == workdirs() and se10[0].endswith("-se10") and p100[0].endswith("-p100")
+
+
 def test_b0_from_m_env_keeps_the_buffer_and_the_baseline(tmp_path: Path) -> None:
     """B⁽⁰⁾ unrolled from M_env (Highway's setting): the buffer is written and M_env's model stays loadable."""
     from stable_baselines3 import DQN

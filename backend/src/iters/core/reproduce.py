@@ -56,9 +56,17 @@ def register(subparsers: Any) -> None:
 
 
 def _tag(env: str, lmbda: float, seed: int, k: int, n: int, relabel: bool, rs_fit: str = "full",
-         rs_scaled: bool = False) -> str:
+         rs_scaled: bool = False, extra: str = "") -> str:
     return (f"{env}-l{lmbda:g}-s{seed}-k{k}-n{n}{'' if relabel else '-norelabel'}"
-            f"{'' if rs_fit == 'full' else '-rs' + rs_fit}{'-rsscaled' if rs_scaled else ''}")
+            f"{'' if rs_fit == 'full' else '-rs' + rs_fit}{'-rsscaled' if rs_scaled else ''}{extra}")
+
+
+def _overrides_tag(args: argparse.Namespace) -> str:
+    """The options given on the command line beyond those in the tag, so that a rerun with another
+    --p or --summary-episodes gets its own run directory instead of resuming one made with other settings."""
+    given = (("m", args.m), ("l", args.l), ("p", args.p), ("ev", args.eval_episodes),
+             ("se", args.summary_episodes), ("b0", args.b0_episodes))
+    return "".join(f"-{short}{v}" for short, v in given if v is not None)
 
 
 def _job(spec: dict[str, Any]) -> list[dict[str, Any]]:
@@ -124,7 +132,7 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
         for seed in args.seeds:
             cfg = {**base, "lmbda": lmbda, "seed": seed,
                    "workdir": str(workdir / _tag(args.env, lmbda, seed, k, n, base["relabel"], base["rs_fit"],
-                                                  base["rs_scale_inputs"]))}
+                                                  base["rs_scale_inputs"], _overrides_tag(args)))}
             jobs.append({"kind": "iters", "env": args.env, "quiet": args.quiet, "cfg": cfg})
     for j in jobs + baselines:
         j["collect"] = bool(getattr(args, "collect", False))
