@@ -258,13 +258,16 @@ def bench_env(env: str, bcfg: dict[str, Any], seed: int = 0, profile_it: bool = 
     fixed = med("total_s") - med("train_s")
     scale = k_paper / k
     projected = (med("train_s") * scale + fixed) / (plain_med * scale)
+    # most iterations of a real run get no marks (GridWorld paper budget: 37 of 39), so no R_s refit
+    projected_no_fb = (med("train_s") * scale + fixed - med("feedback_s")) / (plain_med * scale)
     phases = ["train_s", "checkpoint_save_s", "unroll_s", "evaluate_s", "store_s", "feedback_s", "augment_s",
               "buffer_s", "rs_fit_s"]
     return {"env": env, "k": k, "k_paper": k_paper, "pairs": pairs, "config": {
         key: getattr(c, key) for key in ("k", "n", "m", "l", "p", "lmbda", "eval_episodes", "summary_episodes",
                                          "b0_episodes", "b0_policy", "rs_fit")},
             "init_run_s": t_init, "first_iteration": first, "rows": rows, "ratio": ratio,
-            "ratio_projected_paper_k": projected, "phase_medians_s": {p: med(p) for p in phases},
+            "ratio_projected_paper_k": projected, "ratio_projected_paper_k_no_feedback": projected_no_fb,
+            "phase_medians_s": {p: med(p) for p in phases},
             "plain_median_s": plain_med, "profile_iteration_1": profile}
 
 
@@ -297,6 +300,10 @@ def _result(per: dict[str, Any], bcfg: dict[str, Any], budget: str, machine: dic
                             + (" (noisy: shaped train < plain)" if noisy else ""),
                             "target": f"≤ {TARGET}", "measured": r["ratio_projected_paper_k"],
                             "met": None if noisy else bool(r["ratio_projected_paper_k"] <= TARGET)})
+            targets.append({"item": f"{env}: projected to the paper's k, an iteration without marks (no R_s refit)"
+                            + (" (noisy: shaped train < plain)" if noisy else ""),
+                            "target": f"≤ {TARGET}", "measured": r["ratio_projected_paper_k_no_feedback"],
+                            "met": None if noisy else bool(r["ratio_projected_paper_k_no_feedback"] <= TARGET)})
         ph = r["phase_medians_s"]
         phase_rows.append([env, r["k"], r["plain_median_s"], sum(ph[p] for p in ("train_s", "unroll_s", "evaluate_s",
                                                                                   "store_s", "feedback_s")),
