@@ -2,6 +2,8 @@
 the schema says so (``float | None``): the served JSON validates against the response models."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 from api_support import World
 
@@ -12,15 +14,15 @@ from iters.store import iterations as it_repo
 API = "/api/v1"
 
 
-def test_non_finite_rewards_and_features_are_null_and_match_the_schema(sqlite_world: World) -> None:
-    # SQLite only: PostgreSQL's JSONB refuses NaN/Infinity, and SQLite stores a NaN return as NULL
-    # (a NOT NULL column), so such a summary cannot be saved there at all.
-    w = sqlite_world
+def test_non_finite_rewards_and_features_are_null_and_match_the_schema(world: World) -> None:
+    """Stored as null on both databases (PostgreSQL's JSONB refuses NaN/Infinity; SQLite turns a NaN
+    into NULL), so a diverged environment does not fail the iteration at save time."""
+    w = world
     run = w.create_run()
     T = 4
     states = np.zeros((T + 1, 5), np.float32)
     states[1, 0] = np.nan
-    traj = Trajectory(states=states, actions=np.zeros(T, np.int64), env_rewards=np.array([-1.0, -1.0, -np.inf, -1.0]),
+    traj = Trajectory(states=states, actions=np.zeros(T, np.int64), env_rewards=np.array([-1.0, -1.0, np.nan, -1.0]),
                       true_rewards=np.full(T, np.nan), train_rewards=np.array([-1.0, np.inf, -1.0, -1.0]),
                       frames=[{}] * (T + 1))
     with w.sessions() as s:
@@ -50,3 +52,31 @@ def test_run_parameters_must_be_finite(world: World) -> None:
         assert r.status_code == 422, (body, r.text)
         assert r.json()["field"] == field, (body, r.json())
     assert world.client.get(f"{API}/runs").json()["total"] == 0
+
+
+def test_migration_0003_keeps_stored_trajectories_and_sqlite_autoincrement(sqlite_world: World,
+                                                                           sqlite_url: str) -> None:
+    """Down to 0002 and up again: the rebuilt trajectories table keeps its rows and AUTOINCREMENT."""
+    from sqlalchemy import text
+
+    from iters.store.db import make_engine
+    from iters.store.migrate import downgrade_db, upgrade_db
+
+    w = sqlite_world
+    run = w.create_run()
+    T = 3
+    traj = Trajectory(states=np.zeros((T + 1, 5), np.float32), actions=np.zeros(T, np.int64),
+                      env_rewards=np.array([-1.0, np.nan, 0.0]), true_rewards=None,
+                      train_rewards=np.array([-1.0, -1.0, -0.5]), frames=[{}] * (T + 1))
+    with w.sessions() as s:
+        it_repo.ensure_iteration(s, run["id"], 1)
+        it_repo.save_summary(s, run["id"], 1, [traj])
+    w.engine.dispose()
+    downgrade_db(sqlite_url, "0002")  # NOT NULL again: the null return becomes 0, the row stays
+    upgrade_db(sqlite_url)
+    engine = make_engine(sqlite_url)
+    with engine.connect() as c:
+        assert c.execute(text("SELECT env_return, train_return, length FROM trajectories")).all() == [(0.0, -2.5, 3)]
+        ddl = c.execute(text("SELECT sql FROM sqlite_master WHERE name = 'trajectories'")).scalar()
+        assert "AUTOINCREMENT" in ddl.upper()
+    engine.dispose()

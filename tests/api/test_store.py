@@ -39,7 +39,7 @@ def test_iters_migrate_works_from_any_directory(tmp_path: Path) -> None:
     assert out.returncode == 0, out.stderr
     engine = make_engine(f"sqlite:///{db}")
     with engine.connect() as c:
-        assert c.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0002"
+        assert c.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0003"
         assert c.execute(text("PRAGMA journal_mode")).scalar() == "wal"
         assert c.execute(text("PRAGMA foreign_keys")).scalar() == 1
     engine.dispose()

@@ -263,8 +263,8 @@ def trajectory_record(
     true_r = [_num(x) for x in traj.true_rewards] if traj.true_rewards is not None else [None] * T
     train_r = [float(x) for x in traj.train_rewards] if traj.train_rewards is not None else env_r
 
-    def feats(row: Any) -> dict[str, float]:
-        return {name: float(v) for name, v in zip(feature_names, row)}
+    def feats(row: Any) -> dict[str, float | None]:
+        return {name: _num(v) for name, v in zip(feature_names, row)}
 
     steps = []
     for t in range(T):
@@ -274,9 +274,9 @@ def trajectory_record(
             "features": feats(states[t]),
             "action": a,
             "action_name": action_names[a] if 0 <= a < len(action_names) else str(a),
-            "env_reward": env_r[t],
+            "env_reward": _num(env_r[t]),
             "true_reward": true_r[t],
-            "train_reward": train_r[t],
+            "train_reward": _num(train_r[t]),
             "shaping": _num(shaping[t]) if shaping is not None and t < len(shaping) else None,
             "frame": _jsonable(frames[t]) if t < len(frames) else None,
         })
@@ -287,9 +287,9 @@ def trajectory_record(
     trues = [x for x in true_r if x is not None]
     metrics = _jsonable(traj.info.get("metrics", {})) if isinstance(getattr(traj, "info", None), dict) else {}
     return {
-        "env_return": float(sum(env_r)),
-        "true_return": float(sum(trues)) if trues else None,
-        "train_return": float(sum(train_r)),
+        "env_return": _num(sum(env_r)),
+        "true_return": _num(sum(trues)) if trues else None,
+        "train_return": _num(sum(train_r)),
         "length": T,
         "steps": steps,
         "final": final,

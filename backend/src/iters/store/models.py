@@ -168,9 +168,10 @@ class TrajectoryRow(Base):
         ForeignKey("iterations.id", ondelete="CASCADE"), index=True
     )
     rank: Mapped[int] = mapped_column(Integer)
-    env_return: Mapped[float] = mapped_column(Float, default=0.0)
+    # null when not finite (a diverged custom env or R_s): JSON and SQLite cannot hold NaN
+    env_return: Mapped[float | None] = mapped_column(Float, nullable=True)
     true_return: Mapped[float | None] = mapped_column(Float, nullable=True)
-    train_return: Mapped[float] = mapped_column(Float, default=0.0)
+    train_return: Mapped[float | None] = mapped_column(Float, nullable=True)
     length: Mapped[int] = mapped_column(Integer)
     steps: Mapped[list[Any]] = mapped_column(default=lambda: [])
     final: Mapped[dict[str, Any]] = mapped_column(default=lambda: {})
