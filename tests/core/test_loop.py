@@ -137,6 +137,25 @@ def test_reproduce_run_directories_differ_by_the_options_given() -> None:
     assert plain == workdirs() and se10[0].endswith("-se10") and p100[0].endswith("-p100")
 
 
+def test_b0_windows_full_keeps_only_length_l_windows(tmp_path: Path) -> None:
+    """b0_windows="full": B⁽⁰⁾ holds one length-l window per step; "all" (default) every length 1..l."""
+    from iters.core.buffer import FeedbackBuffer
+
+    sizes = {}
+    for mode in ("all", "full"):
+        cfg = loop.RunConfig(env="gridworld", workdir=str(tmp_path / mode), k=100, n=1, p=50, eval_episodes=2,
+                             summary_episodes=2, b0_episodes=3, b0_windows=mode, dqn=dict(TINY_DQN))
+        assert loop.init_run(cfg)["b0_windows"] == mode
+        c, _, codec, wd = loop._cfg(cfg)
+        buf = FeedbackBuffer.load(wd / "feedback/iter_0/buffer.npz", codec)
+        lengths = set(np.unique(buf.windows[:, -1]).astype(int).tolist())
+        assert lengths == ({c.l} if mode == "full" else set(range(1, c.l + 1)))
+        sizes[mode] = len(buf)
+    assert sizes["full"] < sizes["all"]
+    with pytest.raises(ValueError, match="b0_windows"):
+        loop.RunConfig(env="gridworld", workdir=str(tmp_path / "x"), b0_windows="short")
+
+
 def test_b0_from_m_env_keeps_the_buffer_and_the_baseline(tmp_path: Path) -> None:
     """B⁽⁰⁾ unrolled from M_env (Highway's setting): the buffer is written and M_env's model stays loadable."""
     from stable_baselines3 import DQN

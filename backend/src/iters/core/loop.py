@@ -66,6 +66,9 @@ class RunConfig:
     summary_episodes: int = 50
     b0_episodes: int | None = None
     b0_policy: str | None = None  # "random" | "m_env"
+    # B⁽⁰⁾ windows: "all" lengths 1..l at every step (R_s sees unmarked windows of every length) |
+    # "full": length-l windows only (then R_s has no unmarked short windows and penalises them all)
+    b0_windows: str = "all"
     noise_std: float | None = None
     relabel: bool = True
     deterministic_summary: bool = True
@@ -90,6 +93,8 @@ class RunConfig:
     def __post_init__(self) -> None:
         if self.rs_fit not in ("full", "incremental"):
             raise ValueError(f"rs_fit must be 'full' or 'incremental', not {self.rs_fit!r}")
+        if self.b0_windows not in ("all", "full"):
+            raise ValueError(f"b0_windows must be 'all' or 'full', not {self.b0_windows!r}")
 
     @classmethod
     def from_json(cls, path: str | Path) -> "RunConfig":
@@ -168,11 +173,13 @@ def init_run(cfg: RunConfig) -> dict[str, Any]:
         act = random_act(task.n_actions, _seed(c, 0, 1))
     trajs = unroll(task, c.env_kwargs, act, c.b0_episodes, _seed(c, 0, 2), codec, record_frames=False)
     rng = np.random.default_rng(_seed(c, 0, 3))
-    windows = np.concatenate([codec.trajectory_windows(t, rng) for t in trajs]) if trajs else \
+    lengths = None if c.b0_windows == "all" else [c.l]
+    windows = np.concatenate([codec.trajectory_windows(t, rng, lengths) for t in trajs]) if trajs else \
         np.empty((0, codec.size), np.float32)
     buf = FeedbackBuffer(codec)
     buf.add_initial(windows)
     res = {"iteration": 0, "buffer_size": len(buf), "b0_episodes": len(trajs), "b0_policy": c.b0_policy,
+           "b0_windows": c.b0_windows,
            "seconds": time.perf_counter() - t0}
     buf.save(path)
     _write_json(_fb(wd, 0) / "result.json", res)
