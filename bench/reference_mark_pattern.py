@@ -80,6 +80,27 @@ def main() -> None:
            "model": "P(mark | goal rate g) = (1 - g)^N for a summary pool of N episodes",
            "published": {v: published(v) for v in ("best_summary_expl", "rand_summary_expl")},
            "ours_paper_budget": ours(Path(args.ours))}
+    res["title"] = "When did the published GridWorld user mark? Summary pool size vs the published marks"
+    res["budget"] = "n/a (analysis of recorded results)"
+    res["command"] = "python bench/reference_mark_pattern.py"
+    sets = [("published best_summary_expl", res["published"]["best_summary_expl"]["all λ"]),
+            ("published best_summary_expl λ=0.1", res["published"]["best_summary_expl"].get("λ=0.1")),
+            ("published rand_summary_expl", res["published"]["rand_summary_expl"]["all λ"]),
+            ("ours, paper budget", res["ours_paper_budget"])]
+    sets = [(n, d) for n, d in sets if d]
+    bins = list(sets[0][1]["by_goal_rate"])
+    res["tables"] = [
+        {"title": "iterations marked / unmarked by the iteration's evaluated goal rate",
+         "columns": ["set", *[f"goal {b}" for b in bins], "marks / iterations"],
+         "rows": [[n, *[f"{d['by_goal_rate'][b]['marked']} / {d['by_goal_rate'][b]['unmarked']}" for b in bins],
+                   f"{d['marks']} / {d['iterations']}"] for n, d in sets]},
+        {"title": "log-likelihood of the marks if the summary is drawn from a pool of N episodes",
+         "columns": ["set", *[f"N={n}" for n in POOLS], "best N"],
+         "rows": [[n, *[round(d["loglik_by_pool"][str(k)], 1) for k in POOLS], d["best_pool"]] for n, d in sets]}]
+    res["notes"] = ["The published best-summary marks fall almost only on iterations with goal rate 0 (41 of 54) and "
+                    "fit a pool of 30–50 episodes (ours: 50); a pool of 10 would have marked 1 in 3 iterations at "
+                    "goal 0.1–0.2, where the published user marked 1 in 61. The random-summary variant fits N = 10 "
+                    "(10 random episodes shown). So the summary pool does not explain our GridWorld gap."]
     Path(args.out).write_text(json.dumps(res, indent=1))
     for name, d in (("published best_summary_expl", res["published"]["best_summary_expl"]["all λ"]),
                     ("published rand_summary_expl", res["published"]["rand_summary_expl"]["all λ"]),

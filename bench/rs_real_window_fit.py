@@ -112,7 +112,17 @@ def main() -> None:
                       f"{r2['shaping_per_step_goal_walks']:+.3f}", flush=True)
     res = {"name": "rs_real_window_fit", "title": __doc__.splitlines()[0], "machine": machine,
            "seconds": time.perf_counter() - t0, "config": {"p": a.p, "lmbda": LMBDA, "seeds": a.seeds, "epochs": 20},
-           "command": "python bench/rs_real_window_fit.py", "rows": rows}
+           "budget": "n/a", "command": "python bench/rs_real_window_fit.py", "rows": rows}
+    res["tables"] = [{
+        "title": "after the 2nd mark of the same spin (targets: marked −2, unmarked 0); λ = 0.1",
+        "columns": ["B⁽⁰⁾", "inputs", "seed", "R_s(marked window) after 1st / 2nd", "R_s(augmented)",
+                    "R_s(real unmarked 4-step)", "shaping/step spinning", "shaping/step goal walks", "fit s"],
+        "rows": [[r["b0_lengths"], r["inputs"], r["seed"],
+                  f"{r['rounds'][0]['rs_marked_window']:+.2f} / {r['rounds'][1]['rs_marked_window']:+.2f}",
+                  round(r["rounds"][1]["rs_augmented"], 2), round(r["rounds"][1]["rs_real_4step_unmarked"], 2),
+                  round(r["rounds"][1]["shaping_per_step_spinning"], 3),
+                  round(r["rounds"][1]["shaping_per_step_goal_walks"] or 0.0, 3),
+                  round(r["rounds"][1]["fit_s"], 1)] for r in rows]}]
     out = Path(a.out) / "rs_real_window_fit.json"
     out.write_text(json.dumps(res, indent=1))
     print(out)
