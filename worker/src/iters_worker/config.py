@@ -36,6 +36,9 @@ class WorkerSettings(Settings):
     rs_scale_inputs: bool = False
     # Episodes of B⁽⁰⁾ (None: the task's default, e.g. 100 for GridWorld); small in tests.
     b0_episodes: int | None = None
+    # B⁽⁰⁾ windows: "all" lengths 1..l per step, or "full" (length l only: reproduces the published
+    # GridWorld curves by penalising every short window; docs/ARCHITECTURE.md).
+    b0_windows: Literal["all", "full"] = "all"
     # "module:Class" of the core steps (tests substitute a fake to exercise the queue machinery).
     steps: str = "iters_worker.steps:LoopSteps"
 

@@ -33,7 +33,7 @@ class LoopSteps:
             m=run.m, l=run.l, p=run.p, lmbda=run.lmbda, seed=run.seed, dqn=dict(run.dqn or {}),
             eval_episodes=s.eval_episodes, summary_episodes=s.summary_episodes,
             artifacts=str(Path(s.artifacts_dir)), threads=s.torch_threads, b0_episodes=s.b0_episodes,
-            rs_fit=s.rs_fit, rs_scale_inputs=s.rs_scale_inputs,
+            rs_fit=s.rs_fit, rs_scale_inputs=s.rs_scale_inputs, b0_windows=s.b0_windows,
         )
 
     def init_run(self, cfg: Any) -> dict[str, Any]:
