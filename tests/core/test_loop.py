@@ -137,6 +137,38 @@ def test_reproduce_run_directories_differ_by_the_options_given() -> None:
     assert plain == workdirs() and se10[0].endswith("-se10") and p100[0].endswith("-p100")
 
 
+def test_a_run_directory_is_used_by_one_process_at_a_time(tmp_path: Path) -> None:
+    wd = tmp_path / "run"
+    code = ("import sys, time; from pathlib import Path; from iters.core.loop import run_dir_lock\n"
+            "with run_dir_lock(Path(sys.argv[1])):\n    print('locked', flush=True); time.sleep(30)")
+    holder = subprocess.Popen([sys.executable, "-c", code, str(wd)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        cfg = loop.RunConfig(env="gridworld", workdir=str(wd), k=50, n=1, p=20, eval_episodes=1,
+                             summary_episodes=1, b0_episodes=1, dqn=dict(TINY_DQN))
+        with pytest.raises(RuntimeError, match="in use by another process"):
+            loop.run_iters(cfg, progress=False)
+    finally:
+        holder.kill()
+        holder.wait()
+    with loop.run_dir_lock(wd):  # released when the holder died
+        pass
+
+
+def test_reproduce_baselines_only_and_n_zero() -> None:
+    import argparse
+
+    from iters.core import reproduce
+
+    parser = argparse.ArgumentParser()
+    reproduce.register(parser.add_subparsers())
+    args = parser.parse_args(["reproduce", "--env", "gridworld", "--seeds", "0", "--baselines-only", "--baseline-n", "3"])
+    jobs, _ = reproduce.plan(args)
+    assert sorted(j["kind"] for j in jobs) == ["env", "true"] and all(j["cfg"]["n"] == 3 for j in jobs)
+    with pytest.raises(SystemExit, match="at least 1"):
+        reproduce.plan(parser.parse_args(["reproduce", "--env", "gridworld", "--n", "0"]))
+
+
 def test_b0_windows_full_keeps_only_length_l_windows(tmp_path: Path) -> None:
     """b0_windows="full": B⁽⁰⁾ holds one length-l window per step; "all" (default) every length 1..l."""
     from iters.core.buffer import FeedbackBuffer

@@ -18,7 +18,9 @@ With ``relabel`` on, the stored rewards of the reloaded replay buffer are recomp
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import fcntl
 import json
 import os
 import pickle
@@ -26,7 +28,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -307,13 +309,39 @@ def _marks_from(user_marks: Sequence[MarkSpec], trajs: Sequence[Trajectory]) -> 
 
 def run_iters(cfg: RunConfig, user: Callable[[Sequence[Trajectory], int], list[MarkSpec]] | None = None,
               progress: bool = True, on_iteration: Callable[[dict], Any] | None = None) -> list[dict[str, Any]]:
-    """Run (or resume) all n iterations with a simulated user; returns one metrics row per iteration."""
-    from tqdm.auto import tqdm
+    """Run (or resume) all n iterations with a simulated user; returns one metrics row per iteration.
 
+    Holds an exclusive lock on the run directory while it runs: a second process started on the same
+    directory (the same ``iters reproduce`` command twice) fails at once instead of interleaving writes.
+    """
     c, task, codec, wd = _cfg(cfg)
     user = user or task.simulated_user
     if user is None:
         raise ValueError(f"task {task.name!r} has no simulated user; pass one")
+    with run_dir_lock(wd):
+        return _run_iters(cfg, user, progress, on_iteration)
+
+
+@contextlib.contextmanager
+def run_dir_lock(wd: Path) -> Iterator[None]:
+    """Exclusive, non-blocking ``flock`` on ``wd/.lock`` (released when the process ends, even by a crash)."""
+    wd.mkdir(parents=True, exist_ok=True)
+    with open(wd / ".lock", "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RuntimeError(f"run directory {wd} is in use by another process") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _run_iters(cfg: RunConfig, user: Callable[[Sequence[Trajectory], int], list[MarkSpec]], progress: bool,
+               on_iteration: Callable[[dict], Any] | None) -> list[dict[str, Any]]:
+    from tqdm.auto import tqdm
+
+    c, task, codec, wd = _cfg(cfg)
     init_run(cfg)
     rows: list[dict[str, Any]] = []
     total = 0

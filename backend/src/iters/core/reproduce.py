@@ -40,6 +40,7 @@ def register(subparsers: Any) -> None:
         p.add_argument(f"--{name}", type=int, default=None)
     p.add_argument("--budget-scale", type=float, default=1.0, help="multiply k (steps per iteration) by this")
     p.add_argument("--no-baselines", action="store_true")
+    p.add_argument("--baselines-only", action="store_true", help="train (or collect) the baselines, no ITERS run")
     p.add_argument("--baseline-n", type=int, default=None, help="iterations of the baselines (default n)")
     p.add_argument("--no-relabel", action="store_true", help="keep stale shaped rewards in the replay buffer")
     p.add_argument("--rs-fit", choices=("full", "incremental"), default="full",
@@ -115,7 +116,10 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
     task = get_task(args.env)
     d = task.defaults
     k = int(round((args.k or d["k"]) * args.budget_scale))
-    n = args.n or d["n"]
+    n = args.n if args.n is not None else d["n"]
+    if n < 1 or k < 1:
+        raise SystemExit(f"iters reproduce: --n and --k must be at least 1 (got n={n}, k={k}); "
+                         "--baselines-only trains just the baselines")
     lambdas = args.lmbda or [d["lmbda"]]
     workdir = Path(args.workdir or REPO_ROOT / "runs" / "reproduce")
     artifacts = str(args.artifacts or REPO_ROOT / "artifacts")
@@ -132,7 +136,7 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
                 baselines.append({"kind": kind, "env": args.env, "quiet": args.quiet, "artifacts": artifacts,
                              "cfg": {"env_kwargs": {}, "seed": seed, "k": k, "n": args.baseline_n or n, "dqn": {},
                                      "eval_episodes": base["eval_episodes"]}})
-    for lmbda in lambdas:
+    for lmbda in ([] if getattr(args, "baselines_only", False) else lambdas):
         for seed in args.seeds:
             cfg = {**base, "lmbda": lmbda, "seed": seed,
                    "workdir": str(workdir / _tag(args.env, lmbda, seed, k, n, base["relabel"], base["rs_fit"],
