@@ -5,6 +5,7 @@ shaped   = the ITERS stack: ShapedReward (R_s forward over the l suffix windows 
            + ShapingReplayBuffer (stores R_env and windows) + the relabel pass a chunk starts with.
 Repeats alternate the order (U,S / S,U ...) so machine noise hits both alike. Writes
 bench/results/shaping_overhead.json. ``--quick`` (budget reduced): k=2000, 3 repeats; full: k=10000, 5.
+Highway (highway-fast-v0, ~30 steps/s here) runs a tenth of k, and 300 instead of 3,000 bare env steps.
 """
 from __future__ import annotations
 
@@ -73,25 +74,28 @@ def main() -> None:
     def extra(ap: argparse.ArgumentParser) -> None:
         ap.add_argument("--k", type=int, default=None)
         ap.add_argument("--repeats", type=int, default=None)
-        ap.add_argument("--envs", nargs="+", default=["gridworld", "inventory"])
+        ap.add_argument("--envs", nargs="+", default=["gridworld", "inventory", "highway"])
     a = bench_args(__doc__.splitlines()[0], extra=extra)
     k = a.k or {"smoke": 500, "reduced": 2000, "full": 10000}[a.budget]
     repeats = a.repeats or {"smoke": 1, "reduced": 3, "full": 5}[a.budget]
     configure_torch_threads(1)
     t_start = time.perf_counter()
     envs: dict[str, dict] = {}
+    ks: dict[str, int] = {}
     for name in a.envs:
         task = get_task(name)
         l = task.defaults["l"]
+        # highway-fast-v0 steps ~100× slower than GridWorld: a tenth of k keeps the budget (see docstring)
+        k_env = ks[name] = max(100, k // 10) if name == "highway" else k
         u_times, s_times, relabel, u_cpu, s_cpu = [], [], [], [], []
         for r in range(repeats):
             for v in (("u", "s") if r % 2 == 0 else ("s", "u")):
                 if v == "u":
-                    wt, ct = unshaped_chunk(task, k, r)
+                    wt, ct = unshaped_chunk(task, k_env, r)
                     u_times.append(wt)
                     u_cpu.append(ct)
                 else:
-                    lt, ct, rt = shaped_chunk(task, k, r, l)
+                    lt, ct, rt = shaped_chunk(task, k_env, r, l)
                     s_times.append(lt)
                     s_cpu.append(ct)
                     relabel.append(rt)
@@ -103,7 +107,8 @@ def main() -> None:
                       "relabel_s": spread(relabel), "ratio": spread(ratios), "ratio_with_relabel": spread(ratios_rl),
                       "cpu_ratio": spread(np.array(s_cpu) / np.array(u_cpu)),
                       "raw": {"unshaped": u_times, "shaped": s_times, "relabel": relabel, "unshaped_cpu": u_cpu,
-                              "shaped_cpu": s_cpu}, **step_overhead(task, l)}
+                              "shaped_cpu": s_cpu}, "k": k_env,
+                      **step_overhead(task, l, 300 if name == "highway" else 3000)}
     rows = [[n, e["unshaped_s"], e["shaped_s"], e["relabel_s"], e["ratio"], e["ratio_with_relabel"], e["cpu_ratio"],
              e["unshaped_us_per_step"], e["shaped_us_per_step"]] for n, e in envs.items()]
     targets = []
@@ -111,13 +116,13 @@ def main() -> None:
         med = e["ratio_with_relabel"]["median"]
         cpu = e["cpu_ratio"]["median"]
         targets.append({"item": f"shaped/unshaped chunk, {n} (issue 2)", "target": "<= 1.15", "measured": med,
-                        "met": bool(med <= 1.15), "note": f"wall-clock, k={k}, {repeats} interleaved repeats, incl. "
+                        "met": bool(med <= 1.15), "note": f"wall-clock, k={ks[n]}, {repeats} interleaved repeats, incl. "
                         f"relabel; CPU-time ratio {cpu:.3f}"})
         targets.append({"item": f"shaped/unshaped chunk, {n} (issue 7)", "target": "<= 1.10", "measured": med,
                         "met": bool(med <= 1.10), "note": f"same measurement; CPU-time ratio {cpu:.3f}"})
     write_result("shaping_overhead", {
         "title": "Shaping overhead: shaped vs unshaped DQN chunk (side by side)", "budget": a.budget,
-        "seconds": time.perf_counter() - t_start, "config": {"k": k, "repeats": repeats, "torch_threads": 1,
+        "seconds": time.perf_counter() - t_start, "config": {"k": ks, "repeats": repeats, "torch_threads": 1,
                                                            "lmbda": 0.1, "envs": a.envs},
         "envs": envs,
         "tables": [{"title": "wall-clock per chunk (s) and ratio", "columns": [
