@@ -74,10 +74,8 @@ class LoopSteps:
     def shaping(self, cfg: Any, i: int, trajs: Sequence[Trajectory]) -> list[list[float]] | None:
         """λ·Σ_L R_s per step of ``trajs`` under the R_s fitted by iteration i's feedback (None if
         no R_s exists yet): what R_s learned, shown on the trajectories the user reviewed."""
-        import numpy as np
-
         from iters.core.reward_model import RewardModel
-        from iters.core.shaping import SuffixWindows, shaped_sum
+        from iters.core.shaping import trajectory_shaping
 
         c = cfg.resolved()
         path = Path(c.workdir) / "feedback" / f"iter_{i}" / "rs.pt"
@@ -87,16 +85,7 @@ class LoopSteps:
         task = self.task(c.env)
         out = []
         for t in trajs:
-            enc = SuffixWindows(task, c.l, seed=c.seed)
-            enc.reset(t.states[0])
-            windows, valid = [], []
-            for j in range(t.length):
-                valid.append(enc.step(int(t.actions[j]), t.states[j + 1]))
-                windows.append(enc.out.copy())
-            if not windows:
-                out.append([])
-                continue
-            vals = shaped_sum(rs, np.stack(windows), np.asarray(valid))
-            out.append([float(c.lmbda * v) for v in vals])
+            vals = trajectory_shaping(task, c.l, rs, c.lmbda, t.states, t.actions, seed=c.seed)
+            out.append([float(v) for v in vals])
         return out
 

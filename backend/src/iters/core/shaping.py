@@ -24,7 +24,7 @@ from iters.core.encoding import random_states
 from iters.core.reward_model import RewardModel
 from iters.core.spec import TaskSpec
 
-__all__ = ["SuffixWindows", "ShapedReward", "ShapingReplayBuffer", "shaped_sum", "window_l"]
+__all__ = ["SuffixWindows", "ShapedReward", "ShapingReplayBuffer", "shaped_sum", "trajectory_shaping", "window_l"]
 
 INFO_WINDOWS = "shaping_windows"
 INFO_N = "shaping_n"
@@ -103,6 +103,22 @@ def shaped_sum(reward_model: RewardModel | None, windows: np.ndarray, n_valid: n
         r = reward_model.predict(w.reshape(-1, w.shape[-1])).reshape(w.shape[0], l)
         out[s : s + chunk] = (r * mask_all[s : s + chunk]).sum(axis=1)
     return out
+
+
+def trajectory_shaping(task: TaskSpec, l: int, reward_model: RewardModel | None, lmbda: float, states: np.ndarray,
+                       actions: np.ndarray, seed: int = 0) -> np.ndarray:
+    """λ·Σ_L R_s per step of one recorded trajectory (states (T+1, d), actions (T,)), as the wrapper shapes it."""
+    T = len(actions)
+    if T == 0:
+        return np.zeros(0, dtype=np.float32)
+    enc = SuffixWindows(task, l, seed=seed)
+    enc.reset(states[0])
+    windows = np.empty((T, enc.l, enc.size), dtype=np.float32)
+    valid = np.empty(T, dtype=np.int64)
+    for j in range(T):
+        valid[j] = enc.step(int(actions[j]), states[j + 1])
+        windows[j] = enc.out
+    return lmbda * shaped_sum(reward_model, windows, valid).astype(np.float64)
 
 
 class ShapedReward(gym.Wrapper):
