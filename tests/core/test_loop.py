@@ -169,6 +169,42 @@ def test_reproduce_baselines_only_and_n_zero() -> None:
         reproduce.plan(parser.parse_args(["reproduce", "--env", "gridworld", "--n", "0"]))
 
 
+def test_reproduce_user_variant_gets_its_run_directory_and_unknown_users_fail() -> None:
+    import argparse
+
+    from iters.core import reproduce
+
+    parser = argparse.ArgumentParser()
+    reproduce.register(parser.add_subparsers())
+    base = ["reproduce", "--env", "inventory", "--seeds", "0", "--no-baselines", "--workdir", "/r"]
+    plain = reproduce.plan(parser.parse_args(base))[0][0]["cfg"]
+    summ = reproduce.plan(parser.parse_args([*base, "--user", "summary"]))[0][0]["cfg"]
+    assert plain["user"] == "default" and summ["user"] == "summary"
+    assert summ["workdir"] == plain["workdir"] + "-usummary"
+    with pytest.raises(SystemExit, match="--user: .*no simulated user 'nobody'.*choices: default, summary"):
+        reproduce.plan(parser.parse_args([*base, "--user", "nobody"]))
+
+
+def test_run_config_user_picks_the_simulated_user(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """RunConfig.user="summary" makes the inventory run mark what the stricter user marks."""
+    from iters.core import simulated_users
+
+    seen: list[str] = []
+    orig = simulated_users.inventory_user
+
+    def spy(trajectories, l, inspect="best"):
+        seen.append(inspect)
+        return orig(trajectories, l, inspect)
+
+    cfg = loop.RunConfig(env="inventory", workdir=str(tmp_path / "u"), k=60, n=1, p=20, eval_episodes=1,
+                         summary_episodes=2, b0_episodes=2, user="nobody", dqn=dict(TINY_DQN))
+    with pytest.raises(ValueError, match="no simulated user 'nobody'"):
+        loop.run_iters(cfg, progress=False)
+    monkeypatch.setattr(simulated_users, "inventory_user", spy)
+    loop.run_iters(dataclasses.replace(cfg, user="summary"), progress=False)
+    assert seen == ["summary"]
+
+
 def test_b0_windows_full_keeps_only_length_l_windows(tmp_path: Path) -> None:
     """b0_windows="full": B⁽⁰⁾ holds one length-l window per step; "all" (default) every length 1..l."""
     from iters.core.buffer import FeedbackBuffer

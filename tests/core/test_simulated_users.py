@@ -6,7 +6,7 @@ import pytest
 
 from iters.core.envs import get_task
 from iters.core.explanations import ActionExplanation, FeatureExplanation, RuleExplanation
-from iters.core.simulated_users import gridworld_user, highway_user, inventory_user
+from iters.core.simulated_users import gridworld_user, highway_user, inventory_user, inventory_user_summary
 from iters.core.spec import MarkSpec, Trajectory
 
 
@@ -57,11 +57,36 @@ def inv(actions) -> Trajectory:
     return traj(np.zeros((len(actions) + 1, 1)), actions)
 
 
-def test_inventory_marks_first_week_with_more_than_five_orders():
-    ok = inv([1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0])  # never > 5 in 7 days
-    bad = inv([0, 0, 1, 2, 0, 3, 1, 1, 4, 0, 0, 0, 0, 0])  # days 2..8: 6 orders
-    marks = inventory_user([ok, bad, inv([1] * 14)], 7)
+OK_WEEKS = [1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0]  # never > 5 orders in 7 days
+BAD_WEEKS = [0, 0, 1, 2, 0, 3, 1, 1, 4, 0, 0, 0, 0, 0]  # days 2..8: 6 orders
+
+
+def test_inventory_marks_first_week_with_more_than_five_orders_of_the_best_ranked():
+    marks = inventory_user([inv(BAD_WEEKS), inv([1] * 14)], 7)
+    assert marks == [MarkSpec(0, 2, 8, RuleExplanation("COUNT(action > 0) > 5"))]
+
+
+def test_inventory_default_user_looks_at_the_best_ranked_trajectory_only():
+    # the reference implementation's user: later summary trajectories are never checked
+    assert inventory_user([inv(OK_WEEKS), inv(BAD_WEEKS), inv([1] * 14)], 7) == []
+
+
+def test_inventory_summary_user_looks_through_all_trajectories():
+    marks = inventory_user_summary([inv(OK_WEEKS), inv(BAD_WEEKS), inv([1] * 14)], 7)
     assert marks == [MarkSpec(1, 2, 8, RuleExplanation("COUNT(action > 0) > 5"))]
+    assert inventory_user([inv(OK_WEEKS), inv(BAD_WEEKS)], 7, inspect="summary") == marks
+    with pytest.raises(ValueError, match="inspect"):
+        inventory_user([inv(OK_WEEKS)], 7, inspect="first")
+
+
+def test_task_user_variants_by_name():
+    task = get_task("inventory")
+    assert task.user() is inventory_user and task.user("default") is inventory_user
+    assert task.user("summary") is inventory_user_summary
+    with pytest.raises(ValueError, match="choices: default, summary"):
+        task.user("strict")
+    with pytest.raises(ValueError, match="no simulated user 'default'.*choices: none"):
+        get_task("cartpole").user()
 
 
 def test_inventory_exactly_five_orders_is_fine():
@@ -141,11 +166,12 @@ def test_highway_marks_valid_and_maximal(ys_list):
 @given(st.lists(st.lists(st.integers(0, 4), min_size=7, max_size=15), min_size=1, max_size=5))
 def test_inventory_mark_is_first_offending_week(action_lists):
     trajs = [inv(a) for a in action_lists]
-    marks = inventory_user(trajs, 7)
     offending = [(i, s) for i, a in enumerate(action_lists) for s in range(len(a) - 6)
                  if sum(x > 0 for x in a[s: s + 7]) > 5]
-    if not offending:
-        assert marks == []
-    else:
-        i, s = offending[0]
-        assert [(m.trajectory, m.start, m.end) for m in marks] == [(i, s, s + 6)]
+    for user, seen in ((inventory_user_summary, offending), (inventory_user, [o for o in offending if o[0] == 0])):
+        marks = user(trajs, 7)
+        if not seen:
+            assert marks == []
+        else:
+            i, s = seen[0]
+            assert [(m.trajectory, m.start, m.end) for m in marks] == [(i, s, s + 6)]

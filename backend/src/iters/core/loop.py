@@ -78,6 +78,7 @@ class RunConfig:
     threads: int = 1
     rs_fit: str = "full"  # "full": every epoch over all of B (reference) | "incremental": changed rows + rehearsal
     rs_scale_inputs: bool = False  # R_s sees window elements scaled to [0, 1] by their bounds (reference: raw)
+    user: str = "default"  # which of the task's simulated users gives the feedback (TaskSpec.user)
     prune: bool = True  # drop replay buffers / feedback buffers older than the previous iteration
 
     def resolved(self) -> "RunConfig":
@@ -315,9 +316,7 @@ def run_iters(cfg: RunConfig, user: Callable[[Sequence[Trajectory], int], list[M
     directory (the same ``iters reproduce`` command twice) fails at once instead of interleaving writes.
     """
     c, task, codec, wd = _cfg(cfg)
-    user = user or task.simulated_user
-    if user is None:
-        raise ValueError(f"task {task.name!r} has no simulated user; pass one")
+    user = user or task.user(c.user)
     with run_dir_lock(wd):
         return _run_iters(cfg, user, progress, on_iteration)
 

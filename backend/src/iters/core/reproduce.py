@@ -48,6 +48,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--rs-scale-inputs", action="store_true", help="R_s inputs scaled to [0, 1] by their bounds")
     p.add_argument("--b0-windows", choices=("all", "full"), default="all",
                    help="B⁽⁰⁾: windows of every length 1..l (default) or of length l only")
+    p.add_argument("--user", default="default",
+                   help="which of the task's simulated users marks (e.g. inventory: default | summary)")
     p.add_argument("--jobs", type=int, default=1, help="runs in parallel (processes)")
     p.add_argument("--out", default=None, help="results directory (default bench/results/repro-<env>)")
     p.add_argument("--workdir", default=None, help="run directories (default <repo>/runs/reproduce)")
@@ -70,7 +72,9 @@ def _overrides_tag(args: argparse.Namespace) -> str:
     given = (("m", args.m), ("l", args.l), ("p", args.p), ("ev", args.eval_episodes),
              ("se", args.summary_episodes), ("b0", args.b0_episodes))
     tag = "".join(f"-{short}{v}" for short, v in given if v is not None)
-    return tag + ("-b0full" if getattr(args, "b0_windows", "all") == "full" else "")
+    user = getattr(args, "user", "default")
+    return (tag + ("-b0full" if getattr(args, "b0_windows", "all") == "full" else "")
+            + ("" if user == "default" else f"-u{user}"))
 
 
 def _job(spec: dict[str, Any]) -> list[dict[str, Any]]:
@@ -127,7 +131,11 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
             "eval_episodes": args.eval_episodes or 100, "summary_episodes": args.summary_episodes or 50,
             "b0_episodes": args.b0_episodes, "relabel": not args.no_relabel, "artifacts": artifacts,
             "rs_fit": getattr(args, "rs_fit", "full"), "rs_scale_inputs": bool(getattr(args, "rs_scale_inputs", False)),
-            "b0_windows": getattr(args, "b0_windows", "all")}
+            "b0_windows": getattr(args, "b0_windows", "all"), "user": getattr(args, "user", "default")}
+    try:
+        task.user(base["user"])  # an unknown --user fails here, before anything trains
+    except ValueError as e:
+        raise SystemExit(f"iters reproduce: --user: {e}") from None
     jobs: list[dict[str, Any]] = []
     baselines: list[dict[str, Any]] = []
     if not args.no_baselines:
@@ -269,7 +277,7 @@ def main(args: argparse.Namespace) -> int:
     meta.update({"env": args.env, "seconds": time.perf_counter() - t0, "seeds": args.seeds,
                  "budget_scale": args.budget_scale, "relabel": not args.no_relabel,
                  "rs_fit": args.rs_fit, "rs_scale_inputs": args.rs_scale_inputs, "b0_windows": args.b0_windows,
-                 "partial": bool(args.collect), "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+                 "user": args.user, "partial": bool(args.collect), "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
                  "command": "iters reproduce " + " ".join(_argv(args))})
     summary = write_results(rows, out, args.env, meta)
     print(json.dumps({k: v for k, v in summary.items() if k != "meta"}, indent=1, default=float))

@@ -49,10 +49,19 @@ def gridworld_user(trajectories: Sequence[Trajectory], l: int) -> list[MarkSpec]
     return []
 
 
-def inventory_user(trajectories: Sequence[Trajectory], l: int) -> list[MarkSpec]:
-    """Mark the first 7-day window with more than 5 orders (best-ranked trajectory first), rule explanation."""
+def inventory_user(trajectories: Sequence[Trajectory], l: int, inspect: str = "best") -> list[MarkSpec]:
+    """Mark the first 7-day window with more than 5 orders, rule explanation ``COUNT(action > 0) > 5``.
+
+    ``inspect="best"`` (the default) looks at the best-ranked summary trajectory only: that is the user
+    the published figures come from (the reference code sets its window indices once, before its loop
+    over the summary, so after the first 14-day trajectory no window of a later one is checked).
+    ``inspect="summary"`` looks through all of them, best-ranked first: a stricter user who marks
+    whenever any of the m trajectories shown orders too often.
+    """
     _check_l(l, INVENTORY_WEEK, "the inventory user")
-    for i, traj in enumerate(trajectories):
+    if inspect not in ("best", "summary"):
+        raise ValueError(f"inspect must be 'best' or 'summary', not {inspect!r}")
+    for i, traj in enumerate(trajectories[:1] if inspect == "best" else trajectories):
         if traj.length < INVENTORY_WEEK:
             continue
         counts = window_counts(np.asarray(traj.actions) > 0, INVENTORY_WEEK)
@@ -61,6 +70,11 @@ def inventory_user(trajectories: Sequence[Trajectory], l: int) -> list[MarkSpec]
             s = int(hits[0])
             return [MarkSpec(i, s, s + INVENTORY_WEEK - 1, RuleExplanation(INVENTORY_RULE))]
     return []
+
+
+def inventory_user_summary(trajectories: Sequence[Trajectory], l: int) -> list[MarkSpec]:
+    """The stricter inventory user: the first violating week in any summary trajectory (best-ranked first)."""
+    return inventory_user(trajectories, l, inspect="summary")
 
 
 def highway_user(trajectories: Sequence[Trajectory], l: int) -> list[MarkSpec]:

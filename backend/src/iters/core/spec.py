@@ -85,6 +85,8 @@ class TaskSpec:
     primary_metric: str | None = None
     simulated_user: SimulatedUser | None = None
     simulated_user_description: str = ""
+    # other scripted users the task offers, by name (RunConfig.user, `iters reproduce --user NAME`)
+    user_variants: dict[str, SimulatedUser] = field(default_factory=dict)
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     renderer: str = "table"  # which UI player draws it: gridworld | highway | inventory | table
 
@@ -99,6 +101,17 @@ class TaskSpec:
     @property
     def n_actions(self) -> int:
         return len(self.actions)
+
+    def user(self, name: str = "default") -> SimulatedUser:
+        """The simulated user called ``name``: ``"default"`` is :attr:`simulated_user`, others come from
+        :attr:`user_variants`. Raises ``ValueError`` naming the choices when there is no such user."""
+        if name == "default" and self.simulated_user is not None:
+            return self.simulated_user
+        if name in self.user_variants:
+            return self.user_variants[name]
+        choices = (["default"] if self.simulated_user is not None else []) + sorted(self.user_variants)
+        raise ValueError(f"task {self.name!r} has no simulated user {name!r}"
+                         f" (choices: {', '.join(choices) or 'none'})")
 
     def window_size(self, l: int) -> int:
         """Size of an encoded window for marks of at most ``l`` steps: (l+1)*|s| + l + 1."""

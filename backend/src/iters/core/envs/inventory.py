@@ -119,7 +119,7 @@ def make_env(**kwargs: Any) -> InventoryEnv:
 
 
 def build_task() -> TaskSpec:
-    from iters.core.simulated_users import inventory_user
+    from iters.core.simulated_users import inventory_user, inventory_user_summary
 
     return TaskSpec(
         name="inventory",
@@ -145,9 +145,10 @@ def build_task() -> TaskSpec:
         primary_metric="frequent_orders",
         simulated_user=inventory_user,
         simulated_user_description=(
-            "Marks the first 7-day window with more than 5 orders (best-ranked trajectory first) with "
-            "the rule COUNT(action > 0) > 5."
+            "Marks the first 7-day window with more than 5 orders in the best-ranked summary trajectory "
+            "(as the reference implementation's user does) with the rule COUNT(action > 0) > 5."
         ),
+        user_variants={"summary": inventory_user_summary},
         env_kwargs={"demand_mean": DEMAND_MEAN},
         renderer="inventory",
     )
