@@ -35,6 +35,9 @@ def test_bad_params_are_422_with_a_message_and_nothing_enqueued(world: World) ->
         ({"env": "inventory", "env_kwargs": {"demand": 3}}, "env_kwargs.demand"),
         ({"env": "inventory", "env_kwargs": {"demand_mean": "many"}}, "env_kwargs.demand_mean"),
         ({"env": "cartpole", "auto": True}, "auto"),
+        ({"env": "inventory", "auto": True, "simulated_user": "strict"}, "simulated_user"),
+        ({"env": "inventory", "simulated_user": "summary"}, "simulated_user"),  # only for auto runs
+        ({"env": "gridworld", "auto": True, "simulated_user": "summary"}, "simulated_user"),
         ({"env": "gridworld", "lamda": 0.1}, "lamda"),
         ({"env": "gridworld", "name": "a\x00b"}, "name"),
     ]
@@ -47,6 +50,22 @@ def test_bad_params_are_422_with_a_message_and_nothing_enqueued(world: World) ->
     assert "gridworld" in world.client.post(f"{API}/runs", json={"env": "nosuchenv"}).json()["detail"]
     assert world.queue.calls == []
     assert world.client.get(f"{API}/runs").json()["total"] == 0
+
+
+def test_auto_run_names_its_simulated_user(world: World) -> None:
+    envs = {e["name"]: e for e in world.client.get(f"{API}/envs").json()}
+    assert [u["name"] for u in envs["inventory"]["simulated_users"]] == ["default", "summary"]
+    assert "best-ranked" in envs["inventory"]["simulated_users"][0]["description"]
+    assert [u["name"] for u in envs["gridworld"]["simulated_users"]] == ["default"]
+    assert envs["cartpole"]["simulated_users"] == []
+    bad = world.client.post(f"{API}/runs", json={"env": "inventory", "auto": True, "simulated_user": "strict"})
+    assert "choices: default, summary" in bad.json()["detail"]
+    r = world.client.post(f"{API}/runs", json={"env": "inventory", "auto": True, "simulated_user": "summary"})
+    assert r.status_code == 201, r.text
+    assert r.json()["simulated_user"] == "summary"
+    assert world.client.get(f"{API}/runs/{r.json()['id']}").json()["simulated_user"] == "summary"
+    plain = world.client.post(f"{API}/runs", json={"env": "inventory"}).json()
+    assert plain["simulated_user"] == "default"
 
 
 def test_pagination_and_status_filter(world: World) -> None:

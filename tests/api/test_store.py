@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
+from alembic.script import ScriptDirectory
 from api_support import World
 from sqlalchemy import text
 
@@ -17,6 +18,7 @@ from iters.core.spec import Trajectory
 from iters.store import baselines as bl_repo
 from iters.store import iterations as it_repo
 from iters.store.db import make_engine, make_session_factory
+from iters.store.migrate import alembic_config
 from iters.store.models import Base, Iteration
 
 API = "/api/v1"
@@ -39,7 +41,8 @@ def test_iters_migrate_works_from_any_directory(tmp_path: Path) -> None:
     assert out.returncode == 0, out.stderr
     engine = make_engine(f"sqlite:///{db}")
     with engine.connect() as c:
-        assert c.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0003"
+        head = ScriptDirectory.from_config(alembic_config(f"sqlite:///{db}")).get_current_head()
+        assert head and c.execute(text("SELECT version_num FROM alembic_version")).scalar() == head
         assert c.execute(text("PRAGMA journal_mode")).scalar() == "wal"
         assert c.execute(text("PRAGMA foreign_keys")).scalar() == 1
     engine.dispose()
@@ -126,3 +129,21 @@ def test_metrics_status_and_baselines(world: World) -> None:
     assert it["timings"] == {"train_s": 1.5} and it["status"] == "failed" and it["last_error"] == "boom"
     r = world.client.get(f"{API}/runs/{run['id']}").json()
     assert r["status"] == "failed" and r["error"] == "boom" and r["current_iteration"] == 1
+
+
+def test_migration_0004_keeps_runs_and_sqlite_autoincrement(sqlite_world: World, sqlite_url: str) -> None:
+    """Down to 0003 drops runs.simulated_user, up again gives old runs the default user; rows and
+    AUTOINCREMENT survive the table rebuild."""
+    from iters.store.migrate import downgrade_db, upgrade_db
+
+    run = sqlite_world.create_run(env="inventory", auto=True, simulated_user="summary", k=100, n=1, l=7)
+    sqlite_world.engine.dispose()
+    downgrade_db(sqlite_url, "0003")
+    upgrade_db(sqlite_url)
+    engine = make_engine(sqlite_url)
+    with engine.connect() as c:
+        assert c.execute(text("SELECT id, env, auto, simulated_user FROM runs")).all() == \
+            [(run["id"], "inventory", 1, "default")]
+        ddl = c.execute(text("SELECT sql FROM sqlite_master WHERE name = 'runs'")).scalar()
+        assert "AUTOINCREMENT" in ddl.upper()
+    engine.dispose()

@@ -78,3 +78,15 @@ def test_delete_run_sends_delete_and_keeps_the_409_text():
     with pytest.raises(ApiError, match="stop it first"):
         client.delete_run(3)
     assert seen[0] == ("DELETE", "/api/v1/runs/3")
+
+
+def test_simulate_refuses_a_user_the_env_does_not_have():
+    from iters.client.simulate import simulate_run
+
+    def handler(req: httpx.Request) -> httpx.Response:
+        if req.url.path == "/api/v1/runs/3":
+            return httpx.Response(200, json={"id": 3, "env": "inventory", "l": 7, "status": "running"})
+        return httpx.Response(200, json=[{"name": "inventory", "features": [{"name": "stock"}]}])
+
+    with pytest.raises(SystemExit, match="no simulated user 'strict'.*choices: default, summary"):
+        simulate_run(client_with(handler), 3, user_name="strict")

@@ -151,6 +151,29 @@ def test_auto_run_marks_by_simulated_user(any_store, settings):
         assert its.get_iteration(s, run_id, 2).metrics["feedback"]["marks"] == 1
 
 
+def test_auto_run_asks_the_simulated_user_it_names(any_store, settings):
+    """runs.simulated_user picks one of the task's user_variants instead of its default user."""
+    import dataclasses
+
+    from iters.core.envs import get_task
+
+    _, factory = any_store
+    asked: list[int] = []
+
+    def quiet_user(trajectories, l):
+        asked.append(len(trajectories))
+        return []
+
+    steps = FakeSteps()
+    steps.task = lambda env: dataclasses.replace(get_task(env), user_variants={"quiet": quiet_user})
+    ctx = ctx_for(factory, settings, steps)
+    run_id = new_run(factory, auto=True, n=2, simulated_user="quiet")
+    drive(ctx, [("start_run", {"run_id": run_id})])
+    with factory() as s:
+        assert s.get(Run, run_id).status == "done"
+        assert its.marks_for_iteration(s, run_id, 1) == [] and len(asked) == 2
+
+
 def test_stop_at_next_safe_point(any_store, settings):
     _, factory = any_store
     steps = FakeSteps()

@@ -355,6 +355,11 @@ export interface components {
             /** Simulated User Description */
             simulated_user_description: string;
             /**
+             * Simulated Users
+             * @description the users a run's simulated_user may name (first: the default)
+             */
+            simulated_users?: components["schemas"]["SimulatedUserOut"][];
+            /**
              * Window Size
              * @description (l+1)*|s|+l+1 for the default l
              */
@@ -716,6 +721,12 @@ export interface components {
              */
             auto: boolean;
             /**
+             * Simulated User
+             * @description which of the env's simulated users answers an auto run (GET /envs lists them)
+             * @default default
+             */
+            simulated_user: string;
+            /**
              * Evaluate Baselines
              * @description also train/evaluate M_env and M_true
              * @default false
@@ -762,6 +773,8 @@ export interface components {
             seed: number;
             /** Auto */
             auto: boolean;
+            /** Simulated User */
+            simulated_user: string;
             /** Evaluate Baselines */
             evaluate_baselines: boolean;
             /**
@@ -783,6 +796,16 @@ export interface components {
              * Format: date-time
              */
             updated_at: string;
+        };
+        /**
+         * SimulatedUserOut
+         * @description A built-in scripted user of an environment (answers runs created with ``auto``).
+         */
+        SimulatedUserOut: {
+            /** Name */
+            name: string;
+            /** Description */
+            description: string;
         };
         /**
          * StepOut

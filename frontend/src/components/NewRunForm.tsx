@@ -4,7 +4,7 @@ import { errorText } from "../api/errors";
 import { ErrorNote } from "./StatusBadge";
 
 type Field = "k" | "n" | "m" | "l" | "p" | "lmbda" | "seed";
-type Values = Record<Field, string> & { env: string; name: string; auto: boolean; baselines: boolean };
+type Values = Record<Field, string> & { env: string; name: string; auto: boolean; user: string; baselines: boolean };
 
 const FIELDS: { key: Field; label: string; help: string; int: boolean; min: number; max?: number }[] = [
   { key: "lmbda", label: "λ (shaping weight)", help: "r = R_env + λ·R_s", int: false, min: 0, max: 1000 },
@@ -23,6 +23,7 @@ export function defaultsFor(env: EnvInfo | undefined, prev?: Values): Values {
     env: env?.name ?? "",
     name: prev?.name ?? "",
     auto: false,
+    user: "default",
     baselines: prev?.baselines ?? false,
     k: s(d?.k, "10000"),
     n: s(d?.n, "10"),
@@ -64,6 +65,7 @@ export function toNewRun(v: Values): NewRun {
     lmbda: Number(v.lmbda),
     seed: Number(v.seed),
     auto: v.auto,
+    simulated_user: v.auto ? v.user : "default",
     evaluate_baselines: v.baselines,
   };
 }
@@ -90,6 +92,7 @@ export function NewRunForm({ envs, onCreate, onCreated, onCancel }: NewRunFormPr
   const errs = validateRun(values);
   const ok = Object.keys(errs).length === 0;
   const canAuto = env?.has_simulated_user !== false;
+  const users = env?.simulated_users ?? [];
   const lambdas = ((env?.defaults.lambdas ?? env?.defaults.lambdas_tried ?? []) as unknown[]).filter((x): x is number => typeof x === "number");
 
   const set = (k: keyof Values, v: string | boolean) => setValues((s) => ({ ...s, [k]: v }));
@@ -178,7 +181,21 @@ export function NewRunForm({ envs, onCreate, onCreated, onCancel }: NewRunFormPr
             <input type="radio" name="auto" checked={values.auto} disabled={!canAuto} onChange={() => set("auto", true)} /> Simulated user
           </label>
         </div>
-        {env?.simulated_user_description && <small className="muted">{env.simulated_user_description}</small>}
+        {values.auto && users.length > 1 ? (
+          <label className="field">
+            <span>Which simulated user</span>
+            <select className="input" value={values.user} onChange={(e) => set("user", e.target.value)}>
+              {users.map((u) => (
+                <option key={u.name} value={u.name}>
+                  {u.name}
+                </option>
+              ))}
+            </select>
+            <small className="muted">{users.find((u) => u.name === values.user)?.description}</small>
+          </label>
+        ) : (
+          env?.simulated_user_description && <small className="muted">{env.simulated_user_description}</small>
+        )}
       </fieldset>
       <label className="check-line">
         <input type="checkbox" checked={values.baselines} onChange={(e) => set("baselines", e.target.checked)} />

@@ -11,6 +11,10 @@ const inventory = {
   title: "Inventory",
   features: [{ name: "stock", low: 0, high: 50, kind: "discrete" as const, description: "" }],
   defaults: { k: 10000, n: 30, m: 10, l: 7, p: 10000, lmbda: 0.5 },
+  simulated_users: [
+    { name: "default", description: "looks at the best-ranked trajectory" },
+    { name: "summary", description: "looks at every summary trajectory" },
+  ],
 };
 
 describe("NewRunForm", () => {
@@ -42,6 +46,23 @@ describe("NewRunForm", () => {
     await user.click(screen.getByLabelText(/Simulated user/));
     await user.click(screen.getByRole("button", { name: "Start run" }));
     await waitFor(() => expect(onCreated).toHaveBeenCalledWith({ id: 3 }));
-    expect(onCreate.mock.calls[1][0]).toMatchObject({ auto: true });
+    expect(onCreate.mock.calls[1][0]).toMatchObject({ auto: true, simulated_user: "default" });
+  });
+
+  it("offers the environment's other simulated users for an auto run", async () => {
+    const user = userEvent.setup({ delay: null });
+    const onCreate = vi.fn().mockResolvedValue({ id: 4 });
+    render(<NewRunForm envs={[inventory, gridEnv]} onCreate={onCreate} onCreated={vi.fn()} />);
+    expect(screen.queryByRole("combobox", { name: /Which simulated user/ })).toBeNull(); // only for auto runs
+    await user.click(screen.getByLabelText(/Simulated user/));
+    const pick = screen.getByRole("combobox", { name: /Which simulated user/ });
+    expect(screen.getByText("looks at the best-ranked trajectory")).toBeInTheDocument();
+    await user.selectOptions(pick, "summary");
+    expect(screen.getByText("looks at every summary trajectory")).toBeInTheDocument();
+    await user.click(screen.getByRole("button", { name: "Start run" }));
+    await waitFor(() => expect(onCreate).toHaveBeenCalled());
+    expect(onCreate.mock.calls[0][0]).toMatchObject({ env: "inventory", auto: true, simulated_user: "summary" });
+    await user.click(screen.getByLabelText(/GridWorld/)); // one user only: no choice shown
+    expect(screen.queryByRole("combobox", { name: /Which simulated user/ })).toBeNull();
   });
 });

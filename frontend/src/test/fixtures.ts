@@ -23,6 +23,7 @@ export const gridEnv: EnvInfo = {
   env_kwargs: {},
   has_simulated_user: true,
   simulated_user_description: "",
+  simulated_users: [{ name: "default", description: "" }],
 };
 
 export function makeTrajectory(id: number, rank: number, length: number): Trajectory {
@@ -61,6 +62,7 @@ export const run: Run = {
   lmbda: 0.1,
   seed: 0,
   auto: false,
+  simulated_user: "default",
   status: "awaiting_feedback",
   current_iteration: 1,
   env_kwargs: {},

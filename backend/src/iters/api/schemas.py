@@ -76,6 +76,13 @@ class FeatureOut(BaseModel):
     description: str = ""
 
 
+class SimulatedUserOut(BaseModel):
+    """A built-in scripted user of an environment (answers runs created with ``auto``)."""
+
+    name: str
+    description: str
+
+
 class EnvOut(BaseModel):
     """An environment offered by the server (a task spec of the core registry)."""
 
@@ -92,6 +99,8 @@ class EnvOut(BaseModel):
     renderer: str
     has_simulated_user: bool
     simulated_user_description: str
+    simulated_users: list[SimulatedUserOut] = Field(
+        default_factory=list, description="the users a run's simulated_user may name (first: the default)")
     window_size: int | None = Field(None, description="(l+1)*|s|+l+1 for the default l")
 
 
@@ -113,6 +122,9 @@ class RunCreate(BaseModel):
     seed: int = Field(0, ge=0, le=INT32_MAX)
     dqn: JsonDict = Field(default_factory=dict, description="DQN parameters overriding the defaults")
     auto: bool = Field(False, description="answer with the built-in simulated user inside the worker")
+    simulated_user: SafeStr = Field("default", min_length=1, max_length=100,
+                                    description="which of the env's simulated users answers an auto run "
+                                                "(GET /envs lists them)")
     evaluate_baselines: bool = Field(False, description="also train/evaluate M_env and M_true")
 
 
@@ -132,6 +144,7 @@ class RunOut(BaseModel):
     dqn: dict[str, Any]
     seed: int
     auto: bool
+    simulated_user: str
     evaluate_baselines: bool
     status: Literal["queued", "running", "awaiting_feedback", "stopped", "done", "failed"]
     current_iteration: int

@@ -66,11 +66,12 @@ def simulate_run(
     run_id: int,
     *,
     user: UserFn | None = None,
+    user_name: str = "default",
     max_iterations: int | None = None,
     timeout_s: float = 3600.0,
     poll_s: float = 0.5,
 ) -> SimulationResult:
-    """Drive ``run_id`` to its end with ``user`` (default: the run's env's simulated user)."""
+    """Drive ``run_id`` to its end with ``user`` (default: the run's env's simulated user ``user_name``)."""
     run = client.run(run_id)
     env = client.env(run["env"])
     names = [f["name"] for f in env["features"]]
@@ -78,10 +79,10 @@ def simulate_run(
     if user is None:
         from iters.core.envs.registry import get_task
 
-        task = get_task(run["env"])
-        if task.simulated_user is None:
-            raise SystemExit(f"environment {run['env']!r} has no simulated user")
-        user = task.simulated_user
+        try:
+            user = get_task(run["env"]).user(user_name)
+        except ValueError as exc:
+            raise SystemExit(str(exc)) from None
     result = SimulationResult(run_id=run_id, final_status=str(run.get("status")))
     done_upto = 0
     while max_iterations is None or len(result.iterations) < max_iterations:
@@ -117,7 +118,7 @@ def _already_marked(client: ItersClient, run_id: int, i: int) -> bool:
 def _cmd(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     with ItersClient(args.api, token=args.token) as client:
-        res = simulate_run(client, args.run, max_iterations=args.max_iterations,
+        res = simulate_run(client, args.run, user_name=args.user, max_iterations=args.max_iterations,
                            timeout_s=args.timeout)
     print(f"run {res.run_id}: {res.final_status}; iterations {res.iterations}; "
           f"marks {sum(res.marks_posted.values())}")
@@ -130,6 +131,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--api", default="http://127.0.0.1:8000", help="server URL (default %(default)s)")
     p.add_argument("--run", type=int, required=True, help="run id")
     p.add_argument("--token", default=None, help="bearer token (not needed in local mode)")
+    p.add_argument("--user", default="default",
+                   help="which of the env's simulated users marks (GET /envs lists them; default %(default)s)")
     p.add_argument("--max-iterations", type=int, default=None)
     p.add_argument("--timeout", type=float, default=3600.0, help="seconds to wait per iteration")
     p.set_defaults(func=_cmd)

@@ -97,6 +97,8 @@ class Run(Base):
     dqn: Mapped[dict[str, Any]] = mapped_column(default=lambda: {})
     seed: Mapped[int] = mapped_column(Integer, default=0)
     auto: Mapped[bool] = mapped_column(Boolean, default=False)
+    # which of the env's built-in simulated users answers an auto run (TaskSpec.user)
+    simulated_user: Mapped[str] = mapped_column(String(100), default="default", server_default="default")
     evaluate_baselines: Mapped[bool] = mapped_column(Boolean, default=False)
     status: Mapped[str] = mapped_column(String(32), default="queued")
     current_iteration: Mapped[int] = mapped_column(Integer, default=0)

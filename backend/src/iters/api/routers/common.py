@@ -8,7 +8,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from iters.api.errors import not_found
-from iters.api.schemas import INT32_MAX, EnvOut, FeatureOut, IterationOut, MarkOut, RunOut
+from iters.api.schemas import INT32_MAX, EnvOut, FeatureOut, IterationOut, MarkOut, RunOut, SimulatedUserOut
 from iters.core.spec import TaskSpec
 from iters.store import iterations as it_repo
 from iters.store import runs as runs_repo
@@ -81,6 +81,15 @@ def mark_out(session: Session, mark: Mark, index: int, rank: int | None = None,
                    author=author, created_at=mark.created_at, updated_at=mark.updated_at)
 
 
+def _simulated_users(task: TaskSpec) -> list[SimulatedUserOut]:
+    users = [SimulatedUserOut(name="default", description=task.simulated_user_description)] \
+        if task.simulated_user is not None else []
+    for name, fn in sorted(task.user_variants.items()):
+        doc = (getattr(fn, "__doc__", None) or "").strip()
+        users.append(SimulatedUserOut(name=name, description=doc.split("\n\n")[0].replace("\n", " ")))
+    return users
+
+
 def env_out(task: TaskSpec) -> EnvOut:
     defaults: dict[str, Any] = _jsonable(dict(task.defaults))
     l_default = defaults.get("l")
@@ -93,5 +102,6 @@ def env_out(task: TaskSpec) -> EnvOut:
         primary_metric=task.primary_metric, renderer=task.renderer,
         has_simulated_user=task.simulated_user is not None,
         simulated_user_description=task.simulated_user_description,
+        simulated_users=_simulated_users(task),
         window_size=task.window_size(int(l_default)) if isinstance(l_default, int) else None,
     )

@@ -120,6 +120,14 @@ def resolve_params(task: TaskSpec, body: RunCreate) -> dict[str, Any]:
         dqn[key] = _check_number(f"dqn.{key}", value, kind, low, high)
     if body.auto and task.simulated_user is None:
         raise invalid(f"environment {task.name!r} has no simulated user; set auto to false", field="auto")
+    if body.simulated_user != "default" and not body.auto:
+        raise invalid("simulated_user only applies to runs the worker answers itself; set auto to true",
+                      field="simulated_user")
+    if body.auto:
+        try:
+            task.user(body.simulated_user)
+        except ValueError as exc:
+            raise invalid(str(exc), field="simulated_user") from None
     return {"env_kwargs": env_kwargs, "dqn": dqn, **params}
 
 
@@ -129,7 +137,7 @@ def create_run(body: RunCreate, state: State, session: DbSession, user: UserDep)
     task = _task_or_422(state, body.env)
     params = resolve_params(task, body)
     run = runs_repo.create_run(session, user.id, env=task.name, name=body.name, seed=body.seed,
-                               auto=body.auto, evaluate_baselines=body.evaluate_baselines, **params)
+                               auto=body.auto, simulated_user=body.simulated_user, evaluate_baselines=body.evaluate_baselines, **params)
     session.commit()
     try:
         state.queue.enqueue(START_RUN, run_id=run.id)
