@@ -54,7 +54,7 @@ def inventory_user(trajectories: Sequence[Trajectory], l: int, inspect: str = "b
 
     ``inspect="best"`` (the default) looks at the best-ranked summary trajectory only: that is the user
     the published figures come from (the reference code sets its window indices once, before its loop
-    over the summary, so after the first 14-day trajectory no window of a later one is checked).
+    over the summary; all episodes have the same length, so no window of a later one is ever checked).
     ``inspect="summary"`` looks through all of them, best-ranked first: a stricter user who marks
     whenever any of the m trajectories shown orders too often.
     """
