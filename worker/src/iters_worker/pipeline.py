@@ -265,7 +265,7 @@ def train_iteration(ctx: Context, run_id: int, i: int) -> list[NextTask]:
         auto_marks: list[dict[str, Any]] | None = None
         if run.auto:
             t0 = time.perf_counter()
-            specs = task.user(run.simulated_user or "default")(trajs, run.l)
+            specs = task.user(run.simulated_user)(trajs, run.l)
             auto_marks = [{"rank": m.trajectory, "start": int(m.start), "end": int(m.end),
                            "explanation": explanation_to_dict(m.explanation)} for m in specs]
             timings["simulated_user_s"] = time.perf_counter() - t0

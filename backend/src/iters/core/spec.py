@@ -102,6 +102,11 @@ class TaskSpec:
     def n_actions(self) -> int:
         return len(self.actions)
 
+    @property
+    def user_names(self) -> list[str]:
+        """Names :meth:`user` accepts: ``"default"`` (when the task has a user) first, then the variants."""
+        return (["default"] if self.simulated_user is not None else []) + sorted(self.user_variants)
+
     def user(self, name: str = "default") -> SimulatedUser:
         """The simulated user called ``name``: ``"default"`` is :attr:`simulated_user`, others come from
         :attr:`user_variants`. Raises ``ValueError`` naming the choices when there is no such user."""
@@ -109,9 +114,8 @@ class TaskSpec:
             return self.simulated_user
         if name in self.user_variants:
             return self.user_variants[name]
-        choices = (["default"] if self.simulated_user is not None else []) + sorted(self.user_variants)
         raise ValueError(f"task {self.name!r} has no simulated user {name!r}"
-                         f" (choices: {', '.join(choices) or 'none'})")
+                         f" (choices: {', '.join(self.user_names) or 'none'})")
 
     def window_size(self, l: int) -> int:
         """Size of an encoded window for marks of at most ``l`` steps: (l+1)*|s| + l + 1."""

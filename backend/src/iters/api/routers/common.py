@@ -82,12 +82,14 @@ def mark_out(session: Session, mark: Mark, index: int, rank: int | None = None,
 
 
 def _simulated_users(task: TaskSpec) -> list[SimulatedUserOut]:
-    users = [SimulatedUserOut(name="default", description=task.simulated_user_description)] \
-        if task.simulated_user is not None else []
-    for name, fn in sorted(task.user_variants.items()):
-        doc = (getattr(fn, "__doc__", None) or "").strip()
-        users.append(SimulatedUserOut(name=name, description=doc.split("\n\n")[0].replace("\n", " ")))
-    return users
+    """The task's users; a variant is described by the first paragraph of its docstring."""
+    def describe(name: str) -> str:
+        if name == "default":
+            return task.simulated_user_description
+        doc = (task.user_variants[name].__doc__ or "").strip()
+        return doc.split("\n\n")[0].replace("\n", " ")
+
+    return [SimulatedUserOut(name=name, description=describe(name)) for name in task.user_names]
 
 
 def env_out(task: TaskSpec) -> EnvOut:

@@ -137,7 +137,8 @@ def create_run(body: RunCreate, state: State, session: DbSession, user: UserDep)
     task = _task_or_422(state, body.env)
     params = resolve_params(task, body)
     run = runs_repo.create_run(session, user.id, env=task.name, name=body.name, seed=body.seed,
-                               auto=body.auto, simulated_user=body.simulated_user, evaluate_baselines=body.evaluate_baselines, **params)
+                               auto=body.auto, simulated_user=body.simulated_user,
+                               evaluate_baselines=body.evaluate_baselines, **params)
     session.commit()
     try:
         state.queue.enqueue(START_RUN, run_id=run.id)
