@@ -130,3 +130,44 @@ def test_augment_mark_encodes_step_range(codec):
         augment_mark(states, actions, 0, 5, ActionExplanation(), codec, 5, rng)
     with pytest.raises(ValueError, match="outside"):
         augment_mark(states, actions, 8, 10, ActionExplanation(), codec, 5, rng)
+
+
+def test_rule_scope_window_reads_the_padding_too():
+    """Scope "window" evaluates the rule over all l slots; "marked" over the first L steps only."""
+    codec = inventory_codec()
+    rng = np.random.default_rng(6)
+    rule = parse_rule("COUNT(action > 0) > 5", codec.feature_names)
+    w = codec.encode_segment(np.full((3, 1), 10.0), np.array([1, 1]), rng)  # L = 2: cannot hold on 2 steps
+    w[(codec.l + 1) * codec.d + 2:-1] = 1  # padding: five more orders
+    assert not windows_satisfy(rule, w[None], codec)[0]
+    assert windows_satisfy(rule, w[None], codec, "window")[0]
+    w[(codec.l + 1) * codec.d + 2:-1] = 0
+    assert not windows_satisfy(rule, w[None], codec, "window")[0]
+    with pytest.raises(ValueError, match="rule scope"):
+        windows_satisfy(rule, w[None], codec, "steps")
+
+
+@pytest.mark.parametrize("L, text", [(7, "COUNT(action > 0) > 5"), (3, "COUNT(action > 0) >= 3"),
+                                     (3, "MIN(stock) >= 45 AND COUNT(action == 4) >= 3")])
+def test_rule_augmentation_in_window_scope_satisfies_over_all_slots(L, text):
+    """Window-scope copies satisfy the rule over all l slots and keep L (the last case needs the padding
+    of the marked steps re-drawn first, and the constructive fallback: acceptance ≈ (6/51)^7)."""
+    codec = inventory_codec()
+    rng = np.random.default_rng(7)
+    key = codec.encode_segment(np.full((L + 1, 1), 48.0), np.full(L, 4), rng)
+    out = augment(key, RuleExplanation(text), codec, 2000, rng, rule_scope="window")
+    rule = parse_rule(text, codec.feature_names)
+    assert out.shape == (2000, codec.size)
+    assert windows_satisfy(rule, out, codec, "window").all()
+    assert (out[:, -1] == L).all()
+    assert_in_bounds(codec, out)
+
+
+def test_rule_augmentation_in_window_scope_refuses_an_impossible_window():
+    """A rule that holds on the marked steps but can hold on no full window is a clear error."""
+    codec = inventory_codec()
+    rng = np.random.default_rng(8)
+    key = codec.encode_segment(np.full((3, 1), 10.0), np.array([1, 1]), rng)
+    with pytest.raises(ValueError, match="whole 7-step window"):
+        augment(key, RuleExplanation("COUNT(action > 0) <= 2 AND COUNT(action == 0) == 0"), codec, 10, rng,
+                rule_scope="window")

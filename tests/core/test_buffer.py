@@ -207,3 +207,34 @@ def test_last_changed_lists_the_appended_and_recounted_rows():
     buf.add_iteration([mark(codec, key, expl, 3, rng)])
     recounted = np.flatnonzero(buf.counts[:2] != before)
     assert buf.last_changed.tolist() == [*recounted.tolist(), 2, 3, 4] and recounted.tolist() == [0]
+
+
+def test_rule_scope_window_matches_entries_of_every_length(tmp_path):
+    """Scope "window": an entry of any L matches a rule mark when the rule holds over all l slots; scope
+    "marked": only entries of the mark's L whose first L steps satisfy it. The scope survives save/load."""
+    codec = WindowCodec(TaskSpec(name="t", title="T", description="", features=(FeatureSpec("x", 0, 4, "discrete"),),
+                                 actions=("a0", "a1"), make_env=lambda **kw: None, state_of=lambda o: o,
+                                 metrics=lambda t: {}, defaults={}), 3)
+    rng = np.random.default_rng(9)
+    expl = RuleExplanation("COUNT(action == 1) >= 3")
+    a0 = (codec.l + 1) * codec.d
+
+    def entry(L, actions):
+        w = codec.encode_segment(np.zeros((L + 1, 1)), np.asarray(actions[:L]), rng)
+        w[a0:a0 + codec.l] = actions  # fix the padding too
+        return w
+
+    stored = np.stack([entry(1, [1, 1, 1]), entry(1, [1, 0, 1]), entry(3, [1, 1, 1]), entry(2, [1, 1, 0])])
+    key = entry(3, [1, 1, 1])
+    by_scope = {}
+    for scope in ("marked", "window"):
+        buf = FeedbackBuffer(codec, rule_scope=scope)
+        buf.add_initial(stored)
+        by_scope[scope] = buf.similar(key, expl).tolist()
+        stats = buf.add_iteration([AugmentedMark(key[None], expl, key)])
+        assert stats["mark_counts"] == [1.0] and stats["matched"] == sum(by_scope[scope])
+        buf.save(tmp_path / f"{scope}.npz")
+        assert FeedbackBuffer.load(tmp_path / f"{scope}.npz", codec).rule_scope == scope
+    assert by_scope == {"marked": [False, False, True, False], "window": [True, False, True, False]}
+    with pytest.raises(ValueError, match="rule_scope"):
+        FeedbackBuffer(codec, rule_scope="all")

@@ -257,3 +257,41 @@ def test_incremental_scaled_rs_fit_refits_on_the_changed_rows(tmp_path: Path) ->
     assert RewardModel.load(tmp_path / "run/feedback/iter_2/rs.pt").scaled
     with pytest.raises(ValueError, match="rs_fit"):
         loop.RunConfig(env="gridworld", workdir=str(tmp_path), rs_fit="sometimes")
+
+
+def test_rule_scope_reaches_the_buffer_and_the_augmentation(tmp_path: Path) -> None:
+    """RunConfig.rule_scope: "window" marks B⁽⁰⁾ windows of every length whose padded window satisfies the
+    rule (more than "marked" does), the stored buffer records its scope, and the CLI flag tags the run."""
+    import argparse
+
+    from iters.core import reproduce
+    from iters.core.buffer import FeedbackBuffer
+    from iters.core.explanations import RuleExplanation
+    from iters.core.simulated_users import INVENTORY_RULE
+    from iters.core.spec import Trajectory
+
+    daily = Trajectory(states=np.full((16, 1), 10.0, dtype=np.float32), actions=np.ones(15, dtype=np.int64),
+                       env_rewards=np.zeros(15), true_rewards=np.zeros(15), train_rewards=np.zeros(15))
+    matched = {}
+    for scope in ("marked", "window"):
+        cfg = loop.RunConfig(env="inventory", workdir=str(tmp_path / scope), k=100, n=1, p=300, eval_episodes=2,
+                             summary_episodes=2, b0_episodes=20, rule_scope=scope, dqn=dict(TINY_DQN))
+        loop.init_run(cfg)
+        res = loop.apply_feedback(cfg, 1, [(daily, 0, 6, RuleExplanation(INVENTORY_RULE))])
+        _, _, codec, wd = loop._cfg(cfg)
+        buf = FeedbackBuffer.load(wd / "feedback/iter_1/buffer.npz", codec)
+        assert buf.rule_scope == scope and res["mark_counts"] == [1.0]
+        lengths = np.unique(buf.windows[:-300][buf.counts[:-300] == 1, -1]).astype(int).tolist()
+        assert lengths == ([7] if scope == "marked" else list(range(1, 8)))
+        matched[scope] = res["matched"]
+    assert 0 < matched["marked"] < matched["window"]
+    assert loop.RunConfig(env="inventory", workdir="/x").resolved().rule_scope == "marked"
+    with pytest.raises(ValueError, match="rule_scope"):
+        loop.RunConfig(env="inventory", workdir="/x", rule_scope="padding")
+    parser = argparse.ArgumentParser()
+    reproduce.register(parser.add_subparsers())
+    base = ["reproduce", "--env", "inventory", "--seeds", "0", "--no-baselines", "--workdir", "/r"]
+    plain = reproduce.plan(parser.parse_args(base))[0][0]["cfg"]
+    window = reproduce.plan(parser.parse_args([*base, "--rule-scope", "window"]))[0][0]["cfg"]
+    assert plain["rule_scope"] is None and window["rule_scope"] == "window"
+    assert window["workdir"] == plain["workdir"] + "-rswindow"

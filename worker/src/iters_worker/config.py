@@ -39,6 +39,10 @@ class WorkerSettings(Settings):
     # B⁽⁰⁾ windows: "all" lengths 1..l per step, or "full" (length l only: reproduces the published
     # GridWorld curves by penalising every short window; docs/ARCHITECTURE.md).
     b0_windows: Literal["all", "full"] = "all"
+    # Where rule explanations are evaluated on stored windows: "marked" (the marked steps) or "window"
+    # (all l step slots, random padding included: the reference's; R_s then also penalises prefixes).
+    # Unset: the environment's default.
+    rule_scope: Literal["marked", "window"] | None = None
     # "module:Class" of the core steps (tests substitute a fake to exercise the queue machinery).
     steps: str = "iters_worker.steps:LoopSteps"
 

@@ -34,6 +34,7 @@ class LoopSteps:
             eval_episodes=s.eval_episodes, summary_episodes=s.summary_episodes,
             artifacts=str(Path(s.artifacts_dir)), threads=s.torch_threads, b0_episodes=s.b0_episodes,
             rs_fit=s.rs_fit, rs_scale_inputs=s.rs_scale_inputs, b0_windows=s.b0_windows,
+            rule_scope=s.rule_scope,
         )
 
     def init_run(self, cfg: Any) -> dict[str, Any]:

@@ -5,6 +5,12 @@ are kept - continuous ones plus N(0, noise_std) noise (not clipped), discrete on
 other element is drawn uniformly within the task bounds. Rule explanations: p random windows of the
 mark's length that satisfy the rule, by vectorised rejection sampling in batches, then (if acceptance
 is low) a constructive fallback that always terminates. The length element L is always kept.
+
+Rule scope (where a rule is evaluated on an encoded window): ``"marked"`` - over the window's first L
+steps, the steps the user marked; ``"window"`` - over all l step slots, random padding included (what
+the reference implementation does: its rule check reads every action column). With ``"window"`` a
+shorter window of the same behaviour matches when its random padding completes the pattern, so R_s
+learns a penalty on every prefix of the pattern in proportion to the chance that it completes it.
 """
 from __future__ import annotations
 
@@ -17,14 +23,20 @@ from .rules import Rule, parse_rule
 
 REJECTION_BATCH = 4096
 MAX_REJECTION_BATCHES = 8
+RULE_SCOPES = ("marked", "window")
 MIN_ACCEPTANCE = 0.01  # below this acceptance in a batch, go straight to the constructive fallback
 CONSTRUCTIVE_PASSES = 2
 CONSTRUCTIVE_TRIES = 8  # redraws per element and pass for rows where the rule rejected the change
 
 
-def windows_satisfy(rule: Rule, windows: np.ndarray, codec: WindowCodec) -> np.ndarray:
-    """Whether the rule holds on each encoded window (its first L steps), bool (N,)."""
+def windows_satisfy(rule: Rule, windows: np.ndarray, codec: WindowCodec, scope: str = "marked") -> np.ndarray:
+    """Whether the rule holds on each encoded window, bool (N,): over its first L steps (``"marked"``)
+    or over all l step slots, padding included (``"window"``)."""
+    if scope not in RULE_SCOPES:
+        raise ValueError(f"rule scope must be one of {', '.join(RULE_SCOPES)}, not {scope!r}")
     states, actions, lengths = codec.decode(windows)
+    if scope == "window":
+        lengths = np.full_like(lengths, codec.l)
     return rule.evaluate(states, actions, lengths, codec.feature_index)
 
 
@@ -33,8 +45,11 @@ def _rule_of(explanation: RuleExplanation, codec: WindowCodec) -> Rule:
 
 
 def augment(window: np.ndarray, explanation: object, codec: WindowCodec, p: int,
-            rng: np.random.Generator, noise_std: float = 0.001) -> np.ndarray:
-    """p augmented copies (p, size) float32 of an encoded marked window, per its explanation."""
+            rng: np.random.Generator, noise_std: float = 0.001, rule_scope: str = "marked") -> np.ndarray:
+    """p augmented copies (p, size) float32 of an encoded marked window, per its explanation.
+
+    Rule explanations: copies satisfy the rule in ``rule_scope`` (see the module docstring).
+    """
     window = np.asarray(window, dtype=np.float32)
     if window.shape != (codec.size,):
         raise ValueError(f"expected one encoded window of size {codec.size}, got shape {window.shape}")
@@ -44,7 +59,7 @@ def augment(window: np.ndarray, explanation: object, codec: WindowCodec, p: int,
     if not 1 <= L <= codec.l:
         raise ValueError(f"window length element {window[-1]} is not in 1..{codec.l}")
     if isinstance(explanation, RuleExplanation):
-        return _augment_rule(window, _rule_of(explanation, codec), codec, L, p, rng)
+        return _augment_rule(window, _rule_of(explanation, codec), codec, L, p, rng, rule_scope)
     if not isinstance(explanation, (FeatureExplanation, ActionExplanation)):
         raise TypeError(f"not an explanation: {explanation!r}")
     mask = codec.important_mask(explanation, L)
@@ -57,10 +72,12 @@ def augment(window: np.ndarray, explanation: object, codec: WindowCodec, p: int,
 
 
 def _augment_rule(window: np.ndarray, rule: Rule, codec: WindowCodec, L: int, p: int,
-                  rng: np.random.Generator) -> np.ndarray:
+                  rng: np.random.Generator, scope: str = "marked") -> np.ndarray:
     if not windows_satisfy(rule, window[None], codec)[0]:
         raise ValueError(f"the marked steps do not satisfy their rule {rule.text!r}; "
                          "a rule explanation must hold on the marked window")
+    if scope == "window":
+        window = _padding_that_satisfies(window, rule, codec, L, rng)
     parts: list[np.ndarray] = []
     need = p
     batch = max(min(p, REJECTION_BATCH), 256)
@@ -68,32 +85,51 @@ def _augment_rule(window: np.ndarray, rule: Rule, codec: WindowCodec, L: int, p:
         if need <= 0:
             break
         cand = codec.random_windows(batch, L, rng)
-        ok = windows_satisfy(rule, cand, codec)
+        ok = windows_satisfy(rule, cand, codec, scope)
         got = cand[ok][:need]
         parts.append(got)
         need -= got.shape[0]
         if ok.mean() < MIN_ACCEPTANCE:
             break
     if need > 0:
-        parts.append(constructive_samples(window, rule, codec, L, need, rng))
+        parts.append(constructive_samples(window, rule, codec, L, need, rng, scope=scope))
     out = np.concatenate(parts, axis=0) if parts else np.empty((0, codec.size), dtype=np.float32)
     return out[rng.permutation(out.shape[0])]
 
 
+def _padding_that_satisfies(window: np.ndarray, rule: Rule, codec: WindowCodec, L: int,
+                            rng: np.random.Generator) -> np.ndarray:
+    """The marked window with its padding re-drawn until the rule holds over all l slots."""
+    if L == codec.l or windows_satisfy(rule, window[None], codec, "window")[0]:
+        return window
+    cand = codec.random_windows(REJECTION_BATCH, L, rng)
+    kept = np.zeros(codec.size, dtype=bool)
+    kept[:(L + 1) * codec.d] = True  # the marked states and the final state
+    kept[(codec.l + 1) * codec.d:(codec.l + 1) * codec.d + L] = True
+    cand[:, kept] = window[kept]
+    ok = np.flatnonzero(windows_satisfy(rule, cand, codec, "window"))
+    if ok.size == 0:
+        raise ValueError(f"no padding of the {L} marked steps makes {rule.text!r} hold over the whole "
+                         f"{codec.l}-step window; use rule scope 'marked' or mark {codec.l} steps")
+    return cand[ok[0]]
+
+
 def constructive_samples(window: np.ndarray, rule: Rule, codec: WindowCodec, L: int, q: int,
                          rng: np.random.Generator, passes: int = CONSTRUCTIVE_PASSES,
-                         tries: int = CONSTRUCTIVE_TRIES) -> np.ndarray:
-    """q windows satisfying ``rule``, grown from copies of the (satisfying) marked window.
+                         tries: int = CONSTRUCTIVE_TRIES, scope: str = "marked") -> np.ndarray:
+    """q windows satisfying ``rule`` (in ``scope``), grown from copies of the satisfying marked window.
 
-    Elements the rule cannot see (final state, padding) are randomised at once; then, position by
-    position in random order, each element is re-drawn for all q copies and the new value is kept
-    only where the rule still holds (rejected rows retry up to ``tries`` times). Invariant: every
-    row satisfies the rule; cost is at most passes * tries * L * (d + 1) vectorised evaluations.
+    Elements the rule cannot see (final state, and padding in scope "marked") are randomised at
+    once; then, position by position in random order, each element is re-drawn for all q copies and
+    the new value is kept only where the rule still holds (rejected rows retry up to ``tries``
+    times). Invariant: every row satisfies the rule; cost is at most passes * tries * steps * (d + 1)
+    vectorised evaluations.
     """
     d, l = codec.d, codec.l
     x = np.tile(window, (q, 1))
     fresh = codec.random_windows(q, L, rng)
-    step_elems = np.concatenate([np.arange(L * d), (l + 1) * d + np.arange(L)])
+    seen = l if scope == "window" else L
+    step_elems = np.concatenate([np.arange(seen * d), (l + 1) * d + np.arange(seen)])
     free = np.ones(codec.size, dtype=bool)
     free[step_elems] = False
     free[-1] = False
@@ -104,7 +140,7 @@ def constructive_samples(window: np.ndarray, rule: Rule, codec: WindowCodec, L: 
             for _ in range(tries):  # re-draw where rejected, on the still-unchanged rows only
                 old = x[pending, k].copy()
                 x[pending, k] = draw_element(codec, int(k), pending.size, rng)
-                bad = ~windows_satisfy(rule, x[pending], codec)
+                bad = ~windows_satisfy(rule, x[pending], codec, scope)
                 x[pending[bad], k] = old[bad]
                 pending = pending[bad]
                 if pending.size == 0:
@@ -125,7 +161,7 @@ def draw_element(codec: WindowCodec, k: int, q: int, rng: np.random.Generator) -
 
 def augment_mark(states: np.ndarray, actions: np.ndarray, start: int, end: int, explanation: object,
                  codec: WindowCodec, p: int, rng: np.random.Generator,
-                 noise_std: float = 0.001) -> AugmentedMark:
+                 noise_std: float = 0.001, rule_scope: str = "marked") -> AugmentedMark:
     """Encode the inclusive step range [start, end] of a trajectory and augment it.
 
     ``states`` (T+1, d) and ``actions`` (T,) are the trajectory's; the segment's final state is
@@ -137,4 +173,4 @@ def augment_mark(states: np.ndarray, actions: np.ndarray, start: int, end: int, 
     if end - start + 1 > codec.l:
         raise ValueError(f"a mark covers at most l={codec.l} steps, got {end - start + 1}")
     key = codec.encode_segment(np.asarray(states)[start:end + 2], np.asarray(actions)[start:end + 1], rng)
-    return AugmentedMark(augment(key, explanation, codec, p, rng, noise_std), explanation, key)
+    return AugmentedMark(augment(key, explanation, codec, p, rng, noise_std, rule_scope), explanation, key)

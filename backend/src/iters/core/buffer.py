@@ -6,7 +6,9 @@ Similarity of a stored window to a mark compares the mark's important elements o
   equal, continuous features within ``rtol * (high - low)`` of the feature's range (default
   0.005, i.e. 0.01 on a [-1, 1] feature: ten times the augmentation noise std 0.001, so a repeated
   mark finds the earlier augmented copies of itself, while e.g. a 0.1 lane offset does not match);
-- rule explanations: same L and the rule holds on the stored window's first L steps.
+- rule explanations, ``rule_scope="marked"``: same L and the rule holds on the stored window's first
+  L steps; ``rule_scope="window"`` (the reference's): the rule holds over all l step slots of the
+  stored window, padding included, whatever its L (see :mod:`iters.core.augment`).
 
 One iteration (:meth:`FeedbackBuffer.add_iteration`): for each mark, M_A = 1 + max M over the matching
 entries that existed before this iteration (1 if none); every existing entry similar to any of this
@@ -43,9 +45,15 @@ class AugmentedMark:
 class FeedbackBuffer:
     """B (``windows`` (N, size) float32) and M (``counts`` (N,) float32), with amortised growth."""
 
-    def __init__(self, codec: "WindowCodec", rtol: float = DEFAULT_RTOL, capacity: int = 1024):
+    def __init__(self, codec: "WindowCodec", rtol: float = DEFAULT_RTOL, capacity: int = 1024,
+                 rule_scope: str = "marked"):
+        from .augment import RULE_SCOPES  # local: augment imports this module
+
+        if rule_scope not in RULE_SCOPES:
+            raise ValueError(f"rule_scope must be one of {', '.join(RULE_SCOPES)}, not {rule_scope!r}")
         self.codec = codec
         self.rtol = float(rtol)
+        self.rule_scope = rule_scope
         self._w = np.empty((max(1, capacity), codec.size), dtype=np.float32)
         self._m = np.empty(max(1, capacity), dtype=np.float32)
         self._n = 0
@@ -104,6 +112,9 @@ class FeedbackBuffer:
             rule = parse_rule(explanation.rule, self.codec.feature_names)
             for i in range(0, n, _CHUNK):
                 sub = self._w[i:min(n, i + _CHUNK)]
+                if self.rule_scope == "window":
+                    out[i:i + sub.shape[0]] = windows_satisfy(rule, sub, self.codec, "window")
+                    continue
                 same = np.flatnonzero(sub[:, -1] == L)
                 if same.size:
                     out[i + same] = windows_satisfy(rule, sub[same], self.codec)
@@ -151,7 +162,7 @@ class FeedbackBuffer:
         try:
             with os.fdopen(fd, "wb") as f:
                 np.savez(f, windows=self.windows, counts=self.counts, l=self.codec.l, d=self.codec.d,
-                         rtol=self.rtol)
+                         rtol=self.rtol, rule_scope=self.rule_scope)
             os.replace(tmp, path)
         except BaseException:
             if os.path.exists(tmp):
@@ -166,6 +177,7 @@ class FeedbackBuffer:
             if (l, d) != (codec.l, codec.d):
                 raise ValueError(f"buffer {path} was saved for l={l}, d={d}; codec has l={codec.l}, d={codec.d}")
             w, m = z["windows"], z["counts"]
-            buf = cls(codec, rtol=float(z["rtol"]), capacity=max(1024, w.shape[0]))
+            scope = str(z["rule_scope"]) if "rule_scope" in z.files else "marked"  # files before the option
+            buf = cls(codec, rtol=float(z["rtol"]), capacity=max(1024, w.shape[0]), rule_scope=scope)
             buf._append(w, m)
         return buf

@@ -71,6 +71,10 @@ class RunConfig:
     # B⁽⁰⁾ windows: "all" lengths 1..l at every step (R_s sees unmarked windows of every length) |
     # "full": length-l windows only (then R_s has no unmarked short windows and penalises them all)
     b0_windows: str = "all"
+    # where rule explanations are evaluated on a window: "marked" (its first L steps) | "window" (all l
+    # slots, random padding included: the reference's, which also penalises prefixes of the pattern);
+    # None: the task's default ("marked" unless its defaults say otherwise)
+    rule_scope: str | None = None
     noise_std: float | None = None
     relabel: bool = True
     deterministic_summary: bool = True
@@ -90,6 +94,7 @@ class RunConfig:
             b0_episodes=int(pick(self.b0_episodes, "b0_episodes", 100)),
             b0_policy=str(pick(self.b0_policy, "b0_policy", "random")),
             noise_std=float(pick(self.noise_std, "noise_std", 0.001)),
+            rule_scope=str(pick(self.rule_scope, "rule_scope", "marked")),
             env_kwargs={**(d.get("env_kwargs") or {}), **self.env_kwargs},
             artifacts=self.artifacts or str(Path(self.workdir) / "artifacts"))
 
@@ -98,6 +103,8 @@ class RunConfig:
             raise ValueError(f"rs_fit must be 'full' or 'incremental', not {self.rs_fit!r}")
         if self.b0_windows not in ("all", "full"):
             raise ValueError(f"b0_windows must be 'all' or 'full', not {self.b0_windows!r}")
+        if self.rule_scope not in (None, "marked", "window"):
+            raise ValueError(f"rule_scope must be 'marked' or 'window', not {self.rule_scope!r}")
 
     @classmethod
     def from_json(cls, path: str | Path) -> "RunConfig":
@@ -179,7 +186,7 @@ def init_run(cfg: RunConfig) -> dict[str, Any]:
     lengths = None if c.b0_windows == "all" else [c.l]
     windows = np.concatenate([codec.trajectory_windows(t, rng, lengths) for t in trajs]) if trajs else \
         np.empty((0, codec.size), np.float32)
-    buf = FeedbackBuffer(codec)
+    buf = FeedbackBuffer(codec, rule_scope=c.rule_scope)
     buf.add_initial(windows)
     res = {"iteration": 0, "buffer_size": len(buf), "b0_episodes": len(trajs), "b0_policy": c.b0_policy,
            "b0_windows": c.b0_windows,
@@ -265,7 +272,7 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, A
     t0 = time.perf_counter()
     buf = FeedbackBuffer.load(_fb(wd, prev) / "buffer.npz", codec)
     rng = np.random.default_rng(_seed(c, i, 6))
-    aug = [augment_mark(t.states, t.actions, int(s), int(e), expl, codec, c.p, rng, c.noise_std)
+    aug = [augment_mark(t.states, t.actions, int(s), int(e), expl, codec, c.p, rng, c.noise_std, c.rule_scope)
            for t, s, e, expl in marks]
     t_aug = time.perf_counter()
     stats = buf.add_iteration(aug) if aug else {"matched": 0, "new": 0, "mark_counts": [], "size": len(buf)}

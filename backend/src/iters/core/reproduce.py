@@ -48,6 +48,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--rs-scale-inputs", action="store_true", help="R_s inputs scaled to [0, 1] by their bounds")
     p.add_argument("--b0-windows", choices=("all", "full"), default="all",
                    help="B⁽⁰⁾: windows of every length 1..l (default) or of length l only")
+    p.add_argument("--rule-scope", choices=("marked", "window"), default=None,
+                   help="rules hold on a window's marked steps or on all l slots incl. padding (the reference's); "
+                        "default: the task's")
     p.add_argument("--user", default="default",
                    help="which of the task's simulated users marks (e.g. inventory: default | summary)")
     p.add_argument("--jobs", type=int, default=1, help="runs in parallel (processes)")
@@ -74,6 +77,7 @@ def _overrides_tag(args: argparse.Namespace) -> str:
     tag = "".join(f"-{short}{v}" for short, v in given if v is not None)
     user = getattr(args, "user", "default")
     return (tag + ("-b0full" if getattr(args, "b0_windows", "all") == "full" else "")
+            + (f"-rs{args.rule_scope}" if getattr(args, "rule_scope", None) else "")
             + ("" if user == "default" else f"-u{user}"))
 
 
@@ -131,7 +135,8 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
             "eval_episodes": args.eval_episodes or 100, "summary_episodes": args.summary_episodes or 50,
             "b0_episodes": args.b0_episodes, "relabel": not args.no_relabel, "artifacts": artifacts,
             "rs_fit": getattr(args, "rs_fit", "full"), "rs_scale_inputs": bool(getattr(args, "rs_scale_inputs", False)),
-            "b0_windows": getattr(args, "b0_windows", "all"), "user": getattr(args, "user", "default")}
+            "b0_windows": getattr(args, "b0_windows", "all"), "user": getattr(args, "user", "default"),
+            "rule_scope": getattr(args, "rule_scope", None)}
     try:
         task.user(base["user"])  # an unknown --user fails here, before anything trains
     except ValueError as e:
@@ -277,7 +282,7 @@ def main(args: argparse.Namespace) -> int:
     meta.update({"env": args.env, "seconds": time.perf_counter() - t0, "seeds": args.seeds,
                  "budget_scale": args.budget_scale, "relabel": not args.no_relabel,
                  "rs_fit": args.rs_fit, "rs_scale_inputs": args.rs_scale_inputs, "b0_windows": args.b0_windows,
-                 "user": args.user, "partial": bool(args.collect), "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+                 "rule_scope": args.rule_scope, "user": args.user, "partial": bool(args.collect), "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
                  "command": "iters reproduce " + " ".join(_argv(args))})
     summary = write_results(rows, out, args.env, meta)
     print(json.dumps({k: v for k, v in summary.items() if k != "meta"}, indent=1, default=float))
