@@ -285,7 +285,8 @@ def test_rule_scope_reaches_the_buffer_and_the_augmentation(tmp_path: Path) -> N
         assert lengths == ([7] if scope == "marked" else list(range(1, 8)))
         matched[scope] = res["matched"]
     assert 0 < matched["marked"] < matched["window"]
-    assert loop.RunConfig(env="inventory", workdir="/x").resolved().rule_scope == "marked"
+    assert loop.RunConfig(env="inventory", workdir="/x").resolved().rule_scope == "window"  # its default
+    assert loop.RunConfig(env="gridworld", workdir="/x").resolved().rule_scope == "marked"  # the generic one
     with pytest.raises(ValueError, match="rule_scope"):
         loop.RunConfig(env="inventory", workdir="/x", rule_scope="padding")
     parser = argparse.ArgumentParser()

@@ -41,7 +41,7 @@ def test_rule_scope_unset_leaves_the_environment_default(monkeypatch: pytest.Mon
     try:
         run = SimpleNamespace(env="inventory", env_kwargs={}, k=100, n=2, m=3, l=7, p=50, lmbda=0.5, seed=0, dqn={})
         cfg = LoopSteps().make_config(run, tmp_path)
-        assert cfg.rule_scope is None and cfg.resolved().rule_scope == "marked"
+        assert cfg.rule_scope is None and cfg.resolved().rule_scope == "window"  # Inventory's default
         monkeypatch.setenv("ITERS_RULE_SCOPE", "padding")
         with pytest.raises(ValueError, match="rule_scope"):
             config.WorkerSettings()

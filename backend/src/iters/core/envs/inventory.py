@@ -138,6 +138,9 @@ def build_task() -> TaskSpec:
             "k": 10000, "n": 30, "m": 10, "l": 7, "p": 10000, "lmbda": 0.5,
             "lambdas": [0.01, 0.1, 0.2, 0.5], "gamma": 0.8, "noise_std": 0.001,
             "b0_episodes": 2000, "b0_policy": "random", "dqn": dqn_defaults(0.8),
+            # rules read every slot of a window, as the reference's rule check does: R_s then also
+            # penalises weeks on their way to too many orders (bench/README.md, session 5)
+            "rule_scope": "window",
             "env_kwargs": {"demand_mean": DEMAND_MEAN},
         },
         explanation_kinds=("feature", "action", "rule"),
