@@ -10,6 +10,8 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 from api_support import World
 from fastapi.testclient import TestClient
 
@@ -60,17 +62,36 @@ def test_rules_validate_positions_and_matching_steps(world: World) -> None:
     assert 3 in r["matching_steps"]
 
 
-def test_events_stream_progress_and_status_until_the_run_ends(world: World) -> None:
+def test_events_stream_progress_and_status_until_the_run_ends(world: World, monkeypatch: pytest.MonkeyPatch) -> None:
+    from iters.api import events as events_module
+
     run = world.create_run()
     world.worker_summary(run["id"], 1, status="training")
+    polls = threading.Semaphore(0)
+    snapshot = events_module._snapshot
+
+    def counted_snapshot(*args, **kwargs):  # lets the writer wait for the stream's next poll, not a clock
+        try:
+            return snapshot(*args, **kwargs)
+        finally:
+            polls.release()
+
+    monkeypatch.setattr(events_module, "_snapshot", counted_snapshot)
+
+    def next_poll() -> None:
+        """Return once a poll that began after the last write has finished (polls run one at a time)."""
+        while polls.acquire(blocking=False):  # forget polls that finished before now
+            pass
+        for _ in range(2):  # the first may have begun before the write
+            assert polls.acquire(timeout=20), "the event stream stopped polling"
 
     def worker() -> None:  # another "process" writing to the store; the stream polls every 50 ms
-        time.sleep(0.8)
+        assert polls.acquire(timeout=20), "the event stream never polled"
         with world.sessions() as s:
             it_repo.set_progress(s, run["id"], 1, 0.5, 50)
-            time.sleep(0.8)
+            next_poll()
             it_repo.set_iteration_status(s, run["id"], 1, "awaiting_feedback")
-            time.sleep(0.8)
+            next_poll()
         world.client.post(f"{API}/runs/{run['id']}/stop")
 
     t = threading.Thread(target=worker)
