@@ -37,7 +37,8 @@ from iters.core.summary import random_act, unroll
 LMBDA = 0.1
 
 
-def step_shaping(rs: RewardModel, codec: WindowCodec, traj, rng: np.random.Generator) -> np.ndarray:
+def step_shaping(rs: RewardModel, codec: WindowCodec, traj, rng: np.random.Generator,
+                 lmbda: float = LMBDA) -> np.ndarray:
     """λ·Σ_{L=1..l} R_s(suffix window of length L ending at t), per step t of one trajectory."""
     T = len(traj.actions)
     starts, lens, owner = [], [], []
@@ -47,7 +48,7 @@ def step_shaping(rs: RewardModel, codec: WindowCodec, traj, rng: np.random.Gener
             lens.append(L)
             owner.append(t)
     w = codec.segment_windows(traj.states, traj.actions, np.array(starts), np.array(lens), rng)
-    return LMBDA * np.bincount(np.array(owner), weights=rs.predict(w), minlength=T)
+    return lmbda * np.bincount(np.array(owner), weights=rs.predict(w), minlength=T)
 
 
 def variant(b0_lengths: str, scaled: bool, seed: int, p: int) -> dict:

@@ -33,22 +33,10 @@ from iters.core.explanations import RuleExplanation
 from iters.core.reward_model import RewardModel, configure_torch_threads
 from iters.core.simulated_users import INVENTORY_RULE
 from iters.core.summary import random_act, unroll
+from rs_real_window_fit import step_shaping
 
 LMBDA = 0.5
 BUY = 1  # action id of the smallest order (10 items)
-
-
-def step_shaping(rs: RewardModel, codec: WindowCodec, traj, rng: np.random.Generator) -> np.ndarray:
-    """λ·Σ_{L=1..l} R_s(suffix window of length L ending at t), per step t of one trajectory."""
-    T = len(traj.actions)
-    starts, lens, owner = [], [], []
-    for t in range(T):
-        for L in range(1, min(codec.l, t + 1) + 1):
-            starts.append(t - L + 1)
-            lens.append(L)
-            owner.append(t)
-    w = codec.segment_windows(traj.states, traj.actions, np.array(starts), np.array(lens), rng)
-    return LMBDA * np.bincount(np.array(owner), weights=rs.predict(w), minlength=T)
 
 
 def pattern_policy(pattern: list[int]):
@@ -92,7 +80,7 @@ def variant(scope: str, seed: int, p: int, b0_episodes: int) -> dict:
                "train_mse": fit.get("train_loss"), "b0_matched": stats["matched"], "buffer": len(buf),
                "rs_marked_window": float(rs.predict(mark.key_window[None])[0])}
         for name, ts in trajs.items():
-            sh = step_shaping(rs, codec, ts[0], rng)
+            sh = step_shaping(rs, codec, ts[0], rng, LMBDA)
             row[f"shaping_{name}"] = float(sh.mean())
             row[f"shaping_{name}_per_day"] = [round(float(x), 2) for x in sh]
         rounds.append(row)
