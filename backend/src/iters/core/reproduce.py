@@ -23,7 +23,9 @@ from typing import Any
 import numpy as np
 
 REPO_ROOT = Path(__file__).resolve().parents[4]
-REFERENCE_COLUMNS = {"true_return": "True reward", "goal": "goal", "frequent_orders": "Frequent orders"}
+# our metric name -> the published CSVs' column (after REFERENCE_COLUMNS renames Highway's)
+METRIC_REFERENCE_COLUMNS = {"true_return": "True reward", "goal": "goal", "frequent_orders": "Frequent orders",
+                            "lane_changes_per_window": "lane_changed"}
 
 
 def shared_dir() -> Path:
@@ -232,38 +234,54 @@ def reference_summary(env: str) -> dict[str, Any]:
 
 
 def plot(rows: list[dict[str, Any]], path: Path, env: str, meta: dict[str, Any]) -> None:
+    """Convergence plot: true reward per iteration and, beside it, the task's own metric (lane changes, goal
+    rate, frequent orders), ours with ±1 std over seeds next to the published curves."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import pandas as pd
 
+    from iters.core.envs.registry import get_task
+
     df = pd.DataFrame(rows)
-    fig, ax = plt.subplots(figsize=(8, 5))
+    metric = get_task(env).primary_metric
+    metrics = ["true_return"] + ([metric] if metric in df and metric != "true_return" else [])
+    fig, axes = plt.subplots(1, len(metrics), figsize=(8 * len(metrics), 5), squeeze=False)
+    for ax, m in zip(axes[0], metrics):
+        _plot_metric(ax, df, m, env, meta)
+    axes[0][0].set_title(f"{env}: k={meta['k']}, n={meta['n']}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _plot_metric(ax: Any, df: Any, metric: str, env: str, meta: dict[str, Any]) -> None:
     colors = {"M_env": "tab:red", "M_true": "tab:green"}
     for (method, lmbda), g in df.groupby(["method", df["lmbda"].fillna(-1)], sort=False):
-        stats = g.groupby("iteration")["true_return"].agg(["mean", "std"]).fillna(0.0)
-        label = f"ITERS λ={lmbda:g} (ours, {g.seed.nunique()} seeds)" if method == "ITERS" else f"{method} (ours)"
+        stats = g.groupby("iteration")[metric].agg(["mean", "std"]).fillna(0.0)
+        seeds = g.seed.nunique()
+        label = (f"ITERS λ={lmbda:g} (ours, {seeds} seed{'s' if seeds != 1 else ''})" if method == "ITERS"
+                 else f"{method} (ours)")
         line, = ax.plot(stats.index, stats["mean"], label=label, color=colors.get(method))
         ax.fill_between(stats.index, stats["mean"] - stats["std"], stats["mean"] + stats["std"], alpha=0.15,
                         color=line.get_color())
+    col = METRIC_REFERENCE_COLUMNS.get(metric)
     for name, ref in reference_frames(env).items():
         ref = ref[ref["Iteration"] <= meta["n"]]
+        if col not in ref:
+            continue
         if name == "IRS":
             for lm in meta.get("lambdas", []):
                 sub = ref[np.isclose(ref["lmbda"], lm)]
                 if len(sub):
-                    m = sub.groupby("Iteration")["True reward"].mean()
+                    m = sub.groupby("Iteration")[col].mean()
                     ax.plot(m.index, m.values, "--", color="black", label=f"published ITERS λ={lm:g}")
         else:
-            m = ref.groupby("Iteration")["True reward"].mean()
+            m = ref.groupby("Iteration")[col].mean()
             ax.plot(m.index, m.values, ":", color=colors[name], label=f"published {name}")
     ax.set_xlabel("iteration")
-    ax.set_ylabel("mean true reward per episode")
-    ax.set_title(f"{env}: k={meta['k']}, n={meta['n']}")
+    ax.set_ylabel("mean true reward per episode" if metric == "true_return" else metric.replace("_", " "))
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def main(args: argparse.Namespace) -> int:
