@@ -31,22 +31,28 @@ class StatusWatcher:
     def __init__(self, factory, run_id: int) -> None:
         self.factory, self.run_id = factory, run_id
         self.seen: list[tuple[int, str]] = []
+        self._last: dict[int, str] = {}
         self._stop = threading.Event()
         self._t = threading.Thread(target=self._loop, daemon=True)
         self._t.start()
 
     def _loop(self) -> None:
-        last: dict[int, str] = {}
         while not self._stop.wait(0.05):
-            with self.factory() as s:
-                for it in its.list_iterations(s, self.run_id):
-                    if last.get(it.index) != it.status:
-                        last[it.index] = it.status
-                        self.seen.append((it.index, it.status))
+            self._poll()
+
+    def _poll(self) -> None:
+        with self.factory() as s:
+            for it in its.list_iterations(s, self.run_id):
+                if self._last.get(it.index) != it.status:
+                    self._last[it.index] = it.status
+                    self.seen.append((it.index, it.status))
 
     def stop(self) -> list[tuple[int, str]]:
+        """Stop polling; one last read after the loop ends, so the final states are never missed (under load the
+        last timed poll can come before the last iteration's status is written)."""
         self._stop.set()
         self._t.join()
+        self._poll()
         return self.seen
 
 
