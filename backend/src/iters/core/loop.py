@@ -201,7 +201,7 @@ def train_chunk(cfg: RunConfig, i: int, progress_cb: ProgressFn | None = None,
     """Train chunk i (k steps) from checkpoint i-1 on the shaped reward; checkpoint i."""
     c, task, codec, wd = _cfg(cfg)
     out = _ckpt(wd, i)
-    if training.checkpoint_complete(out):
+    if training.chunk_done(out):
         return json.loads((out / "meta.json").read_text())
     if i > 1 and not training.checkpoint_complete(_ckpt(wd, i - 1)):
         raise RuntimeError(f"chunk {i} needs the checkpoint of chunk {i - 1} in {wd}")
@@ -230,7 +230,11 @@ def train_chunk(cfg: RunConfig, i: int, progress_cb: ProgressFn | None = None,
 def _load_model(c: RunConfig, wd: Path, i: int) -> Any:
     from stable_baselines3 import DQN
     configure_torch_threads(c.threads)
-    return DQN.load(_ckpt(wd, i) / "model.zip", device="cpu")
+    path = _ckpt(wd, i) / "model.zip"
+    if not path.exists():
+        raise FileNotFoundError(f"{path} is missing (left out of a run archive?): the summary and evaluation of "
+                                f"iteration {i} cannot be recomputed without it")
+    return DQN.load(path, device="cpu")
 
 
 def summarize(cfg: RunConfig, i: int) -> list[Trajectory]:

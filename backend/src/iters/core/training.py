@@ -25,7 +25,8 @@ from iters.core.shaping import ShapedReward, ShapingReplayBuffer
 from iters.core.spec import TaskSpec
 
 __all__ = ["DEFAULT_DQN", "dqn_kwargs_for", "ChunkEpsilon", "ProgressCallback", "exploration_fraction",
-           "build_model", "train_chunk", "save_checkpoint", "load_checkpoint", "make_shaped_env"]
+           "build_model", "train_chunk", "save_checkpoint", "load_checkpoint", "make_shaped_env", "chunk_done",
+           "checkpoint_complete"]
 
 # The reference configuration (shared with the task specs) plus the ε bounds the chunk schedule uses.
 DEFAULT_DQN: dict[str, Any] = {
@@ -148,6 +149,12 @@ def save_checkpoint(model: DQN, path: str | Path, meta: dict[str, Any] | None = 
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return path
+
+
+def chunk_done(path: str | Path) -> bool:
+    """The chunk finished: its meta.json is written last, atomically with the model (the model itself may
+    have been left out of a run archive, see run_archive.py, since its results are cached)."""
+    return (Path(path) / "meta.json").exists()
 
 
 def checkpoint_complete(path: str | Path) -> bool:

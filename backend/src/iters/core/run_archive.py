@@ -1,0 +1,108 @@
+"""Pack a headless run directory into one small archive that resumes on another machine, and unpack it.
+
+A run resumes from what its directory holds (loop.py), but the directory is large mostly because every
+chunk keeps its DQN (``model.zip``, 1.1 MB for a 256×256 net, barely compressible). Chunks before the
+latest complete one are never loaded again: their summaries, evaluations and feedback results are cached
+beside them. The archive keeps every file except those models and replay buffers, plus the latest
+checkpoint whole, so ``run_iters`` continues at the next chunk exactly as it would have in place (each
+chunk reloads its predecessor from disk and SB3 reseeds its generators on load, so nothing lives only in
+the process).
+
+    iters run-archive pack runs/reproduce/<tag> seed2.tar.xz
+    iters run-archive unpack seed2.tar.xz runs/reproduce/<tag>
+"""
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import tarfile
+from pathlib import Path
+from typing import Any
+
+__all__ = ["latest_checkpoint", "pack_run", "unpack_run", "register"]
+
+_CKPT = re.compile(r"^ckpt/iter_(\d+)/(model\.zip|replay_buffer\.pkl)$")
+
+
+def latest_checkpoint(workdir: str | Path) -> int | None:
+    """The last chunk whose checkpoint can be trained on (model, replay buffer and meta all present)."""
+    done = [int(p.name.split("_")[1]) for p in Path(workdir).glob("ckpt/iter_*")
+            if all((p / f).exists() for f in ("meta.json", "model.zip", "replay_buffer.pkl"))]
+    return max(done) if done else None
+
+
+def _members(wd: Path, keep_ckpt: int | None) -> list[Path]:
+    files = []
+    for p in sorted(wd.rglob("*")):
+        rel = p.relative_to(wd).as_posix()
+        if not p.is_file() or any(part.startswith(".") for part in Path(rel).parts):
+            continue  # .lock and the hidden tmp dirs of interrupted atomic writes
+        m = _CKPT.match(rel)
+        if m and int(m.group(1)) != keep_ckpt:
+            continue
+        files.append(p)
+    return files
+
+
+def pack_run(workdir: str | Path, archive: str | Path) -> dict[str, Any]:
+    """Write ``archive`` (.tar.xz) from a stopped run directory; returns what went in."""
+    from iters.core.loop import run_dir_lock
+
+    wd = Path(workdir)
+    if not (wd / "config.json").is_file():
+        raise ValueError(f"{wd} is not a run directory (no config.json)")
+    with run_dir_lock(wd):  # refuses a directory a run is writing to
+        keep = latest_checkpoint(wd)
+        files = _members(wd, keep)
+        archive = Path(archive)
+        archive.parent.mkdir(parents=True, exist_ok=True)
+        tmp = archive.with_name(f".{archive.name}.tmp")
+        with tarfile.open(tmp, "w:xz") as tar:
+            for p in files:
+                tar.add(p, arcname=p.relative_to(wd).as_posix(), recursive=False)
+        tmp.replace(archive)
+    return {"checkpoint": keep, "files": len(files), "bytes_in": sum(p.stat().st_size for p in files),
+            "bytes_out": archive.stat().st_size}
+
+
+def unpack_run(archive: str | Path, workdir: str | Path) -> dict[str, Any]:
+    """Extract ``archive`` into ``workdir`` (which must be empty or absent); returns its latest checkpoint."""
+    wd = Path(workdir)
+    if wd.exists() and any(wd.iterdir()):
+        raise FileExistsError(f"{wd} is not empty: unpack into a new directory (nothing there was changed)")
+    with tarfile.open(archive, "r:xz") as tar:
+        names = tar.getnames()
+        if "config.json" not in names:
+            raise ValueError(f"{archive} is not a run archive (no config.json)")
+        wd.mkdir(parents=True, exist_ok=True)
+        tar.extractall(wd, filter="data")
+    return {"checkpoint": latest_checkpoint(wd), "files": len(names)}
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser("run-archive", help="pack a stopped run directory to resume it elsewhere, or unpack one",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="action", required=True)
+    pk = sub.add_parser("pack", help="run directory -> .tar.xz (latest checkpoint whole, older models dropped)")
+    pk.add_argument("workdir")
+    pk.add_argument("archive")
+    un = sub.add_parser("unpack", help=".tar.xz -> a new run directory")
+    un.add_argument("archive")
+    un.add_argument("workdir")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        if args.action == "pack":
+            info = pack_run(args.workdir, args.archive)
+            print(f"{args.archive}: {info['files']} files, checkpoint {info['checkpoint']}, "
+                  f"{info['bytes_in'] / 1e6:.1f} MB -> {info['bytes_out'] / 1e6:.2f} MB")
+        else:
+            info = unpack_run(args.archive, args.workdir)
+            print(f"{args.workdir}: {info['files']} files, resumes after checkpoint {info['checkpoint']}")
+    except (OSError, ValueError, RuntimeError, tarfile.TarError) as exc:
+        print(f"iters run-archive: {exc}", file=sys.stderr)
+        return 2
+    return 0

@@ -1,0 +1,60 @@
+"""A run packed after some iterations, unpacked elsewhere, continues exactly as the run that never stopped."""
+from __future__ import annotations
+
+import tarfile
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from iters.cli import main  # noqa: E402
+from iters.core import loop  # noqa: E402
+from iters.core.run_archive import latest_checkpoint, pack_run, unpack_run  # noqa: E402
+
+from test_loop import always_mark, tiny_cfg  # noqa: E402
+
+TIMINGS = {"train_seconds", "feedback_seconds", "eval_seconds"}
+
+
+def _results(rows: list[dict]) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in TIMINGS} for r in rows]
+
+
+def test_packed_run_resumes_elsewhere_exactly(tmp_path: Path) -> None:
+    whole = loop.run_iters(tiny_cfg(tmp_path / "whole", n=3), always_mark, progress=False)
+    loop.run_iters(tiny_cfg(tmp_path / "part", n=2), always_mark, progress=False)
+    (tmp_path / "part/ckpt/.iter_9-tmp").mkdir()  # what an interrupted atomic save leaves behind
+
+    info = pack_run(tmp_path / "part", tmp_path / "part.tar.xz")
+    assert info["checkpoint"] == 2 and info["bytes_out"] < info["bytes_in"]
+    with tarfile.open(tmp_path / "part.tar.xz") as tar:
+        names = set(tar.getnames())
+    assert {"config.json", "ckpt/iter_2/model.zip", "ckpt/iter_2/replay_buffer.pkl", "ckpt/iter_1/meta.json",
+            "feedback/iter_0/buffer.npz", "feedback/iter_2/buffer.npz", "summary/iter_1.pkl"} <= names
+    assert "ckpt/iter_1/model.zip" not in names and ".lock" not in names
+    assert not any(part.startswith(".") for n in names for part in n.split("/"))
+
+    assert unpack_run(tmp_path / "part.tar.xz", tmp_path / "moved")["checkpoint"] == 2
+    resumed = loop.run_iters(tiny_cfg(tmp_path / "moved", n=3), always_mark, progress=False)
+    assert [r["iteration"] for r in resumed] == [1, 2, 3]
+    assert _results(resumed) == _results(whole)  # iterations 1–2 from the archive's caches, 3 trained anew
+    assert latest_checkpoint(tmp_path / "moved") == 3
+
+
+def test_archive_errors_name_what_to_fix(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(ValueError, match="not a run directory"):
+        pack_run(tmp_path, tmp_path / "x.tar.xz")
+    loop.run_iters(tiny_cfg(tmp_path / "run", n=1, k=100), always_mark, progress=False)
+    archive = tmp_path / "run.tar.xz"
+    assert main(["run-archive", "pack", str(tmp_path / "run"), str(archive)]) == 0
+    with loop.run_dir_lock(tmp_path / "run"), pytest.raises(RuntimeError, match="in use by another process"):
+        pack_run(tmp_path / "run", tmp_path / "y.tar.xz")
+    (tmp_path / "busy").mkdir()
+    (tmp_path / "busy/keep.txt").write_text("mine")
+    assert main(["run-archive", "unpack", str(archive), str(tmp_path / "busy")]) == 2
+    assert "is not empty" in capsys.readouterr().err
+    assert (tmp_path / "busy/keep.txt").read_text() == "mine" and len(list((tmp_path / "busy").iterdir())) == 1
+    assert main(["run-archive", "unpack", str(archive), str(tmp_path / "new")]) == 0
+    assert latest_checkpoint(tmp_path / "new") == 1
+
