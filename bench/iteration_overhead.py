@@ -190,14 +190,15 @@ def _plain_model(task: Any, cfg: Any) -> Any:
     from stable_baselines3.common.monitor import Monitor
 
     from iters.core.reward_model import configure_torch_threads
-    from iters.core.training import dqn_kwargs_for, exploration_fraction
+    from iters.core.training import dqn_kwargs_for, exploration_fraction, use_foreach_optimizer
 
     configure_torch_threads(1)
     c = cfg.resolved()
     env = Monitor(task.make_env(**{**(task.env_kwargs or {}), **c.env_kwargs}))
     kw = dqn_kwargs_for(task, c.dqn)
     kw.setdefault("exploration_fraction", exploration_fraction(1))
-    return DQN("MlpPolicy", env, seed=c.seed, device="cpu", verbose=0, **kw)
+    # the same optimizer path as the ITERS stack's build_model, so the ratio measures ITERS alone
+    return use_foreach_optimizer(DQN("MlpPolicy", env, seed=c.seed, device="cpu", verbose=0, **kw))
 
 
 def plain_chunk(model: Any, k: int, i: int) -> float:

@@ -223,7 +223,7 @@ class Timer:
 
 
 # ----------------------------------------------------------------------------- README generation
-ORDER = ["shaping_overhead", "iteration_overhead", "feedback_scaling", "feedback_processing", "highway_sampling",
+ORDER = ["shaping_overhead", "adam_foreach", "iteration_overhead", "feedback_scaling", "feedback_processing", "highway_sampling",
          "api_load", "api_load_workers2", "api_load_postgres", "api_under_training", "human_effort", "human_effort_long"]
 
 

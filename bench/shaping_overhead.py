@@ -19,7 +19,8 @@ import numpy as np
 from iters.core.encoding import WindowCodec
 from iters.core.envs.registry import get_task
 from iters.core.reward_model import RewardModel, configure_torch_threads
-from iters.core.training import build_model, dqn_kwargs_for, exploration_fraction, make_shaped_env
+from iters.core.training import (build_model, dqn_kwargs_for, exploration_fraction, make_shaped_env,
+                                 use_foreach_optimizer)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report import bench_args, spread, write_result  # noqa: E402
@@ -31,7 +32,8 @@ def unshaped_chunk(task, k: int, seed: int) -> tuple[float, float]:
     from stable_baselines3.common.monitor import Monitor
     env = Monitor(task.make_env(**(task.defaults.get("env_kwargs") or {})))
     kw = {**dqn_kwargs_for(task), "exploration_fraction": exploration_fraction(1)}
-    model = DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kw)
+    # the optimizer path build_model uses, so the ratio measures shaping alone
+    model = use_foreach_optimizer(DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kw))
     t, c = time.perf_counter(), time.process_time()
     model.learn(k)
     return time.perf_counter() - t, time.process_time() - c

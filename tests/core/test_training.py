@@ -13,6 +13,7 @@ from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 from iters.core.envs.registry import get_task  # noqa: E402
 from iters.core.training import (ChunkEpsilon, ProgressCallback, build_model, exploration_fraction,  # noqa: E402
                                  load_checkpoint, make_shaped_env, save_checkpoint, train_chunk)
+import torch  # noqa: E402
 
 TINY = {"policy_kwargs": {"net_arch": [16]}, "learning_starts": 50, "buffer_size": 1000}
 
@@ -62,3 +63,23 @@ def test_two_chunks_checkpoint_and_resume(tmp_path) -> None:
     assert model.num_timesteps == 400 and model.replay_buffer.pos == 400
     assert log2.eps[1] > 0.95  # ε restarts in chunk 2 instead of staying at its final value
     assert log2.eps[-1] == pytest.approx(0.05)
+
+
+def test_foreach_adam_gives_bitwise_the_same_dqn(tmp_path) -> None:
+    """The multi-tensor Adam that build_model and load_checkpoint switch on changes speed, not results."""
+    task = get_task("gridworld")
+    kw = {"policy_kwargs": {"net_arch": [64, 64]}, "learning_starts": 20, "buffer_size": 1000}
+    models = []
+    for foreach in (True, False):
+        model = build_model(task, make_shaped_env(task, {}, 5, None, 0.0, 0), seed=3, dqn_kwargs=kw)
+        assert all(g["foreach"] for g in model.policy.optimizer.param_groups)
+        for g in model.policy.optimizer.param_groups:
+            g["foreach"] = foreach
+        models.append(train_chunk(model, 400, 1))
+    fast, plain = (m.policy.state_dict() for m in models)
+    assert any(not torch.equal(fast[k], build_model(task, make_shaped_env(task, {}, 5, None, 0.0, 0), 3, kw)
+                               .policy.state_dict()[k]) for k in fast)  # it did train
+    assert all(torch.equal(fast[k], plain[k]) for k in fast)
+    save_checkpoint(models[1], tmp_path / "ck")  # saved with foreach off
+    loaded = load_checkpoint(tmp_path / "ck", make_shaped_env(task, {}, 5, None, 0.0, 1))
+    assert all(g["foreach"] for g in loaded.policy.optimizer.param_groups)

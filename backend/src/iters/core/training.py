@@ -25,7 +25,7 @@ from iters.core.shaping import ShapedReward, ShapingReplayBuffer
 from iters.core.spec import TaskSpec
 
 __all__ = ["DEFAULT_DQN", "dqn_kwargs_for", "ChunkEpsilon", "ProgressCallback", "exploration_fraction",
-           "build_model", "train_chunk", "save_checkpoint", "load_checkpoint", "make_shaped_env", "chunk_done",
+           "build_model", "train_chunk", "save_checkpoint", "load_checkpoint", "make_shaped_env", "chunk_done", "use_foreach_optimizer",
            "checkpoint_complete"]
 
 # The reference configuration (shared with the task specs) plus the ε bounds the chunk schedule uses.
@@ -107,14 +107,29 @@ def _buffer_kwargs(env: gym.Env, task: TaskSpec) -> dict[str, Any]:
     return {"window_count": 1, "window_size": 1}
 
 
+def use_foreach_optimizer(model: DQN) -> DQN:
+    """Switch the policy's optimizer to torch's multi-tensor (foreach) update.
+
+    torch takes that path by default only for GPU tensors; on the CPU Adam then updates parameter by
+    parameter. The foreach update is bitwise the same (tests/core/test_training.py) and ≈ 10 % faster per
+    gradient step (bench/adam_foreach.py). Set on the optimizer, not in the DQN kwargs, so cache keys and
+    old checkpoints are unaffected (a loaded optimizer state brings back its saved ``foreach``).
+    """
+    for group in model.policy.optimizer.param_groups:
+        if "foreach" in group:
+            group["foreach"] = True
+    return model
+
+
 def build_model(task: TaskSpec, env: gym.Env, seed: int, dqn_kwargs: dict[str, Any] | None = None,
                 threads: int = 1) -> DQN:
     """A fresh DQN with the ShapingReplayBuffer (so stored rewards can be relabelled)."""
     configure_torch_threads(threads)
     kw = dqn_kwargs_for(task, dqn_kwargs)
     kw.setdefault("exploration_fraction", exploration_fraction(1))
-    return DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0,
-               replay_buffer_class=ShapingReplayBuffer, replay_buffer_kwargs=_buffer_kwargs(env, task), **kw)
+    return use_foreach_optimizer(DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0,
+                                     replay_buffer_class=ShapingReplayBuffer,
+                                     replay_buffer_kwargs=_buffer_kwargs(env, task), **kw))
 
 
 def train_chunk(model: DQN, k: int, iteration: int, callback: BaseCallback | None = None) -> DQN:
@@ -171,4 +186,4 @@ def load_checkpoint(path: str | Path, env: gym.Env, threads: int = 1) -> DQN:
         raise FileNotFoundError(f"{path} has no replay buffer (pruned?): cannot resume training from it")
     model = DQN.load(path / "model.zip", env=env, device="cpu")
     model.load_replay_buffer(path / "replay_buffer.pkl")
-    return model
+    return use_foreach_optimizer(model)
