@@ -7,7 +7,6 @@ equal. Writes bench/results/adam_foreach.json. ``--quick``: k=2000, 3 repeats; f
 """
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -21,7 +20,7 @@ from iters.core.reward_model import configure_torch_threads
 from iters.core.training import build_model, train_chunk
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from report import bench_args, spread, write_result  # noqa: E402
+from report import chunk_bench_args, spread, write_result  # noqa: E402
 
 
 def chunk(task, k: int, seed: int, foreach: bool) -> tuple[float, float, dict[str, torch.Tensor]]:
@@ -35,13 +34,7 @@ def chunk(task, k: int, seed: int, foreach: bool) -> tuple[float, float, dict[st
 
 
 def main() -> None:
-    def extra(ap: argparse.ArgumentParser) -> None:
-        ap.add_argument("--k", type=int, default=None)
-        ap.add_argument("--repeats", type=int, default=None)
-        ap.add_argument("--envs", nargs="+", default=["gridworld", "inventory"])
-    a = bench_args(__doc__.splitlines()[0], extra=extra)
-    k = a.k or {"smoke": 500, "reduced": 2000, "full": 10000}[a.budget]
-    repeats = a.repeats or {"smoke": 1, "reduced": 3, "full": 5}[a.budget]
+    a, k, repeats = chunk_bench_args(__doc__.splitlines()[0], ["gridworld", "inventory"])
     configure_torch_threads(1)
     t_start = time.perf_counter()
     envs: dict[str, dict] = {}

@@ -9,7 +9,6 @@ Highway (highway-fast-v0, ~30 steps/s here) runs a tenth of k, and 300 instead o
 """
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -23,7 +22,7 @@ from iters.core.training import (build_model, dqn_kwargs_for, exploration_fracti
                                  use_foreach_optimizer)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from report import bench_args, spread, write_result  # noqa: E402
+from report import chunk_bench_args, spread, write_result  # noqa: E402
 
 
 def unshaped_chunk(task, k: int, seed: int) -> tuple[float, float]:
@@ -73,13 +72,7 @@ def step_overhead(task, l: int, steps: int = 3000) -> dict[str, float]:
 
 
 def main() -> None:
-    def extra(ap: argparse.ArgumentParser) -> None:
-        ap.add_argument("--k", type=int, default=None)
-        ap.add_argument("--repeats", type=int, default=None)
-        ap.add_argument("--envs", nargs="+", default=["gridworld", "inventory", "highway"])
-    a = bench_args(__doc__.splitlines()[0], extra=extra)
-    k = a.k or {"smoke": 500, "reduced": 2000, "full": 10000}[a.budget]
-    repeats = a.repeats or {"smoke": 1, "reduced": 3, "full": 5}[a.budget]
+    a, k, repeats = chunk_bench_args(__doc__.splitlines()[0], ["gridworld", "inventory", "highway"])
     configure_torch_threads(1)
     t_start = time.perf_counter()
     envs: dict[str, dict] = {}

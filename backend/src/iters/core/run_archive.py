@@ -27,8 +27,10 @@ _CKPT = re.compile(r"^ckpt/iter_(\d+)/(model\.zip|replay_buffer\.pkl)$")
 
 def latest_checkpoint(workdir: str | Path) -> int | None:
     """The last chunk whose checkpoint can be trained on (model, replay buffer and meta all present)."""
+    from iters.core.training import checkpoint_complete
+
     done = [int(p.name.split("_")[1]) for p in Path(workdir).glob("ckpt/iter_*")
-            if all((p / f).exists() for f in ("meta.json", "model.zip", "replay_buffer.pkl"))]
+            if checkpoint_complete(p) and (p / "replay_buffer.pkl").exists()]
     return max(done) if done else None
 
 
