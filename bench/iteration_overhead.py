@@ -186,19 +186,14 @@ def iters_iteration(cfg: Any, i: int, store: Store, task: Any) -> dict[str, floa
 
 
 def _plain_model(task: Any, cfg: Any) -> Any:
-    from stable_baselines3 import DQN
     from stable_baselines3.common.monitor import Monitor
 
-    from iters.core.reward_model import configure_torch_threads
-    from iters.core.training import dqn_kwargs_for, exploration_fraction, use_foreach_optimizer
+    from iters.core.training import build_model
 
-    configure_torch_threads(1)
     c = cfg.resolved()
     env = Monitor(task.make_env(**{**(task.env_kwargs or {}), **c.env_kwargs}))
-    kw = dqn_kwargs_for(task, c.dqn)
-    kw.setdefault("exploration_fraction", exploration_fraction(1))
-    # the same optimizer path as the ITERS stack's build_model, so the ratio measures ITERS alone
-    return use_foreach_optimizer(DQN("MlpPolicy", env, seed=c.seed, device="cpu", verbose=0, **kw))
+    # the ITERS stack's model (same optimizer path) minus the relabelling buffer, so the ratio measures ITERS alone
+    return build_model(task, env, c.seed, c.dqn, relabelling=False)
 
 
 def plain_chunk(model: Any, k: int, i: int) -> float:

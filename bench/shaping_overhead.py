@@ -18,8 +18,7 @@ import numpy as np
 from iters.core.encoding import WindowCodec
 from iters.core.envs.registry import get_task
 from iters.core.reward_model import RewardModel, configure_torch_threads
-from iters.core.training import (build_model, dqn_kwargs_for, exploration_fraction, make_shaped_env,
-                                 use_foreach_optimizer)
+from iters.core.training import build_model, make_shaped_env
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report import chunk_bench_args, spread, write_result  # noqa: E402
@@ -27,12 +26,9 @@ from report import chunk_bench_args, spread, write_result  # noqa: E402
 
 def unshaped_chunk(task, k: int, seed: int) -> tuple[float, float]:
     """(wall s, process CPU s) of plain DQN.learn(k)."""
-    from stable_baselines3 import DQN
     from stable_baselines3.common.monitor import Monitor
     env = Monitor(task.make_env(**(task.defaults.get("env_kwargs") or {})))
-    kw = {**dqn_kwargs_for(task), "exploration_fraction": exploration_fraction(1)}
-    # the optimizer path build_model uses, so the ratio measures shaping alone
-    model = use_foreach_optimizer(DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kw))
+    model = build_model(task, env, seed, relabelling=False)
     t, c = time.perf_counter(), time.process_time()
     model.learn(k)
     return time.perf_counter() - t, time.process_time() - c

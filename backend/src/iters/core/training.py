@@ -25,8 +25,8 @@ from iters.core.shaping import ShapedReward, ShapingReplayBuffer
 from iters.core.spec import TaskSpec
 
 __all__ = ["DEFAULT_DQN", "dqn_kwargs_for", "ChunkEpsilon", "ProgressCallback", "exploration_fraction",
-           "build_model", "train_chunk", "save_checkpoint", "load_checkpoint", "make_shaped_env", "chunk_done", "use_foreach_optimizer",
-           "checkpoint_complete"]
+           "build_model", "use_foreach_optimizer", "train_chunk", "save_checkpoint", "chunk_done",
+           "checkpoint_complete", "load_checkpoint", "make_shaped_env"]
 
 # The reference configuration (shared with the task specs) plus the ε bounds the chunk schedule uses.
 DEFAULT_DQN: dict[str, Any] = {
@@ -111,8 +111,8 @@ def use_foreach_optimizer(model: DQN) -> DQN:
     """Switch the policy's optimizer to torch's multi-tensor (foreach) update.
 
     torch takes that path by default only for GPU tensors; on the CPU Adam then updates parameter by
-    parameter. The foreach update is bitwise the same (tests/core/test_training.py) and ≈ 10 % faster per
-    gradient step (bench/adam_foreach.py). Set on the optimizer, not in the DQN kwargs, so cache keys and
+    parameter. The foreach update is bitwise the same (tests/core/test_training.py) and took 5–7 % less
+    time per chunk (bench/adam_foreach.py). Set on the optimizer, not in the DQN kwargs, so cache keys and
     old checkpoints are unaffected (a loaded optimizer state brings back its saved ``foreach``).
     """
     for group in model.policy.optimizer.param_groups:
@@ -122,14 +122,15 @@ def use_foreach_optimizer(model: DQN) -> DQN:
 
 
 def build_model(task: TaskSpec, env: gym.Env, seed: int, dqn_kwargs: dict[str, Any] | None = None,
-                threads: int = 1) -> DQN:
-    """A fresh DQN with the ShapingReplayBuffer (so stored rewards can be relabelled)."""
+                threads: int = 1, relabelling: bool = True) -> DQN:
+    """A fresh DQN with the ShapingReplayBuffer (so stored rewards can be relabelled); ``relabelling=False``
+    keeps SB3's plain ReplayBuffer (the unshaped arm of the overhead benches)."""
     configure_torch_threads(threads)
     kw = dqn_kwargs_for(task, dqn_kwargs)
     kw.setdefault("exploration_fraction", exploration_fraction(1))
-    return use_foreach_optimizer(DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0,
-                                     replay_buffer_class=ShapingReplayBuffer,
-                                     replay_buffer_kwargs=_buffer_kwargs(env, task), **kw))
+    if relabelling:
+        kw.update(replay_buffer_class=ShapingReplayBuffer, replay_buffer_kwargs=_buffer_kwargs(env, task))
+    return use_foreach_optimizer(DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kw))
 
 
 def train_chunk(model: DQN, k: int, iteration: int, callback: BaseCallback | None = None) -> DQN:
