@@ -171,3 +171,31 @@ def test_rule_augmentation_in_window_scope_refuses_an_impossible_window():
     with pytest.raises(ValueError, match="whole 7-step window"):
         augment(key, RuleExplanation("COUNT(action > 0) <= 2 AND COUNT(action == 0) == 0"), codec, 10, rng,
                 rule_scope="window")
+
+
+def test_unusable_marks_raise_mark_rejected_with_their_index(codec):
+    """The person's input is told apart from a fault by type: MarkRejected (a ValueError) with the
+    position of each unusable mark; a rule that does not parse is one too."""
+    from iters.core.augment import MarkRejected, augment_marks
+    from iters.core.spec import Trajectory
+
+    rng = np.random.default_rng(7)
+    states = rng.uniform(0, 1, (11, 3)).astype(np.float32)
+    states[:, 0] = np.arange(11) % 5
+    actions = np.zeros(10, dtype=int)
+    traj = Trajectory(states, actions, np.zeros(10), None, np.zeros(10))
+    good = (traj, 0, 3, ActionExplanation())
+    marks = [good, (traj, 0, 3, RuleExplanation("COUNT(action > 0) > 2")), good,
+             (traj, 8, 12, ActionExplanation()), (traj, 0, 2, RuleExplanation("MAX(xx) > 1")),
+             (traj, 0, 2, FeatureExplanation(("nope",)))]
+    with pytest.raises(MarkRejected) as e:
+        augment_marks(marks, codec, 20, rng)
+    got = [(r.index, r.reason) for r in [e.value, *e.value.others]]
+    assert [i for i, _ in got] == [1, 3, 4, 5]
+    assert "do not satisfy" in got[0][1] and "outside" in got[1][1]
+    assert "does not parse" in got[2][1] and "unknown feature" in got[3][1]
+    assert str(e.value).startswith("mark 1: ")
+    out = augment_marks([good, good], codec, 20, rng)
+    assert len(out) == 2 and out[0].windows.shape == (20, codec.size)
+    with pytest.raises(MarkRejected, match="outside"):  # a single mark: no index
+        augment_mark(states, actions, 8, 10, ActionExplanation(), codec, 5, rng)

@@ -296,3 +296,21 @@ def test_rule_scope_reaches_the_buffer_and_the_augmentation(tmp_path: Path) -> N
     window = reproduce.plan(parser.parse_args([*base, "--rule-scope", "window"]))[0][0]["cfg"]
     assert plain["rule_scope"] is None and window["rule_scope"] == "window"
     assert window["workdir"] == plain["workdir"] + "-rswindow"
+
+
+def test_apply_feedback_rejects_an_unusable_mark_by_its_index(tmp_path: Path) -> None:
+    """A rule that does not hold on its marked steps is the person's input: MarkRejected names the mark,
+    and nothing of the iteration's feedback is written (a corrected resubmit starts afresh)."""
+    from iters.core.augment import MarkRejected
+    from iters.core.explanations import RuleExplanation
+
+    cfg = tiny_cfg(tmp_path / "run", n=1, k=100)
+    loop.init_run(cfg)
+    loop.train_chunk(cfg, 1)
+    t = loop.summarize(cfg, 1)[0]
+    marks = [(t, 0, 1, ActionExplanation()), (t, 0, 1, RuleExplanation("COUNT(action >= 0) > 3"))]
+    with pytest.raises(MarkRejected, match="do not satisfy") as e:
+        loop.apply_feedback(cfg, 1, marks)
+    assert e.value.index == 1 and e.value.others == []
+    assert not (tmp_path / "run/feedback/iter_1/result.json").exists()
+    assert loop.apply_feedback(cfg, 1, marks[:1])["marks"] == 1

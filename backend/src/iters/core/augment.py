@@ -11,15 +11,20 @@ steps, the steps the user marked; ``"window"`` - over all l step slots, random p
 the reference implementation does: its rule check reads every action column). With ``"window"`` a
 shorter window of the same behaviour matches when its random padding completes the pattern, so R_s
 learns a penalty on every prefix of the pattern in proportion to the chance that it completes it.
+
+A mark that cannot be learned from as given (steps outside its trajectory, a rule that does not hold on
+the marked steps, an unknown feature...) raises :class:`MarkRejected`: the person's input, not a fault.
 """
 from __future__ import annotations
+
+from typing import Any, Sequence
 
 import numpy as np
 
 from .buffer import AugmentedMark
 from .encoding import WindowCodec
 from .explanations import ActionExplanation, FeatureExplanation, RuleExplanation
-from .rules import Rule, parse_rule
+from .rules import Rule, RuleError, parse_rule
 
 REJECTION_BATCH = 4096
 MAX_REJECTION_BATCHES = 8
@@ -27,6 +32,20 @@ RULE_SCOPES = ("marked", "window")
 MIN_ACCEPTANCE = 0.01  # below this acceptance in a batch, go straight to the constructive fallback
 CONSTRUCTIVE_PASSES = 2
 CONSTRUCTIVE_TRIES = 8  # redraws per element and pass for rows where the rule rejected the change
+
+
+class MarkRejected(ValueError):
+    """A mark the core cannot learn from as given; ``reason`` says what to fix.
+
+    ``index`` is the mark's position in the marks given to :func:`augment_marks` (None for a single
+    mark); ``others`` holds the further marks of the same call that were rejected too.
+    """
+
+    def __init__(self, reason: str, index: int | None = None) -> None:
+        super().__init__(reason if index is None else f"mark {index}: {reason}")
+        self.reason = reason
+        self.index = index
+        self.others: list[MarkRejected] = []
 
 
 def windows_satisfy(rule: Rule, windows: np.ndarray, codec: WindowCodec, scope: str = "marked") -> np.ndarray:
@@ -62,6 +81,11 @@ def augment(window: np.ndarray, explanation: object, codec: WindowCodec, p: int,
         return _augment_rule(window, _rule_of(explanation, codec), codec, L, p, rng, rule_scope)
     if not isinstance(explanation, (FeatureExplanation, ActionExplanation)):
         raise TypeError(f"not an explanation: {explanation!r}")
+    if isinstance(explanation, FeatureExplanation):
+        unknown = [f for f in explanation.features if f not in codec.feature_names]
+        if unknown:
+            raise MarkRejected(f"unknown feature(s) {', '.join(map(repr, unknown))}; "
+                               f"known features: {', '.join(codec.feature_names)}")
     mask = codec.important_mask(explanation, L)
     out = codec.random_windows(p, L, rng)
     out[:, mask] = window[mask]
@@ -74,7 +98,7 @@ def augment(window: np.ndarray, explanation: object, codec: WindowCodec, p: int,
 def _augment_rule(window: np.ndarray, rule: Rule, codec: WindowCodec, L: int, p: int,
                   rng: np.random.Generator, scope: str = "marked") -> np.ndarray:
     if not windows_satisfy(rule, window[None], codec)[0]:
-        raise ValueError(f"the marked steps do not satisfy their rule {rule.text!r}; "
+        raise MarkRejected(f"the marked steps do not satisfy their rule {rule.text!r}; "
                          "a rule explanation must hold on the marked window")
     if scope == "window":
         window = _padding_that_satisfies(window, rule, codec, L, rng)
@@ -109,7 +133,7 @@ def _padding_that_satisfies(window: np.ndarray, rule: Rule, codec: WindowCodec, 
     cand[:, kept] = window[kept]
     ok = np.flatnonzero(windows_satisfy(rule, cand, codec, "window"))
     if ok.size == 0:
-        raise ValueError(f"no padding of the {L} marked steps makes {rule.text!r} hold over the whole "
+        raise MarkRejected(f"no padding of the {L} marked steps makes {rule.text!r} hold over the whole "
                          f"{codec.l}-step window; use rule scope 'marked' or mark {codec.l} steps")
     return cand[ok[0]]
 
@@ -169,8 +193,32 @@ def augment_mark(states: np.ndarray, actions: np.ndarray, start: int, end: int, 
     """
     t = len(actions)
     if not (0 <= start <= end < t):
-        raise ValueError(f"mark steps {start}..{end} are outside the trajectory's {t} steps")
+        raise MarkRejected(f"mark steps {start}..{end} are outside the trajectory's {t} steps")
     if end - start + 1 > codec.l:
-        raise ValueError(f"a mark covers at most l={codec.l} steps, got {end - start + 1}")
+        raise MarkRejected(f"a mark covers at most l={codec.l} steps, got {end - start + 1}")
     key = codec.encode_segment(np.asarray(states)[start:end + 2], np.asarray(actions)[start:end + 1], rng)
     return AugmentedMark(augment(key, explanation, codec, p, rng, noise_std, rule_scope), explanation, key)
+
+
+def augment_marks(marks: Sequence[tuple[Any, int, int, object]], codec: WindowCodec, p: int,
+                  rng: np.random.Generator, noise_std: float = 0.001,
+                  rule_scope: str = "marked") -> list[AugmentedMark]:
+    """:func:`augment_mark` for each ``(trajectory, start, end, explanation)`` in order.
+
+    Raises :class:`MarkRejected` with the ``index`` of the first mark that cannot be used (a rule that
+    does not parse included), the other rejected marks in its ``others``; all marks are checked first.
+    """
+    out: list[AugmentedMark] = []
+    rejected: list[MarkRejected] = []
+    for n, (t, s, e, expl) in enumerate(marks):
+        try:
+            out.append(augment_mark(t.states, t.actions, int(s), int(e), expl, codec, p, rng, noise_std,
+                                    rule_scope))
+        except (MarkRejected, RuleError) as exc:
+            reason = exc.reason if isinstance(exc, MarkRejected) else f"the rule does not parse: {exc}"
+            rejected.append(MarkRejected(reason, n))
+    if rejected:
+        first = rejected[0]
+        first.others = rejected[1:]
+        raise first
+    return out

@@ -32,7 +32,7 @@ from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
-from iters.core.augment import augment_mark
+from iters.core.augment import augment_marks
 from iters.core.buffer import FeedbackBuffer
 from iters.core.encoding import WindowCodec
 from iters.core.envs.registry import get_task
@@ -276,8 +276,7 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, A
     t0 = time.perf_counter()
     buf = FeedbackBuffer.load(_fb(wd, prev) / "buffer.npz", codec)
     rng = np.random.default_rng(_seed(c, i, 6))
-    aug = [augment_mark(t.states, t.actions, int(s), int(e), expl, codec, c.p, rng, c.noise_std, c.rule_scope)
-           for t, s, e, expl in marks]
+    aug = augment_marks(marks, codec, c.p, rng, c.noise_std, c.rule_scope)  # MarkRejected: a mark's index
     t_aug = time.perf_counter()
     stats = buf.add_iteration(aug) if aug else {"matched": 0, "new": 0, "mark_counts": [], "size": len(buf)}
     t_buf = time.perf_counter()
