@@ -12,6 +12,8 @@ Typing (checked at parse time, errors point at the offending operand):
   a y recorded as 0.9).
 - ``action`` (any case) is the action id; other names must be task features (exact, else a unique
   case-insensitive match). ``=`` means ``==`` and ``<>`` means ``!=``.
+- A rule nests at most :data:`MAX_RULE_DEPTH` levels deep (operators, unary minus, NOT, prev/delta,
+  conditions combined with AND/OR); a deeper one is a :class:`RuleError` saying so.
 """
 from __future__ import annotations
 
@@ -31,6 +33,9 @@ _GRAMMAR = (Path(__file__).parent / "grammar.lark").read_text()
 _PARSER = lark.Lark(_GRAMMAR, parser="lalr", propagate_positions=True, maybe_placeholders=False)
 
 AGGREGATES = ("count", "sum", "mean", "min", "max")
+# Deepest expression tree a rule may have. Building and evaluating a rule recurse once per level, so
+# this keeps far below Python's recursion limit; real rules are a few levels deep.
+MAX_RULE_DEPTH = 100
 KEYWORDS = ("COUNT", "SUM", "MEAN", "MIN", "MAX", "AND", "OR", "NOT", "prev", "delta", "action")
 
 _EXPECTED_WORDS = {
@@ -282,6 +287,26 @@ def parse_rule(text: str, fields: Sequence[str]) -> Rule:
     return _parse_cached(text, tuple(fields))
 
 
+def _too_deep(text: str, pos: int, end: int | None = None) -> RuleError:
+    return RuleError(f"the rule is nested too deeply: at most {MAX_RULE_DEPTH} levels of operators, "
+                     "unary minus, NOT, prev/delta and AND/OR are allowed; split it into simpler "
+                     "conditions", text, pos, end)
+
+
+def _check_depth(text: str, tree: Tree) -> None:
+    """Raise :func:`_too_deep` at the first node deeper than ``MAX_RULE_DEPTH`` (iterative walk)."""
+    stack: list[tuple[Tree | Token, int]] = [(tree, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if not isinstance(node, Tree):
+            continue
+        if depth > MAX_RULE_DEPTH:
+            meta = node.meta
+            pos = getattr(meta, "start_pos", 0) if not meta.empty else 0
+            raise _too_deep(text, pos, getattr(meta, "end_pos", None) if not meta.empty else None)
+        stack.extend((child, depth + 1) for child in node.children)
+
+
 @lru_cache(maxsize=256)
 def _parse_cached(text: str, fields: tuple[str, ...]) -> Rule:
     if not isinstance(text, str) or not text.strip():
@@ -290,6 +315,12 @@ def _parse_cached(text: str, fields: tuple[str, ...]) -> Rule:
         tree = _PARSER.parse(text)
     except lark.exceptions.UnexpectedInput as e:
         raise _syntax_error(text, e) from None
-    b = _Builder(text, fields)
-    ast = b.cond(tree)
-    return Rule(text=text, fields=fields, ast=ast, fields_used=tuple(b.used))
+    except RecursionError:
+        raise _too_deep(text, 0) from None
+    _check_depth(text, tree)
+    try:
+        b = _Builder(text, fields)
+        ast = b.cond(tree)
+        return Rule(text=text, fields=fields, ast=ast, fields_used=tuple(b.used))
+    except RecursionError:  # a deep stack already (the limit is far below Python's)
+        raise _too_deep(text, 0) from None
