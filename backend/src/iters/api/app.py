@@ -91,8 +91,15 @@ def _mount_ui(app: FastAPI, root: Path) -> None:
         if path.startswith(API_PREFIX.strip("/")):
             return JSONResponse({"detail": f"no API endpoint {request.url.path}", "code": "not_found"},
                                 status_code=404)
-        candidate = (root / path).resolve()
-        if path and candidate.is_file() and root in candidate.parents:
+        if "\x00" in path:  # no file has one; the OS would refuse the name
+            return JSONResponse({"detail": "no such page: a path may not contain NUL (%00)", "code": "not_found"},
+                                status_code=404)
+        try:
+            candidate = (root / path).resolve()
+            found = bool(path) and candidate.is_file() and root in candidate.parents
+        except (OSError, ValueError):  # a name the OS refuses (too long, invalid): not a file of the UI
+            found = False
+        if found:
             headers = {"Cache-Control": "public, max-age=31536000, immutable"} if "/assets/" in f"/{path}" else {}
             return FileResponse(candidate, headers=headers)
         if index.is_file():
