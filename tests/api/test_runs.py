@@ -112,4 +112,5 @@ def test_queue_down_keeps_the_run_and_answers_503(world: World) -> None:
     assert r.status_code == 503 and "queue" in r.json()["detail"]
     with world.sessions() as s:
         runs = s.query(Run).all()
-        assert len(runs) == 1 and runs[0].status == "failed" and "broker" in (runs[0].error or "")
+        assert len(runs) == 1 and runs[0].status == "failed" and "task queue" in (runs[0].error or "")
+        assert "broker unreachable (test)" not in runs[0].error  # the broker's own error (its address) is logged only

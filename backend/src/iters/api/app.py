@@ -10,7 +10,7 @@ from fastapi.responses import FileResponse, JSONResponse
 from sqlalchemy import Engine
 
 from iters.api.catalog import RegistryCatalog, TaskCatalog
-from iters.api.deps import AppState
+from iters.api.deps import AppState, TokenCheck
 from iters.api.errors import BodySizeLimit, install_error_handlers
 from iters.api import events
 from iters.api.routers import envs, health, iterations, marks, rules, runs
@@ -72,6 +72,7 @@ def create_app(
     for module in (health, envs, runs, iterations, marks, rules):
         app.include_router(module.router, prefix=API_PREFIX)
     app.include_router(events.router, prefix=API_PREFIX)
+    app.add_middleware(TokenCheck)
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
                            allow_headers=["*"])

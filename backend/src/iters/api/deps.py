@@ -4,15 +4,17 @@ from __future__ import annotations
 from collections import OrderedDict
 import time
 from collections.abc import AsyncIterator
+from contextvars import ContextVar
 from dataclasses import dataclass, field
 from threading import Lock
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.concurrency import run_in_threadpool
-from sqlalchemy import Engine
-from sqlalchemy.orm import Session, sessionmaker
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from sqlalchemy import Connection, Engine, bindparam, event, select
+from sqlalchemy.orm import Session, SessionTransaction, sessionmaker
 
 from iters.api.catalog import TaskCatalog
 from iters.api.errors import ApiError
@@ -59,6 +61,43 @@ class AppState:
     local_user_id: int | None = None
     token_cache: dict[str, tuple["CurrentUser", float]] = field(default_factory=dict)
     events_poll_s: float = 0.5
+    event_streams: "StreamSlots" = field(default_factory=lambda: StreamSlots())
+
+    def __post_init__(self) -> None:
+        # A cached token is re-checked on the request's own connection when its first transaction
+        # begins: revocation is immediate at the cost of one indexed query, without a thread hop.
+        for factory in (self.sessions, self.read_sessions):
+            event.listen(factory, "after_begin", self._verify_token_on_begin)
+
+    def _verify_token_on_begin(self, _session: Session, _tx: SessionTransaction, connection: Connection) -> None:
+        verify_token(self, connection)
+
+
+class StreamSlots:
+    """How many event streams each user holds open in this process (``try_acquire`` / ``release``)."""
+
+    def __init__(self) -> None:
+        self._open: dict[int, int] = {}
+        self._lock = Lock()
+
+    def try_acquire(self, user_id: int, limit: int) -> bool:
+        with self._lock:
+            if self._open.get(user_id, 0) >= limit:
+                return False
+            self._open[user_id] = self._open.get(user_id, 0) + 1
+            return True
+
+    def release(self, user_id: int) -> None:
+        with self._lock:
+            left = self._open.get(user_id, 0) - 1
+            if left > 0:
+                self._open[user_id] = left
+            else:
+                self._open.pop(user_id, None)
+
+    def held(self, user_id: int) -> int:
+        with self._lock:
+            return self._open.get(user_id, 0)
 
 
 # Dependencies are ``async`` and do no blocking I/O (a Session connects lazily, inside the route's
@@ -109,23 +148,94 @@ def _bearer(request: Request) -> str | None:
     return None  # tokens only in the header: a token in the URL ends up in proxy and access logs
 
 
-TOKEN_CACHE_S = 30.0
+# Known tokens -> users, so that a request needs no thread hop of its own to authenticate. Every
+# cached answer is still checked against the database within the request (see ``verify_token``).
+TOKEN_CACHE_S = 300.0
+
+
+@dataclass
+class _PendingCheck:
+    """A cached token this request still has to confirm against the database."""
+
+    state: AppState
+    digest: str
+    user_id: int
+    done: bool = False
+
+
+_pending: ContextVar[_PendingCheck | None] = ContextVar("iters_pending_token_check", default=None)
+_TOKEN_OWNER = select(User.id).where(User.token_hash == bindparam("digest"))
+
+
+def revoked() -> ApiError:
+    return ApiError(401, "unauthorized", "unknown or revoked token: get a new one with `iters user token <name>`",
+                    headers={"WWW-Authenticate": "Bearer"})
+
+
+def verify_token(state: AppState, connection: Connection) -> None:
+    """Confirm this request's cached token on ``connection`` (once per request); 401 if revoked."""
+    check = _pending.get()
+    if check is None or check.done or check.state is not state:
+        return
+    check.done = True
+    owner = connection.execute(_TOKEN_OWNER, {"digest": check.digest}).scalar()
+    if owner != check.user_id:
+        state.token_cache.pop(check.digest, None)
+        raise revoked()
+
+
+def _verify_pending(state: AppState) -> None:
+    """Confirm a pending check on a connection of its own (a request that used no session)."""
+    with state.read_sessions() as session:
+        session.connection()  # begins: ``verify_token`` runs
 
 
 def _user_for_token(state: AppState, token: str) -> CurrentUser | None:
-    digest = users_repo.hash_token(token, state.settings.secret_key)
-    hit = state.token_cache.get(digest)
-    now = time.monotonic()
-    if hit is not None and now - hit[1] < TOKEN_CACHE_S:
-        return hit[0]
     with state.read_sessions() as session:
         user: User | None = users_repo.user_by_token(session, token, state.settings.secret_key)
-        found = CurrentUser(user.id, user.name) if user is not None else None
-    if found is not None:
-        if len(state.token_cache) > 10_000:
-            state.token_cache.clear()
-        state.token_cache[digest] = (found, now)
-    return found
+        return CurrentUser(user.id, user.name) if user is not None else None
+
+
+class TokenCheck:
+    """Pure ASGI middleware: before a response starts, confirm a cached token the request did not
+    confirm on a connection of its own (routes that never touched the database); answer 401 if revoked.
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        replaced = False
+
+        async def checked_send(msg: Message) -> None:
+            nonlocal replaced
+            if replaced:
+                return
+            if msg["type"] == "http.response.start":
+                check = _pending.get()
+                if check is not None and not check.done:
+                    try:
+                        await run_in_threadpool(_verify_pending, check.state)
+                    except ApiError as exc:
+                        replaced = True
+                        await _send_error(send, exc)
+                        return
+            await send(msg)
+
+        await self.app(scope, receive, checked_send)
+
+
+async def _send_error(send: Send, exc: ApiError) -> None:
+    import json
+
+    body = json.dumps({"detail": exc.detail, "code": exc.code}).encode()
+    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]
+    headers += [(k.lower().encode(), v.encode()) for k, v in (exc.headers or {}).items()]
+    await send({"type": "http.response.start", "status": exc.status, "headers": headers})
+    await send({"type": "http.response.body", "body": body})
 
 
 # Documents the bearer scheme in OpenAPI; the header itself is parsed by :func:`_bearer`.
@@ -140,14 +250,25 @@ async def get_current_user(
 ) -> CurrentUser:
     """The user of a request: bearer token; without one, the local user when auth is not required.
 
-    Known tokens are cached for 30 s (a revoked token stops working within that time).
+    A known token is taken from the cache and confirmed on the request's first database transaction
+    (or before its response, if it has none): a rotated or deleted token fails at once.
     """
+    _pending.set(None)
     token = _bearer(request)
     if token is not None:
+        digest = users_repo.hash_token(token, state.settings.secret_key)
+        now = time.monotonic()
+        hit = state.token_cache.get(digest)
+        if hit is not None and now - hit[1] < TOKEN_CACHE_S:
+            _pending.set(_PendingCheck(state, digest, hit[0].id))
+            return hit[0]
         found = await run_in_threadpool(_user_for_token, state, token)
         if found is None:
-            raise ApiError(401, "unauthorized", "unknown or revoked token",
-                           headers={"WWW-Authenticate": "Bearer"})
+            state.token_cache.pop(digest, None)
+            raise revoked()
+        if len(state.token_cache) > 10_000:
+            state.token_cache.clear()
+        state.token_cache[digest] = (found, now)
         return found
     if state.settings.auth_required:
         raise ApiError(401, "unauthorized", "this server needs a token: send 'Authorization: Bearer <token>'",

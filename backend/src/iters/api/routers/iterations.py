@@ -120,11 +120,11 @@ def submit(run_id: RunId, index: IterIndex, state: State, session: DbSession, us
     if changed:
         try:
             state.queue.enqueue(APPLY_FEEDBACK, run_id=run_id, iteration=index)
-        except Exception as exc:
+        except Exception:  # the broker's address and error go to the log only
             log.exception("enqueue %s failed", APPLY_FEEDBACK)
             it_repo.undo_begin_feedback(session, run_id, index)
             raise ApiError(503, "queue_unavailable",
-                           f"the task queue is unreachable ({exc}); your marks are kept, submit again later")
+                           "the task queue is unreachable; your marks are kept, submit again later")
     session.expire_all()
     it = it_repo.get_iteration(session, run_id, index)
     assert it is not None

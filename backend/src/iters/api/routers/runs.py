@@ -11,8 +11,9 @@ from typing import Any, Literal
 from fastapi import APIRouter, Query, Response
 from fastapi.responses import JSONResponse
 from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
 
-from iters.api.deps import DbSession, ReadSession, State, UserDep
+from iters.api.deps import DbSession, ReadSession, State, UserDep, revoked
 from iters.api.errors import ApiError, invalid, not_found, responses
 from iters.api.routers.common import RunId, iteration_out, mark_counts, owned_run, run_out
 from iters.api.schemas import ExportMark, Page, RunCreate, RunExport, RunOut
@@ -136,15 +137,20 @@ def create_run(body: RunCreate, state: State, session: DbSession, user: UserDep)
     """Start a run: parameters are checked against the environment, then the worker is asked to start."""
     task = _task_or_422(state, body.env)
     params = resolve_params(task, body)
-    run = runs_repo.create_run(session, user.id, env=task.name, name=body.name, seed=body.seed,
-                               auto=body.auto, simulated_user=body.simulated_user,
-                               evaluate_baselines=body.evaluate_baselines, **params)
-    session.commit()
+    try:
+        run = runs_repo.create_run(session, user.id, env=task.name, name=body.name, seed=body.seed,
+                                   auto=body.auto, simulated_user=body.simulated_user,
+                                   evaluate_baselines=body.evaluate_baselines, **params)
+        session.commit()
+    except IntegrityError:  # the owner was deleted after the token was checked
+        session.rollback()
+        raise revoked() from None
     try:
         state.queue.enqueue(START_RUN, run_id=run.id)
-    except Exception as exc:  # broker down: the run is kept, marked failed with the reason
+    except Exception:  # broker down: the run is kept, marked failed (the broker's address goes to the log only)
         log.exception("enqueue %s failed", START_RUN)
-        runs_repo.set_run_status(session, run.id, "failed", error=f"could not reach the task queue: {exc}")
+        runs_repo.set_run_status(session, run.id, "failed",
+                                 error="could not reach the task queue when the run was created")
         raise ApiError(503, "queue_unavailable",
                        f"run {run.id} was saved but the task queue is unreachable; start a new run later")
     session.refresh(run)
