@@ -36,6 +36,10 @@ class Settings(BaseSettings):
     secret_key: str | None = None
     static_dir: Path | None = None
     max_body_bytes: int = 1_000_000
+    # Limits per user input: marks on one iteration (each is augmented p times at the submit) and
+    # live event streams one user holds open (each polls the database).
+    max_marks_per_iteration: int = 200
+    max_event_streams_per_user: int = 4
     cors_origins: list[str] = []
     # FastAPI's native OpenTelemetry spans/metrics/logs (off by default: they cost CPU per request).
     telemetry: bool = False

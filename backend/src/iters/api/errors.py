@@ -185,5 +185,7 @@ def responses(*extra: int) -> dict[int | str, dict[str, Any]]:
     """OpenAPI responses of a route: the common errors plus ``extra`` (e.g. 409)."""
     out = dict(ERROR_RESPONSES)
     for status in extra:
-        out[status] = {"model": ErrorOut, "description": {409: "conflict with the current state"}.get(status, "error")}
+        out[status] = {"model": ErrorOut, "description": {
+            409: "conflict with the current state", 429: "too many requests of this kind open: retry later",
+        }.get(status, "error")}
     return out

@@ -3,13 +3,15 @@
 The stream polls the database (so it sees what any worker process writes) and sends an event only
 when something changed: ``run`` (status, current iteration, error) and ``iteration`` (status,
 progress, steps). A comment keeps idle connections alive. It ends when the run is stopped, done or
-failed, or after ``timeout`` seconds (EventSource reconnects by itself).
+failed, or after ``timeout`` seconds (EventSource reconnects by itself). A user holds at most
+``max_event_streams_per_user`` streams at once in one API process (429 beyond).
 """
 from __future__ import annotations
 
 import asyncio
 import json
 import time
+import weakref
 from collections.abc import AsyncIterator
 from typing import Any
 
@@ -18,7 +20,7 @@ from sqlalchemy import select
 from sse_starlette.sse import EventSourceResponse
 
 from iters.api.deps import State, UserDep
-from iters.api.errors import responses
+from iters.api.errors import ApiError, responses
 from iters.api.routers.common import RunId, owned_run
 from iters.store.models import RUN_TERMINAL, Iteration, Run
 
@@ -43,8 +45,8 @@ def _snapshot(state: State, run_id: int) -> tuple[dict[str, Any] | None, list[di
 
 @router.get(
     "/runs/{run_id}/events",
-    responses={**responses(), 200: {"content": {"text/event-stream": {}},
-                                    "description": "events `run` and `iteration` (JSON data)"}},
+    responses={**responses(429), 200: {"content": {"text/event-stream": {}},
+                                       "description": "events `run` and `iteration` (JSON data)"}},
 )
 async def run_events(
     run_id: RunId,
@@ -57,26 +59,44 @@ async def run_events(
     with state.read_sessions() as session:
         owned_run(session, run_id, user.id)
     poll = state.events_poll_s
+    limit = state.settings.max_event_streams_per_user
+    if not state.event_streams.try_acquire(user.id, limit):
+        raise ApiError(429, "too_many_streams",
+                       f"you already have {limit} live event streams open, the most one user may hold; "
+                       "close one (another tab or client) or retry in a few seconds",
+                       headers={"Retry-After": "5"})
+    released = False
+
+    def release() -> None:
+        nonlocal released
+        if not released:
+            released = True
+            state.event_streams.release(user.id)
 
     async def stream() -> AsyncIterator[dict[str, Any]]:
-        last_run: dict[str, Any] | None = None
-        last_its: dict[int, dict[str, Any]] = {}
-        deadline = time.monotonic() + timeout
-        while True:
-            run, its = await asyncio.to_thread(_snapshot, state, run_id)
-            if run is None:
-                return
-            for it in its:
-                if last_its.get(it["index"]) != it:
-                    last_its[it["index"]] = it
-                    yield {"event": "iteration", "data": json.dumps({"run_id": run_id, **it})}
-            if run != last_run:
-                last_run = run
-                yield {"event": "run", "data": json.dumps(run)}
-            if run["status"] in RUN_TERMINAL or time.monotonic() >= deadline:
-                return
-            if await request.is_disconnected():
-                return
-            await asyncio.sleep(poll)
+        try:
+            last_run: dict[str, Any] | None = None
+            last_its: dict[int, dict[str, Any]] = {}
+            deadline = time.monotonic() + timeout
+            while True:
+                run, its = await asyncio.to_thread(_snapshot, state, run_id)
+                if run is None:
+                    return
+                for it in its:
+                    if last_its.get(it["index"]) != it:
+                        last_its[it["index"]] = it
+                        yield {"event": "iteration", "data": json.dumps({"run_id": run_id, **it})}
+                if run != last_run:
+                    last_run = run
+                    yield {"event": "run", "data": json.dumps(run)}
+                if run["status"] in RUN_TERMINAL or time.monotonic() >= deadline:
+                    return
+                if await request.is_disconnected():
+                    return
+                await asyncio.sleep(poll)
+        finally:  # ended, client gone (the response acloses the stream) or cancelled
+            release()
 
-    return EventSourceResponse(stream(), ping=15, headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+    events = stream()
+    weakref.finalize(events, release)  # a stream that never started still gives its slot back
+    return EventSourceResponse(events, ping=15, headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
