@@ -1,6 +1,9 @@
 """Fake core steps (no torch): GridWorld-shaped trajectories, call log, injectable failures.
 
-Importable as ``fakes:FakeSteps`` by a worker subprocess with ``PYTHONPATH=tests/worker``.
+Importable as ``fakes:FakeSteps`` by a worker subprocess with ``PYTHONPATH=tests/worker``. Marks are
+checked by the real core (:func:`iters.core.augment.augment_marks`, a few copies each), so a mark the
+core cannot use raises its ``MarkRejected``. ``FAKE_CALL_LOG`` names a file that gets one line per
+finished chunk or feedback (``train 1``), ``FAKE_FEEDBACK_S`` makes each feedback take that long.
 """
 from __future__ import annotations
 
@@ -25,17 +28,24 @@ class FakeSteps:
         self.fail_next: dict[str, int] = {
             k: int(v) for k, v in (x.split(":") for x in os.environ.get("FAKE_FAIL", "").split(",") if x)}
         self.on_train: Callable[[int], None] | None = None
+        self.fail_message = os.environ.get("FAKE_FAIL_MESSAGE", "")
+
+    def _log_call(self, what: str, i: int) -> None:
+        self.calls.append((what, i))
+        if os.environ.get("FAKE_CALL_LOG"):
+            with open(os.environ["FAKE_CALL_LOG"], "a") as f:
+                f.write(f"{what} {i} {os.getpid()}\n")
 
     def _maybe_fail(self, what: str) -> None:
         if self.fail_next.get(what, 0) > 0:
             self.fail_next[what] -= 1
-            raise RuntimeError(f"injected {what} failure")
+            raise RuntimeError(f"injected {what} failure{self.fail_message}")
 
     def task(self, env: str) -> Any:
         return get_task(env)
 
     def make_config(self, run: Run, workdir: Path) -> dict:
-        return {"run": run.id, "k": run.k, "m": run.m, "workdir": workdir}
+        return {"run": run.id, "k": run.k, "m": run.m, "l": run.l, "env": run.env, "workdir": workdir}
 
     def init_run(self, cfg: dict) -> None:
         self.calls.append(("init", 0))
@@ -52,7 +62,7 @@ class FakeSteps:
         for done in range(0, cfg["k"] + 1, 100):
             time.sleep(delay)
             progress_cb(done, cfg["k"])
-        self.calls.append(("train", i))
+        self._log_call("train", i)
 
     def summarize(self, cfg: dict, i: int) -> list[Trajectory]:
         rng = np.random.default_rng(i)
@@ -73,6 +83,11 @@ class FakeSteps:
         return [(trajs[s.trajectory], s.start, s.end, s.explanation) for s in specs]
 
     def apply_feedback(self, cfg: dict, i: int, marks: list) -> dict:
+        from iters.core.augment import augment_marks
+        from iters.core.encoding import WindowCodec
+
         self._maybe_fail("feedback")
-        self.calls.append(("feedback", i))
+        augment_marks(marks, WindowCodec(get_task(cfg["env"]), cfg["l"]), 4, np.random.default_rng(i))
+        time.sleep(float(os.environ.get("FAKE_FEEDBACK_S", "0")))
+        self._log_call("feedback", i)
         return {"buffer_size": 100 * (len(marks) + 1), "rs_loss": 0.5, "new_marks": len(marks)}

@@ -14,15 +14,19 @@ class WorkerSettings(Settings):
     """``ITERS_*`` variables; the extra ones only matter to the worker."""
 
     heartbeat_s: float = 5.0
-    # Unclaimed work that did not move for this long is re-enqueued (at most once per period).
-    requeue_after_s: float = 600.0
+    # Unclaimed work that did not move for this long is re-enqueued (at most once per period and
+    # claim); a duplicate is a no-op, so this only bounds the extra messages of a long queue.
+    requeue_after_s: float = 60.0
     # Claims per (iteration, phase) before the iteration (and the run) is marked failed.
     max_attempts: int = 3
     # The core reports progress every progress_every steps; at most one store write per interval.
     progress_interval_s: float = 1.0
     progress_every: int = 200
     # The worker's own sweep for abandoned work (0 disables the periodic sweep; startup sweep stays).
-    recovery_interval_s: float = 30.0
+    recovery_interval_s: float = 10.0
+    # How long a follow-up task is retried (with backoff) while the broker is unreachable; after
+    # that it is noted in the store and the sweep sends it once the broker is back.
+    enqueue_retry_s: float = 20.0
     # Seconds before a retry of a failed task.
     retry_countdown_s: float = 2.0
     # Episodes unrolled for the summary (top-m of these) and for the evaluation of each policy.

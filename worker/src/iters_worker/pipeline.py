@@ -4,6 +4,9 @@ Each phase function claims (run, iteration, phase) in the DB, does its work with
 running, writes its results under the claim, releases it, and returns the follow-up tasks (the Celery
 adapter enqueues them *after* the DB commit; a follow-up lost in between is found by :func:`recover`).
 A redelivered or duplicated task finds the claim busy or the phase done and returns nothing.
+A mark the core cannot use (:class:`~iters.core.augment.MarkRejected`) is the person's input, not a
+fault: it is rejected with its reason and the iteration goes back to awaiting feedback. Errors shown
+to users (``run.error``, ``iteration.last_error``) carry no traceback, path or worker id; the log does.
 Torch is only imported through ``ctx.steps`` (lazily), never at module import.
 """
 from __future__ import annotations
@@ -11,10 +14,11 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import re
 import shutil
+import socket
 import threading
 import time
-import traceback
 from contextlib import contextmanager
 from dataclasses import dataclass, fields, is_dataclass
 from pathlib import Path
@@ -22,6 +26,7 @@ from typing import Any, Callable, Iterator, Protocol, Sequence
 
 from sqlalchemy.orm import Session, sessionmaker
 
+from iters.core.augment import MarkRejected
 from iters.core.explanations import explanation_to_dict
 from iters.core.spec import MarkSpec, Trajectory
 from iters.store import baselines as baselines_repo
@@ -165,12 +170,38 @@ def _phase(ctx: Context, claim: ops.Claim) -> Iterator[_Heartbeat]:
         except Exception as exc:
             if not _run_exists(ctx, claim.run_id):  # deleted meanwhile: its rows are gone, nothing to record
                 raise RunStopped(f"run {claim.run_id} was deleted") from exc
-            tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__)[-6:])
-            msg = f"{claim.phase} attempt {claim.attempt} on {ctx.worker}: {type(exc).__name__}: {exc}\n{tb}"
             final = claim.attempt >= ctx.settings.max_attempts
+            log.exception("run %s iteration %s %s attempt %s of %s on %s failed", claim.run_id, claim.index,
+                          claim.phase, claim.attempt, ctx.settings.max_attempts, ctx.worker)
+            msg = (f"iteration {claim.index}: {claim.phase} attempt {claim.attempt} of "
+                   f"{ctx.settings.max_attempts} failed: {public_error(exc, ctx.worker)}")
+            if final:
+                msg += f"; once the cause is fixed, resume the run (POST /runs/{claim.run_id}/resume)"
             with _session(ctx) as s:
                 (ops.fail if final else ops.release_with_error)(s, claim, msg)
             raise PhaseError(msg, final) from exc
+
+
+_URL = re.compile(r"\b[a-z][a-z0-9+.-]*://\S+", re.I)
+_IP = re.compile(r"\b\d{1,3}(?:\.\d{1,3}){3}(?::\d+)?\b")
+_PATH = re.compile(r"(?<![\w.])(?:~|\.{1,2})?(?:/[^\s/:'\"(),;\[\]<>]+){2,}/?")
+
+
+def public_error(exc: BaseException, worker: str = "", limit: int = 300) -> str:
+    """``Type: message`` fit to show a user: the message's first line without URLs, IP addresses, the
+    worker's id or host name, and with paths cut to their last part; at most ``limit`` characters."""
+    lines = str(exc).strip().splitlines()
+    text = lines[0].strip() if lines else ""
+    if worker:
+        text = text.replace(worker, "<worker>")
+    host = socket.gethostname()
+    if host:
+        text = re.sub(rf"(?<![\w.-]){re.escape(host)}(?::\d+)?(?![\w-])", "<host>", text)
+    text = _URL.sub("<url>", text)
+    text = _IP.sub("<host>", text)
+    text = _PATH.sub(lambda m: "…/" + m.group(0).rstrip("/").rsplit("/", 1)[-1], text)
+    out = f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+    return out if len(out) <= limit else out[:limit - 1] + "…"
 
 
 def config_hash(run: Run) -> str:
@@ -296,14 +327,18 @@ def apply_feedback(ctx: Context, run_id: int, i: int) -> list[NextTask]:
             it = its.get_iteration(s, run_id, i)
             assert it is not None
             rows = its.trajectories_of(s, it.id)
-            specs = its.mark_specs_for_iteration(s, run_id, i)
-            authors = sorted({m.author_id for m in its.marks_for_iteration(s, run_id, i)
-                              if m.author_id is not None})
+            usable = its.usable_marks(s, run_id, i)  # a mark rejected before is not learned from
+            mark_ids = [m.id for m in usable]
+            specs = [its.mark_spec(m) for m in usable]
+            authors = sorted({m.author_id for m in usable if m.author_id is not None})
             trajs = [row_to_trajectory(r, task.feature_names) for r in rows]
         t_read = time.perf_counter() - t0
         cfg = ctx.steps.make_config(run, run_dir(ctx.settings, run_id))
         t0, c0 = time.perf_counter(), time.process_time()
-        stats = ctx.steps.apply_feedback(cfg, i, ctx.steps.make_marks(trajs, specs)) or {}
+        try:
+            stats = ctx.steps.apply_feedback(cfg, i, ctx.steps.make_marks(trajs, specs)) or {}
+        except MarkRejected as exc:
+            return _hand_back(ctx, claim, run, mark_ids, [exc, *exc.others])
         t_fb, c_fb = time.perf_counter() - t0, time.process_time() - c0
         t0 = time.perf_counter()
         shaping_fn = getattr(ctx.steps, "shaping", None)
@@ -315,6 +350,7 @@ def apply_feedback(ctx: Context, run_id: int, i: int) -> list[NextTask]:
         with _session(ctx) as s:
             for rank, pen in enumerate(penalties or []):
                 its.set_trajectory_shaping(s, run_id, i, rank, pen, commit=False)
+            its.set_mark_status(s, mark_ids, "applied", commit=False)
             ops.record(s, claim, status="done",
                        metrics={"feedback": {**_jsonable(stats), "marks": len(specs), "author_ids": authors}},
                        timings={"feedback_s": t_fb, "feedback_cpu_s": c_fb, "shaping_preview_s": t_shaping, "store_read_s": t_read},
@@ -327,8 +363,29 @@ def apply_feedback(ctx: Context, run_id: int, i: int) -> list[NextTask]:
     return [] if finished else [("train_iteration", {"run_id": run_id, "iteration": i + 1})]
 
 
-def recover(ctx: Context) -> list[NextTask]:
-    """Follow-up tasks for abandoned work (dead workers, lost messages); duplicates are no-ops."""
+def _hand_back(ctx: Context, claim: ops.Claim, run: Run, mark_ids: list[int],
+               rejected: list[MarkRejected]) -> list[NextTask]:
+    """Marks the core could not use: rejected with their reasons, the iteration awaits feedback again
+    (an auto run's simulated user resubmits at once, without them)."""
+    reasons = {mark_ids[r.index]: r.reason for r in rejected
+               if r.index is not None and 0 <= r.index < len(mark_ids)}
+    if not reasons:  # not attributable to one of the marks given: a fault after all
+        raise RuntimeError(f"the core rejected a mark it was not given: {rejected[0]}")
+    log.warning("run %s iteration %s: marks %s rejected: %s", claim.run_id, claim.index, sorted(reasons),
+                reasons)
+    with _session(ctx) as s:
+        ops.hand_back(s, claim, reasons)
+        if run.auto:
+            its.begin_feedback(s, claim.run_id, claim.index)
+    return [("apply_feedback", {"run_id": claim.run_id, "iteration": claim.index})] if run.auto else []
+
+
+def recover(ctx: Context, send: Callable[[list[NextTask]], list[NextTask]] | None = None) -> list[NextTask]:
+    """Follow-up tasks for abandoned work (dead workers, lost messages); duplicates are no-ops.
+
+    With ``send`` (sends tasks, returns those it could not send), each task is noted as re-enqueued
+    only once sent, so a broker outage does not hold the next sweep back; without it, all are noted.
+    """
     with _session(ctx) as s:
         found = ops.abandoned_work(s, ctx.settings.stale_after_s, ctx.settings.requeue_after_s)
     out: list[NextTask] = []
@@ -337,9 +394,15 @@ def recover(ctx: Context) -> list[NextTask]:
         if name != "start_run":
             kw["iteration"] = i
         out.append((name, kw))
-    if out:
-        log.warning("recovery: re-enqueueing %s", out)
-    return out
+    if not out:
+        return out
+    log.warning("recovery: re-enqueueing %s", out)
+    unsent = send(out) if send is not None else []
+    with _session(ctx) as s:
+        for name, kw in out:
+            if (name, kw) not in unsent:
+                ops.mark_requeued(s, name, kw["run_id"])
+    return [t for t in out if t not in unsent]
 
 
 def remove_run_files(settings: Settings, run_id: int, session_factory: sessionmaker[Session] | None = None) -> bool:

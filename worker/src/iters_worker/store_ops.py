@@ -5,7 +5,8 @@ A claim on (run, iteration, phase) lives in the iteration row (``iters.store.ite
 writes made under it check that this worker still holds it, so a worker declared dead that wakes up
 cannot overwrite its successor's work. Phases: ``init`` (B⁽⁰⁾ + baselines, on iteration 1),
 ``train`` (chunk + summary; iteration in ``training``), ``feedback`` (iteration in ``shaping``).
-Per phase, every claim is logged in ``timings["claims"]``; the attempt count comes from that log.
+Per phase, every claim is logged in ``timings["claims"]``; the attempt count comes from that log
+(claims voided by a resume or by feedback handed back for rejected marks do not count).
 """
 from __future__ import annotations
 
@@ -52,8 +53,7 @@ def _aware(t: Any) -> Any:
     return t
 
 
-def _phases_done(it: Iteration) -> list[str]:
-    return list((it.timings or {}).get("phases_done", []))
+_phases_done = its.phases_done
 
 
 def claim(
@@ -87,7 +87,7 @@ def claim(
     assert it is not None
     timings = dict(it.timings or {})
     log = list(timings.get("claims", []))
-    attempt = 1 + sum(1 for c in log if c.get("phase") == phase)
+    attempt = 1 + sum(1 for c in log if c.get("phase") == phase and not c.get("void"))
     log.append({"phase": phase, "worker": worker, "attempt": attempt, "at": utcnow().isoformat(),
                 "steps_done": it.steps_done})
     timings["claims"] = log
@@ -156,6 +156,15 @@ def fail(session: Session, c: Claim, error: str) -> None:
     its.release_claim(session, c.run_id, c.index, c.worker)
 
 
+def hand_back(session: Session, c: Claim, rejected: dict[int, str]) -> None:
+    """Marks the worker could not use: rejected with their reasons, the iteration back to awaiting
+    feedback, the claim released; fenced."""
+    _held(session, c)
+    its.hand_back_feedback(session, c.run_id, c.index, rejected, commit=False)
+    session.commit()
+    its.release_claim(session, c.run_id, c.index, c.worker)
+
+
 def simulated_user_id(session: Session) -> int:
     """The user 'simulated-user', author of the marks made inside the worker (created on first use)."""
     uid = session.scalar(select(User.id).where(User.name == SIMULATED_USER))
@@ -190,10 +199,13 @@ def abandoned_work(session: Session, stale_after_s: float, requeue_after_s: floa
     - a claim whose heartbeat is older than ``stale_after_s``: its worker died mid-task (with Redis
       the unacked message would only come back after the visibility timeout; the SQLAlchemy
       transport never redelivers it);
+    - a task that could not be sent (``timings.enqueue_failed_at``: the broker was down): at once;
     - unclaimed work that did not move for ``requeue_after_s``: a follow-up task lost between a commit
       and its enqueue (or still waiting behind long chunks in the queue: then the copy is a no-op).
-    Each item is re-enqueued at most once per ``requeue_after_s`` (noted in ``timings.requeued_at``),
-    so busy workers do not collect duplicates. Iterations awaiting feedback are left alone.
+    Each (iteration, task) is re-enqueued at most once per ``requeue_after_s`` and claim (noted by
+    :func:`mark_requeued` in ``timings.requeued``), so busy workers do not collect duplicates while a
+    second death in another phase, or of the next claimer, is found at once. Iterations awaiting
+    feedback are left alone. The caller marks each item once it was sent.
     """
     now = utcnow()
     stale_cut = now - timedelta(seconds=stale_after_s)
@@ -204,32 +216,47 @@ def abandoned_work(session: Session, stale_after_s: float, requeue_after_s: floa
         if not rows:
             if _aware(run.updated_at) < quiet_cut:
                 out.append(("start_run", run.id, 0))
-                run.updated_at = now
-                session.commit()
             continue
         last = rows[-1]
         if last.status in ("awaiting_feedback", "failed"):
             continue
+        t = last.timings or {}
+        send_failed = t.get("enqueue_failed_at")
         if last.claimed_by is not None:
             beat = _aware(last.heartbeat_at) or _aware(last.claimed_at)
             if beat is not None and beat >= stale_cut:
                 continue  # a live worker is on it
-        elif (_aware(last.updated_at) or now) >= quiet_cut:
+        elif (_aware(last.updated_at) or now) >= quiet_cut and not send_failed:
             continue
-        requeued = (last.timings or {}).get("requeued_at")
-        if requeued and datetime.fromisoformat(requeued) >= quiet_cut:
+        step = its.next_step(run, rows)
+        if step is None:
+            if last.status == "done":  # the last iteration is done: the run is finished
+                runs_repo.set_run_status(session, run.id, "done")
             continue
-        if last.status == "training":
-            init_done = "init" in _phases_done(rows[0])
-            item = ("train_iteration", run.id, last.index) if init_done or last.index > 1 \
-                else ("start_run", run.id, 0)
-        elif last.status == "shaping":
-            item = ("apply_feedback", run.id, last.index)
-        elif last.status == "done" and last.index < run.n:
-            item = ("train_iteration", run.id, last.index + 1)
-        else:  # the last iteration is done: the run is finished
-            runs_repo.set_run_status(session, run.id, "done")
+        name, index = step
+        prev = (t.get("requeued") or {}).get(name)
+        if (prev and prev.get("claims") == len(t.get("claims", [])) and not send_failed
+                and datetime.fromisoformat(prev["at"]) >= quiet_cut):
             continue
-        out.append(item)
-        its.record_metrics(session, run.id, last.index, timings={"requeued_at": now.isoformat()})
+        out.append((name, run.id, index))
     return out
+
+
+def mark_requeued(session: Session, name: str, run_id: int) -> None:
+    """Note that ``name`` was re-enqueued for the run's last iteration (the throttle of
+    :func:`abandoned_work`); clears a noted enqueue failure. Commits."""
+    rows = its.list_iterations(session, run_id)
+    if not rows:
+        run = session.get(Run, run_id)
+        if run is not None:
+            run.updated_at = utcnow()
+            session.commit()
+        return
+    last = rows[-1]
+    t = dict(last.timings or {})
+    requeued = dict(t.get("requeued") or {})
+    requeued[name] = {"at": utcnow().isoformat(), "claims": len(t.get("claims", []))}
+    t["requeued"] = requeued
+    t.pop("enqueue_failed_at", None)
+    last.timings = t
+    session.commit()

@@ -6,6 +6,8 @@ duplicate message is a no-op (the DB claim). A failed phase is retried up to ``m
 reason recorded in ``iteration.last_error``; then the iteration and the run are failed.
 A stopped run ends at the next safe point (progress callback, between phases); a task for a deleted run
 finds nothing to claim and ends quietly. ``iters.delete_run_files`` removes a deleted run's artifacts.
+Follow-ups are sent with retries and backoff while the broker is unreachable; one that still could not
+be sent is noted in the store, and the worker's recovery sweep sends it once the broker is back.
 """
 from __future__ import annotations
 
@@ -42,9 +44,44 @@ def context() -> pipeline.Context:
                             worker=worker_id(), steps=_steps())
 
 
-def enqueue(follow_ups: list[pipeline.NextTask]) -> None:
+def retry_policy(total_s: float) -> dict[str, Any]:
+    """kombu's publish retry policy: waits of 0.5, 1.5, 2.5, then 3 s each, for about ``total_s``."""
+    waits, t = 0, 0.0
+    while t < total_s:
+        t += min(0.5 + waits, 3.0)
+        waits += 1
+    return {"max_retries": max(1, waits), "interval_start": 0.5, "interval_step": 1.0, "interval_max": 3.0}
+
+
+def enqueue(follow_ups: list[pipeline.NextTask], note_failures: bool = True) -> list[pipeline.NextTask]:
+    """Send the follow-up tasks, each retried for ``enqueue_retry_s`` while the broker is unreachable;
+    returns those that could not be sent (noted in the store for the sweep unless ``note_failures``
+    is false)."""
+    policy = retry_policy(get_worker_settings().enqueue_retry_s)
+    unsent: list[pipeline.NextTask] = []
     for name, kwargs in follow_ups:
-        app.send_task(TASK_NAMES[name], kwargs=kwargs, queue=TRAINING_QUEUE)
+        try:
+            app.send_task(TASK_NAMES[name], kwargs=kwargs, queue=TRAINING_QUEUE, retry=True,
+                          retry_policy=policy)
+        except Exception as exc:  # kombu's OperationalError, a Redis connection error...
+            log.error("could not enqueue %s%s (the recovery sweep will): %s", name, kwargs, exc)
+            unsent.append((name, kwargs))
+    if unsent and note_failures:
+        _note_unsent(unsent)
+    return unsent
+
+
+def _note_unsent(unsent: list[pipeline.NextTask]) -> None:
+    from iters.store import iterations as its
+    from iters_worker.db import session_factory
+
+    try:
+        with session_factory()() as s:
+            for _, kwargs in unsent:
+                if "iteration" in kwargs:
+                    its.note_enqueue_failed(s, int(kwargs["run_id"]), int(kwargs["iteration"]))
+    except Exception:  # the store is down too: the sweep finds the work once it looks abandoned
+        log.exception("could not note the unsent follow-ups %s", unsent)
 
 
 def _execute(task: Task, fn: Callable[..., list[pipeline.NextTask]], *args: Any) -> str:
@@ -101,6 +138,4 @@ def sweep_abandoned() -> list[pipeline.NextTask]:
 
     ctx = pipeline.Context(session_factory=session_factory(), settings=get_worker_settings(),
                            worker=worker_id(), steps=None)  # type: ignore[arg-type]
-    follow = pipeline.recover(ctx)
-    enqueue(follow)
-    return follow
+    return pipeline.recover(ctx, send=lambda tasks: enqueue(tasks, note_failures=False))

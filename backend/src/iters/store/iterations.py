@@ -17,6 +17,7 @@ from sqlalchemy.orm import Session, selectinload
 
 from iters.store.models import (
     ITERATION_STATUSES,
+    MARK_STATUSES,
     RUN_TERMINAL,
     Iteration,
     Mark,
@@ -27,6 +28,9 @@ from iters.store.models import (
 
 # A claim for one of these phases needs the iteration to be in the given status.
 PHASE_STATUS = {"train": "training", "feedback": "shaping"}
+# The worker task of each phase, and back.
+PHASE_TASK = {"init": "start_run", "train": "train_iteration", "feedback": "apply_feedback"}
+TASK_PHASE = {task: phase for phase, task in PHASE_TASK.items()}
 
 
 def get_iteration(session: Session, run_id: int, index: int) -> Iteration | None:
@@ -391,16 +395,93 @@ def marks_for_iteration(session: Session, run_id: int, index: int) -> list[Mark]
     ))
 
 
-def mark_specs_for_iteration(session: Session, run_id: int, index: int) -> list[Any]:
-    """The iteration's marks as core ``MarkSpec`` (trajectory = rank, explanation as core object)."""
+def usable_marks(session: Session, run_id: int, index: int) -> list[Mark]:
+    """The marks the worker learns from: all of the iteration's marks except rejected ones, oldest first."""
+    return [m for m in marks_for_iteration(session, run_id, index) if m.status != "rejected"]
+
+
+def mark_spec(mark: Mark) -> Any:
+    """A stored mark as core ``MarkSpec`` (trajectory = rank, explanation as core object)."""
     from iters.core.explanations import explanation_from_dict
     from iters.core.spec import MarkSpec
 
-    return [
-        MarkSpec(trajectory=m.trajectory.rank, start=m.start_step, end=m.end_step,
-                 explanation=explanation_from_dict(m.explanation))
-        for m in marks_for_iteration(session, run_id, index)
-    ]
+    return MarkSpec(trajectory=mark.trajectory.rank, start=mark.start_step, end=mark.end_step,
+                    explanation=explanation_from_dict(mark.explanation))
+
+
+def mark_specs_for_iteration(session: Session, run_id: int, index: int) -> list[Any]:
+    """The iteration's usable marks (:func:`usable_marks`) as core ``MarkSpec``."""
+    return [mark_spec(m) for m in usable_marks(session, run_id, index)]
+
+
+def set_mark_status(session: Session, mark_ids: Sequence[int], status: str, reasons: dict[int, str] | None = None,
+                    commit: bool = True) -> None:
+    """Set marks ``pending``/``applied``/``rejected``; a rejected mark gets its reason (else none)."""
+    if status not in MARK_STATUSES:
+        raise ValueError(f"unknown mark status {status!r}; expected one of {MARK_STATUSES}")
+    for mark in session.scalars(select(Mark).where(Mark.id.in_(list(mark_ids)))):
+        mark.status = status
+        mark.reason = (reasons or {}).get(mark.id, "") if status == "rejected" else None
+    session.flush()
+    if commit:
+        session.commit()
+
+
+def phases_done(it: Iteration) -> list[str]:
+    """The phases of an iteration that completed (``timings.phases_done``)."""
+    return list((it.timings or {}).get("phases_done", []))
+
+
+def restart_attempts(it: Iteration, phase: str) -> None:
+    """Void the claims logged for ``phase`` (``timings.claims``): the next claim is attempt 1 again.
+
+    For a resumed run, and for feedback handed back because of rejected marks: neither is a failed attempt.
+    """
+    t = dict(it.timings or {})
+    t["claims"] = [{**c, "void": True} if c.get("phase") == phase else c for c in t.get("claims", [])]
+    it.timings = t
+
+
+def last_claimed_phase(it: Iteration) -> str | None:
+    """The phase of the latest counted claim of the iteration, if any."""
+    counted = [c for c in (it.timings or {}).get("claims", []) if not c.get("void")]
+    return counted[-1].get("phase") if counted else None
+
+
+def next_step(run: Run, rows: Sequence[Iteration]) -> tuple[str, int] | None:
+    """The phase task a run needs next, from its iterations: ``("start_run", 0)``,
+    ``("train_iteration", i)`` or ``("apply_feedback", i)``; None while it awaits feedback, once its
+    last iteration failed, or when all n iterations are done."""
+    if not rows:
+        return ("start_run", 0)
+    last = rows[-1]
+    if last.status == "training":
+        init_done = "init" in phases_done(rows[0])
+        return ("train_iteration", last.index) if init_done or last.index > 1 else ("start_run", 0)
+    if last.status == "shaping":
+        return ("apply_feedback", last.index)
+    if last.status == "done" and last.index < run.n:
+        return ("train_iteration", last.index + 1)
+    return None
+
+
+def note_enqueue_failed(session: Session, run_id: int, index: int) -> None:
+    """A phase task for iteration ``index`` could not be sent (the broker was down): the worker's
+    recovery sweep sends it as soon as it can, without waiting for the work to look abandoned. Commits."""
+    record_metrics(session, run_id, index, timings={"enqueue_failed_at": utcnow().isoformat()})
+
+
+def hand_back_feedback(session: Session, run_id: int, index: int, rejected: dict[int, str],
+                       commit: bool = True) -> None:
+    """The worker could not use some marks: each is ``rejected`` with its reason, and the iteration
+    awaits feedback again (its run too, unless it was stopped meanwhile) with fresh feedback attempts."""
+    set_mark_status(session, list(rejected), "rejected", rejected, commit=False)
+    it = get_iteration(session, run_id, index)
+    if it is not None:
+        restart_attempts(it, "feedback")
+    set_iteration_status(session, run_id, index, "awaiting_feedback", commit=False)
+    if commit:
+        session.commit()
 
 
 def begin_feedback(session: Session, run_id: int, index: int) -> bool:

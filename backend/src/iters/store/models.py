@@ -30,6 +30,7 @@ JSONType = JSON().with_variant(JSONB(), "postgresql")
 RUN_STATUSES = ("queued", "running", "awaiting_feedback", "stopped", "done", "failed")
 RUN_TERMINAL = ("stopped", "done", "failed")
 ITERATION_STATUSES = ("training", "awaiting_feedback", "shaping", "done", "failed")
+MARK_STATUSES = ("pending", "applied", "rejected")
 BASELINE_KINDS = ("m_env", "m_true")
 # Runs can be deleted: SQLite would hand a deleted row's id (max + 1) to the next row, and with it a
 # deleted run's artifact directory or an iteration's cache key. AUTOINCREMENT (migration 0002) never
@@ -199,6 +200,9 @@ class Mark(Base):
     author_id: Mapped[int | None] = mapped_column(
         ForeignKey("users.id", ondelete="SET NULL"), nullable=True
     )
+    # pending (not used yet), applied (learned from), rejected (the worker could not use it: ``reason``)
+    status: Mapped[str] = mapped_column(String(16), default="pending", server_default="pending")
+    reason: Mapped[str | None] = mapped_column(Text, nullable=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(
         UTCDateTime(), default=utcnow, onupdate=utcnow

@@ -19,6 +19,15 @@ class RunNotDeletable(Exception):
         self.reason = reason
 
 
+class RunNotResumable(Exception):
+    """The run cannot be resumed: ``done`` (nothing left to do) or ``claimed`` (a worker is still
+    finishing a chunk of the stopped run). ``str(exc)`` says what to do."""
+
+    def __init__(self, reason: Literal["done", "claimed"], message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
 def create_run(session: Session, owner_id: int, **fields: Any) -> Run:
     """Insert a run in status ``queued`` (fields: env, env_kwargs, k, n, m, l, p, lmbda, dqn, ...)."""
     run = Run(owner_id=owner_id, status="queued", current_iteration=0, **fields)
@@ -125,3 +134,49 @@ def delete_run(
         Iteration.run_id == run_id, Iteration.claimed_by.is_not(None)).order_by(Iteration.index.desc()))
     raise RunNotDeletable("claimed", f"run {run_id} is {row.status}, but a worker is still finishing a chunk "
                                      f"of iteration {index or '?'}; retry in a few seconds")
+
+
+def resume_run(session: Session, run_id: int, *, stale_after_s: float = 60.0,
+               commit: bool = True) -> tuple[str, int] | None:
+    """Continue a stopped or failed run where it stood; the phase task to enqueue, or None.
+
+    The run's last iteration goes on from its last completed phase (a chunk restarts from the
+    previous checkpoint); a failed phase gets its attempts back. The run is ``running`` again
+    (``awaiting_feedback`` if that is what its iteration waits for) and its ``error`` is cleared.
+    A run that is not stopped or failed is left as it is (None: idempotent). Raises
+    :class:`RunNotResumable` for a done run, or while a worker still holds a live claim on it.
+    """
+    from iters.store import iterations as its
+
+    run = session.scalars(select(Run).where(Run.id == run_id).with_for_update()
+                          .execution_options(populate_existing=True)).first()
+    if run is None:
+        raise LookupError(f"run {run_id} does not exist")
+    if run.status == "done":
+        raise RunNotResumable("done", f"run {run_id} is done; there is nothing left to resume")
+    if run.status not in ("stopped", "failed"):
+        return None
+    cutoff = utcnow() - timedelta(seconds=stale_after_s)
+    if session.scalar(select(_live_claim(run_id, cutoff))):
+        raise RunNotResumable("claimed", f"a worker is still ending run {run_id}'s current chunk; "
+                                         "retry in a few seconds")
+    rows = its.list_iterations(session, run_id)
+    now = utcnow()
+    if rows and rows[-1].status == "failed":
+        failed = its.last_claimed_phase(rows[-1]) or "train"
+        rows[-1].status = "shaping" if failed == "feedback" else "training"
+    step = its.next_step(run, rows)
+    if step is not None and rows:
+        name, index = step
+        it = its.ensure_iteration(session, run_id, index, commit=False) if index else rows[0]
+        its.restart_attempts(it, its.TASK_PHASE[name])
+        it.updated_at = now
+    last = rows[-1].status if rows else None
+    run.status = ("queued" if not rows else "awaiting_feedback" if last == "awaiting_feedback"
+                  else "done" if step is None else "running")
+    run.error = None
+    run.updated_at = now
+    session.flush()
+    if commit:
+        session.commit()
+    return step

@@ -1,0 +1,39 @@
+"""marks.status and marks.reason: a mark the worker could not use is rejected, with what to fix
+
+A mark is ``pending`` until the worker learns from it (``applied``) or finds it unusable (``rejected``,
+``reason`` set; the iteration goes back to awaiting feedback instead of the run failing). Marks of
+iterations that are already done were applied.
+
+Revision ID: 0006
+Revises: 0004
+Create Date: 2027-01-05 10:00:00
+"""
+from __future__ import annotations
+
+import sqlalchemy as sa
+from alembic import op
+
+revision = '0006'
+down_revision = '0004'
+branch_labels = None
+depends_on = None
+
+
+def _batch() -> dict:
+    if op.get_bind().dialect.name == "sqlite":  # the rebuilt table must keep AUTOINCREMENT (migration 0002)
+        return {"table_kwargs": {"sqlite_autoincrement": True}}
+    return {}
+
+
+def upgrade() -> None:
+    with op.batch_alter_table("marks", **_batch()) as batch:
+        batch.add_column(sa.Column("status", sa.String(16), nullable=False, server_default="pending"))
+        batch.add_column(sa.Column("reason", sa.Text(), nullable=True))
+    op.execute("UPDATE marks SET status = 'applied' WHERE iteration_id IN "
+               "(SELECT id FROM iterations WHERE status = 'done')")
+
+
+def downgrade() -> None:
+    with op.batch_alter_table("marks", **_batch()) as batch:
+        batch.drop_column("reason")
+        batch.drop_column("status")
