@@ -10,6 +10,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from sqlalchemy.exc import OperationalError, SQLAlchemyError
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from iters.api.schemas import ErrorOut
@@ -48,6 +49,15 @@ def _loc(loc: tuple[Any, ...] | list[Any]) -> str:
     return ".".join(parts) or "body"
 
 
+def allowed_methods(request: Request) -> list[str]:
+    """Every method some route takes at this path (FastAPI makes one route per method, and a 405
+    would otherwise name only the first). The UI's catch-all page does not count for API paths."""
+    api_path = request.url.path.startswith("/api/")
+    routes = [r for r in request.app.router.routes if not (api_path and getattr(r, "name", None) == "ui")]
+    return [method for method in ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE")
+            if any(r.matches({**request.scope, "method": method})[0] is Match.FULL for r in routes)]
+
+
 def install_error_handlers(app: FastAPI) -> None:
     """Register handlers so that every error is an ``ErrorOut`` JSON body."""
 
@@ -73,11 +83,17 @@ def install_error_handlers(app: FastAPI) -> None:
         return JSONResponse(payload, status_code=422)
 
     @app.exception_handler(StarletteHTTPException)
-    async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         code = {404: "not_found", 405: "method_not_allowed", 401: "unauthorized"}.get(exc.status_code, "error")
         detail = exc.detail if isinstance(exc.detail, str) else json.dumps(exc.detail)
+        headers = dict(getattr(exc, "headers", None) or {})
+        if exc.status_code == 405:
+            allowed = allowed_methods(request) or [m.strip() for m in headers.get("Allow", "").split(",") if m.strip()]
+            if allowed:
+                headers["Allow"] = ", ".join(allowed)
+                detail = f"{request.method} is not allowed on {request.url.path}; use {' or '.join(allowed)}"
         payload = ErrorOut(detail=detail, code=code).model_dump(exclude_none=True)
-        return JSONResponse(payload, status_code=exc.status_code, headers=getattr(exc, "headers", None))
+        return JSONResponse(payload, status_code=exc.status_code, headers=headers or None)
 
     @app.exception_handler(OperationalError)
     async def _db_busy(_: Request, exc: OperationalError) -> JSONResponse:
