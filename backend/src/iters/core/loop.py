@@ -84,6 +84,9 @@ class RunConfig:
     rs_scale_inputs: bool = False  # R_s sees window elements scaled to [0, 1] by their bounds (reference: raw)
     user: str = "default"  # which of the task's simulated users gives the feedback (TaskSpec.user)
     prune: bool = True  # drop replay buffers / feedback buffers older than the previous iteration
+    # env processes stepping each chunk (training.make_train_env); None: the task's default (Highway: the
+    # CPUs this process may use, at most 4; others 1). A run keeps the number its first chunk used.
+    n_envs: int | None = None
 
     def resolved(self) -> "RunConfig":
         d = get_task(self.env).defaults
@@ -95,6 +98,7 @@ class RunConfig:
             b0_policy=str(pick(self.b0_policy, "b0_policy", "random")),
             noise_std=float(pick(self.noise_std, "noise_std", 0.001)),
             rule_scope=str(pick(self.rule_scope, "rule_scope", "marked")),
+            n_envs=int(pick(self.n_envs, "n_envs", 1)),
             env_kwargs={**(d.get("env_kwargs") or {}), **self.env_kwargs},
             artifacts=self.artifacts or str(Path(self.workdir) / "artifacts"))
 
@@ -105,6 +109,8 @@ class RunConfig:
             raise ValueError(f"b0_windows must be 'all' or 'full', not {self.b0_windows!r}")
         if self.rule_scope not in (None, "marked", "window"):
             raise ValueError(f"rule_scope must be 'marked' or 'window', not {self.rule_scope!r}")
+        if self.n_envs is not None and int(self.n_envs) < 1:
+            raise ValueError(f"n_envs must be at least 1, not {self.n_envs!r}")
 
     @classmethod
     def from_json(cls, path: str | Path) -> "RunConfig":
@@ -198,7 +204,8 @@ def init_run(cfg: RunConfig) -> dict[str, Any]:
 
 def train_chunk(cfg: RunConfig, i: int, progress_cb: ProgressFn | None = None,
                 progress_every: int = 500) -> dict[str, Any]:
-    """Train chunk i (k steps) from checkpoint i-1 on the shaped reward; checkpoint i."""
+    """Train chunk i (k transitions, rounded up to a multiple of n_envs) from checkpoint i-1 on the shaped
+    reward; checkpoint i (its meta.json records n_envs)."""
     c, task, codec, wd = _cfg(cfg)
     out = _ckpt(wd, i)
     if training.chunk_done(out):
@@ -207,17 +214,23 @@ def train_chunk(cfg: RunConfig, i: int, progress_cb: ProgressFn | None = None,
         raise RuntimeError(f"chunk {i} needs the checkpoint of chunk {i - 1} in {wd}")
     t0 = time.perf_counter()
     rs = _reward_model_before(wd, i)
-    env = training.make_shaped_env(task, c.env_kwargs, codec, rs, c.lmbda, seed=_seed(c, i, 4))
-    relabelled = 0
-    if i == 1:
-        model = training.build_model(task, env, c.seed, c.dqn, threads=c.threads)
-    else:
-        model = training.load_checkpoint(_ckpt(wd, i - 1), env, threads=c.threads)
-        if c.relabel:
-            relabelled = model.replay_buffer.relabel(rs, c.lmbda)
-    cb = training.ProgressCallback(progress_cb, c.k, progress_every) if progress_cb else None
-    start_steps = int(model.num_timesteps)
-    training.train_chunk(model, c.k, i, cb)
+    # the replay buffer's layout depends on n_envs: later chunks keep the first chunk's
+    n_envs = c.n_envs if i == 1 else training.checkpoint_n_envs(_ckpt(wd, i - 1))
+    env = training.make_train_env(task, c.env_kwargs, codec, rs, c.lmbda, seed=_seed(c, i, 4), n_envs=n_envs)
+    try:
+        relabelled = 0
+        if i == 1:
+            model = training.build_model(task, env, c.seed, c.dqn, threads=c.threads)
+        else:
+            model = training.load_checkpoint(_ckpt(wd, i - 1), env, threads=c.threads)
+            if c.relabel:
+                relabelled = model.replay_buffer.relabel(rs, c.lmbda)
+        k = training.chunk_transitions(c.k, n_envs)
+        cb = training.ProgressCallback(progress_cb, k, progress_every) if progress_cb else None
+        start_steps = int(model.num_timesteps)
+        training.train_chunk(model, k, i, cb)
+    finally:
+        env.close()
     meta = {"iteration": i, "start_steps": start_steps, "relabelled": relabelled,
             "shaped": rs is not None, "train_seconds": time.perf_counter() - t0,
             "exploration_fraction": training.exploration_fraction(i)}

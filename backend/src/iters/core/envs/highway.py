@@ -11,6 +11,7 @@ step at which the ego lane changed ≥ 3 times in the last 5 steps (a change = |
 from __future__ import annotations
 
 import copy
+import os
 from typing import Any
 
 import gymnasium as gym
@@ -155,6 +156,16 @@ def highway_metrics(traj: Trajectory) -> dict[str, float]:
             "collision": float(crashed(traj)), "mean_speed": speed}
 
 
+def default_env_processes(cap: int = 4) -> int:
+    """Env processes per chunk by default: the CPUs this process may use, at most ``cap`` (a chunk's
+    gradient steps stay serial in the main process, so more env processes pay off less and less)."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    return max(1, min(int(cap), cpus))
+
+
 def build_task() -> TaskSpec:
     from iters.core.simulated_users import highway_user
 
@@ -181,6 +192,8 @@ def build_task() -> TaskSpec:
             "k": 10000, "n": 50, "m": 10, "l": 5, "p": 10000, "lmbda": 2.0,
             "lambdas": [0.5, 1.0, 2.0], "gamma": 0.8, "noise_std": 0.001,
             "b0_episodes": 1000, "b0_policy": "m_env", "dqn": dqn_defaults(0.8), "env_kwargs": {},
+            # highway-env's step dominates a chunk (bench/vec_env_chunk.py): step it on several cores
+            "n_envs": default_env_processes(),
         },
         explanation_kinds=("feature", "action", "rule"),
         has_true_reward=True,
