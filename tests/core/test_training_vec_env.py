@@ -263,3 +263,28 @@ def test_sigkill_mid_chunk_leaves_no_env_process_and_resume_matches(tmp_path: Pa
     assert strip(resumed) == strip(straight) and len(resumed) == 2
     meta = json.loads((wd / "ckpt/iter_2/meta.json").read_text())
     assert meta["n_envs"] == 2 and meta["start_steps"] == 602 and meta["num_timesteps"] == 2 * 602
+
+
+def test_reproduce_n_envs_is_a_run_parameter_with_its_own_run_directory() -> None:
+    import argparse
+
+    from iters.core import reproduce
+
+    parser = argparse.ArgumentParser()
+    reproduce.register(parser.add_subparsers())
+
+    def plan(*extra: str) -> tuple[list[dict], dict]:
+        args = parser.parse_args(["reproduce", "--seeds", "0", "--workdir", "/r", "--no-baselines", *extra])
+        return reproduce.plan(args)
+
+    (plain,), meta = plan("--env", "gridworld")
+    (two,), meta2 = plan("--env", "gridworld", "--n-envs", "2")
+    assert plain["cfg"]["n_envs"] == 1 and meta["n_envs"] == 1 and not plain["cfg"]["workdir"].endswith("-e1")
+    assert two["cfg"]["n_envs"] == 2 and meta2["n_envs"] == 2
+    assert two["cfg"]["workdir"] == plain["cfg"]["workdir"] + "-e2"
+    (hw,), _ = plan("--env", "highway")
+    n = min(4, len(os.sched_getaffinity(0)))
+    assert hw["cfg"]["n_envs"] == n and hw["cfg"]["workdir"].endswith("" if n == 1 else f"-e{n}")
+    assert plan("--env", "highway", "--n-envs", "1")[0][0]["cfg"]["n_envs"] == 1
+    with pytest.raises(SystemExit):
+        plan("--env", "gridworld", "--n-envs", "0")

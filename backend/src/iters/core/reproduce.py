@@ -55,6 +55,8 @@ def register(subparsers: Any) -> None:
                         "default: the task's")
     p.add_argument("--user", default="default",
                    help="which of the task's simulated users marks (e.g. inventory: default | summary)")
+    p.add_argument("--n-envs", type=int, default=None,
+                   help="env processes per chunk (default: the task's; Highway: the CPUs available, at most 4)")
     p.add_argument("--jobs", type=int, default=1, help="runs in parallel (processes)")
     p.add_argument("--out", default=None, help="results directory (default bench/results/repro-<env>)")
     p.add_argument("--workdir", default=None, help="run directories (default <repo>/runs/reproduce)")
@@ -131,6 +133,10 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
         raise SystemExit(f"iters reproduce: --n and --k must be at least 1 (got n={n}, k={k}); "
                          "--baselines-only trains just the baselines")
     lambdas = args.lmbda or [d["lmbda"]]
+    n_envs = getattr(args, "n_envs", None)
+    n_envs = int(n_envs if n_envs is not None else d.get("n_envs", 1))
+    if n_envs < 1:
+        raise SystemExit(f"iters reproduce: --n-envs must be at least 1 (got {n_envs})")
     workdir = Path(args.workdir or REPO_ROOT / "runs" / "reproduce")
     artifacts = str(args.artifacts or REPO_ROOT / "artifacts")
     base = {"env": args.env, "k": k, "n": n, "m": args.m, "l": args.l, "p": args.p,
@@ -138,7 +144,7 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
             "b0_episodes": args.b0_episodes, "relabel": not args.no_relabel, "artifacts": artifacts,
             "rs_fit": getattr(args, "rs_fit", "full"), "rs_scale_inputs": bool(getattr(args, "rs_scale_inputs", False)),
             "b0_windows": getattr(args, "b0_windows", "all"), "user": getattr(args, "user", "default"),
-            "rule_scope": getattr(args, "rule_scope", None)}
+            "rule_scope": getattr(args, "rule_scope", None), "n_envs": n_envs}
     try:
         task.user(base["user"])  # an unknown --user fails here, before anything trains
     except ValueError as e:
@@ -155,11 +161,14 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
         for seed in args.seeds:
             cfg = {**base, "lmbda": lmbda, "seed": seed,
                    "workdir": str(workdir / _tag(args.env, lmbda, seed, k, n, base["relabel"], base["rs_fit"],
-                                                  base["rs_scale_inputs"], _overrides_tag(args)))}
+                                                  base["rs_scale_inputs"],
+                                                  # n_envs changes the transitions: its own directory
+                                                  _overrides_tag(args) + (f"-e{n_envs}" if n_envs != 1 else "")))}
             jobs.append({"kind": "iters", "env": args.env, "quiet": args.quiet, "cfg": cfg})
     for j in jobs + baselines:
         j["collect"] = bool(getattr(args, "collect", False))
-    return jobs + baselines, {"k": k, "n": n, "lambdas": lambdas}  # ITERS first: the result that matters
+    meta = {"k": k, "n": n, "lambdas": lambdas, "n_envs": n_envs}
+    return jobs + baselines, meta  # ITERS first: the result that matters
 
 
 def write_results(rows: list[dict[str, Any]], out: Path, env: str, meta: dict[str, Any]) -> dict[str, Any]:
