@@ -68,6 +68,7 @@ def create_app(
         {"tracing": False, "metrics": False, "logs": False, "operation_spans": False},
     )
     app.state.iters = state
+    _openapi_names_envs(app, state.catalog)
     install_error_handlers(app)
     for module in (health, envs, runs, iterations, marks, rules):
         app.include_router(module.router, prefix=API_PREFIX)
@@ -80,6 +81,25 @@ def create_app(
     if settings.static_dir is not None:
         _mount_ui(app, Path(settings.static_dir))
     return app
+
+
+def _openapi_names_envs(app: FastAPI, catalog: TaskCatalog) -> None:
+    """The schema's ``env`` fields are an enum of the catalog's environments (built on first use)."""
+    build = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = build()
+            names = [t.name for t in catalog.list_tasks()]
+            models = schema.get("components", {}).get("schemas", {})
+            for model in ("RunCreate", "RuleValidateIn"):
+                env = models.get(model, {}).get("properties", {}).get("env")
+                for option in (env.get("anyOf", [env]) if env else []):
+                    if option.get("type") == "string":
+                        option["enum"] = names
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
 
 def _mount_ui(app: FastAPI, root: Path) -> None:

@@ -4,10 +4,16 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Generic, Literal, TypeVar, Union
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, GetJsonSchemaHandler
+from pydantic.json_schema import JsonSchemaValue
+from pydantic_core import CoreSchema
 
 INT32_MAX = 2_147_483_647
 T = TypeVar("T")
+# Text without NUL, as a JSON-schema pattern (the server rejects NUL: PostgreSQL cannot store it).
+NO_NUL_PATTERN = "^[^\\u0000]*$"
+# Request bodies take JSON types as they are: no "1000" or true for an integer, no 1 for a boolean.
+STRICT = ConfigDict(extra="forbid", strict=True)
 
 
 def _no_nul(value: str) -> str:
@@ -30,8 +36,20 @@ def _json_no_nul(value: Any) -> Any:
     return value
 
 
-SafeStr = Annotated[str, AfterValidator(_no_nul)]
-JsonDict = Annotated[dict[str, Any], AfterValidator(_json_no_nul)]
+class _NoNulInSchema:
+    """Adds :data:`NO_NUL_PATTERN` to a string's JSON schema (``propertyNames`` for a dict's keys)."""
+
+    def __get_pydantic_json_schema__(self, core_schema: CoreSchema, handler: GetJsonSchemaHandler) -> JsonSchemaValue:
+        schema = handler(core_schema)
+        if schema.get("type") == "string":
+            schema.setdefault("pattern", NO_NUL_PATTERN)
+        elif schema.get("type") == "object":
+            schema.setdefault("propertyNames", {"pattern": NO_NUL_PATTERN})
+        return schema
+
+
+SafeStr = Annotated[str, AfterValidator(_no_nul), _NoNulInSchema()]
+JsonDict = Annotated[dict[str, Any], AfterValidator(_json_no_nul), _NoNulInSchema()]
 
 
 class ErrorLocation(BaseModel):
@@ -108,7 +126,7 @@ class EnvOut(BaseModel):
 class RunCreate(BaseModel):
     """A new run. Omitted ITERS parameters take the environment's defaults (see ``GET /envs``)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
 
     env: SafeStr = Field(..., min_length=1, max_length=100, description="environment name")
     name: SafeStr = Field("", max_length=200)
@@ -217,18 +235,18 @@ class SubmitOut(BaseModel):
 
 # ---- marks -----------------------------------------------------------------------------------
 class FeatureExplanationIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
     kind: Literal["feature"]
     features: list[SafeStr] = Field(..., min_length=1, max_length=64)
 
 
 class ActionExplanationIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
     kind: Literal["action"]
 
 
 class RuleExplanationIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
     kind: Literal["rule"]
     rule: SafeStr = Field(..., min_length=1, max_length=2000)
 
@@ -241,6 +259,7 @@ ExplanationIn = Annotated[
 class MarkIn(BaseModel):
     """A marked inclusive step range of one of the iteration's trajectories, with its explanation."""
 
+    model_config = ConfigDict(strict=True)
     trajectory_id: int = Field(..., ge=1, le=INT32_MAX)
     start_step: int = Field(..., ge=0, le=1_000_000)
     end_step: int = Field(..., ge=0, le=1_000_000)
@@ -250,7 +269,7 @@ class MarkIn(BaseModel):
 class MarkPatch(BaseModel):
     """Change a mark's range and/or explanation (omitted fields stay)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
     start_step: int | None = Field(None, ge=0, le=1_000_000)
     end_step: int | None = Field(None, ge=0, le=1_000_000)
     explanation: ExplanationIn | None = None
@@ -279,9 +298,15 @@ class MarkList(BaseModel):
 
 # ---- rules -----------------------------------------------------------------------------------
 class RuleValidateIn(BaseModel):
-    """Check a rule against an environment's fields; optionally list the steps of a trajectory it matches."""
+    """Check a rule against an environment's fields; optionally list the steps of a trajectory it matches.
 
-    model_config = ConfigDict(extra="forbid")
+    Give at least one of ``env``, ``run_id`` or ``trajectory_id`` (the environment comes from it)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra={"anyOf": [
+        {"required": ["env"], "properties": {"env": {"type": "string"}}},
+        {"required": ["run_id"], "properties": {"run_id": {"type": "integer"}}},
+        {"required": ["trajectory_id"], "properties": {"trajectory_id": {"type": "integer"}}},
+    ]})
     env: SafeStr | None = Field(None, max_length=100, description="environment (or give run_id)")
     rule: str = Field(..., max_length=2000)
     run_id: int | None = Field(None, ge=1, le=INT32_MAX)
