@@ -3,12 +3,13 @@ from __future__ import annotations
 
 import numpy as np
 from fastapi import APIRouter
+from sqlalchemy import select
 
 from iters.api.deps import ReadSession, State, UserDep
 from iters.api.errors import invalid, not_found, responses
 from iters.api.routers.common import owned_run
 from iters.api.schemas import ErrorLocation, RuleValidateIn, RuleValidateOut
-from iters.store.models import Iteration, TrajectoryRow
+from iters.store.models import Iteration, Run, TrajectoryRow
 
 router = APIRouter(tags=["rules"])
 
@@ -25,11 +26,15 @@ def validate_rule(body: RuleValidateIn, state: State, session: ReadSession, user
     run = None
     traj = None
     if body.trajectory_id is not None:
-        traj = session.get(TrajectoryRow, body.trajectory_id)
-        it = session.get(Iteration, traj.iteration_id) if traj is not None else None
-        if traj is None or it is None:
+        # One owner-scoped query: another user's trajectory is as "not found" as a missing one.
+        row = session.execute(
+            select(TrajectoryRow, Run).join(Iteration, TrajectoryRow.iteration_id == Iteration.id)
+            .join(Run, Iteration.run_id == Run.id)
+            .where(TrajectoryRow.id == body.trajectory_id, Run.owner_id == user.id)
+        ).first()
+        if row is None:
             raise not_found(f"trajectory {body.trajectory_id}")
-        run = owned_run(session, it.run_id, user.id)
+        traj, run = row[0], row[1]
         if body.run_id is not None and body.run_id != run.id:
             raise invalid(f"trajectory {traj.id} belongs to run {run.id}, not run {body.run_id}", field="run_id")
     elif body.run_id is not None:
