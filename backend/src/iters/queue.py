@@ -57,6 +57,24 @@ def make_celery(settings: Settings | None = None, name: str = "iters") -> Celery
     return app
 
 
+def broker_reachable(broker_url: str, timeout_s: float = 2.0) -> bool:
+    """Whether the broker answers within about ``timeout_s`` (a fresh connection; Redis is pinged)."""
+    from kombu import Connection
+
+    scheme = broker_url.split("://", 1)[0].lower()
+    redis = scheme in ("redis", "rediss", "redis+socket", "sentinel")
+    options = {"socket_timeout": timeout_s, "socket_connect_timeout": timeout_s} if redis else {}
+    try:
+        with Connection(broker_url, connect_timeout=timeout_s, transport_options=options) as conn:
+            conn.ensure_connection(max_retries=1, interval_start=0, interval_step=0, timeout=timeout_s)
+            channel = conn.default_channel
+            if redis:
+                channel.client.ping()
+        return True
+    except Exception:
+        return False
+
+
 class TaskQueue(Protocol):
     def enqueue(self, task: str, **kwargs: Any) -> None: ...
 
@@ -69,3 +87,7 @@ class CeleryQueue:
 
     def enqueue(self, task: str, **kwargs: Any) -> None:
         self._app.send_task(task, kwargs=kwargs, queue=TRAINING_QUEUE)
+
+    def ping(self) -> bool:
+        """Whether the broker answers (``/healthz``)."""
+        return broker_reachable(self._app.conf.broker_url)

@@ -116,6 +116,8 @@ export const api = {
   getRun: async (id: number) => toRun(await call(client.GET("/api/v1/runs/{run_id}", { params: runPath(id) }))),
   createRun: async (body: NewRun) => toRun(await call(client.POST("/api/v1/runs", { body: { ...body, name: body.name ?? "" } }))),
   stopRun: async (id: number) => toRun(await call(client.POST("/api/v1/runs/{run_id}/stop", { params: runPath(id) }))),
+  /** Resume a stopped or failed run where it stood (409 for a done run). */
+  resumeRun: async (id: number) => toRun(await call(client.POST("/api/v1/runs/{run_id}/resume", { params: runPath(id) }))),
   /** Delete a stopped/done/failed run with its iterations and marks (409 with the reason otherwise). */
   deleteRun: async (id: number): Promise<void> => {
     await call(client.DELETE("/api/v1/runs/{run_id}", { params: runPath(id) }));

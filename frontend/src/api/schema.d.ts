@@ -11,7 +11,10 @@ export interface paths {
             path?: never;
             cookie?: never;
         };
-        /** Healthz */
+        /**
+         * Healthz
+         * @description ``ok``, or 503 ``degraded`` with what is down (``database``, ``broker``).
+         */
         get: operations["healthz_api_v1_healthz_get"];
         put?: never;
         post?: never;
@@ -105,6 +108,31 @@ export interface paths {
          * @description Stop a run (idempotent): the worker ends it before its next chunk. Done/failed runs stay.
          */
         post: operations["stop_run_api_v1_runs__run_id__stop_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/v1/runs/{run_id}/resume": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /**
+         * Resume Run
+         * @description Resume a stopped or failed run where it stood (once the cause of a failure is fixed).
+         *
+         *     The current iteration goes on from its last completed phase: a chunk restarts from the previous
+         *     checkpoint, feedback is applied again with the iteration's marks, and a failed phase gets its
+         *     attempts back. Idempotent: a run that is going on is returned as it is. A done run is a 409, and so
+         *     is a stopped run whose worker is still finishing a chunk (retry shortly).
+         */
+        post: operations["resume_run_api_v1_runs__run_id__resume_post"];
         delete?: never;
         options?: never;
         head?: never;
@@ -476,6 +504,16 @@ export interface components {
             status: "ok" | "degraded";
             /** Database */
             database: boolean;
+            /**
+             * Broker
+             * @description the task queue's broker answers (null: not checked)
+             */
+            broker?: boolean | null;
+            /**
+             * Down
+             * @description what does not answer
+             */
+            down?: ("database" | "broker")[];
             /** Version */
             version: string;
         };
@@ -573,6 +611,18 @@ export interface components {
              * Format: date-time
              */
             updated_at: string;
+            /**
+             * Status
+             * @description pending until the worker learns from the mark (applied); rejected when it could not use it: see reason, then edit or delete the mark and submit again (a rejected mark left as it is is not learned from)
+             * @default pending
+             * @enum {string}
+             */
+            status: "pending" | "applied" | "rejected";
+            /**
+             * Reason
+             * @description why the mark was rejected (what to fix)
+             */
+            reason?: string | null;
         };
         /**
          * MarkPatch
@@ -621,19 +671,27 @@ export interface components {
         /**
          * RuleValidateIn
          * @description Check a rule against an environment's fields; optionally list the steps of a trajectory it matches.
+         *
+         *     Give at least one of ``env``, ``run_id`` or ``trajectory_id`` (the environment comes from it).
          */
         RuleValidateIn: {
             /**
              * Env
              * @description environment (or give run_id)
              */
-            env?: string | null;
+            env?: ("gridworld" | "inventory" | "highway" | "cartpole") | null;
             /** Rule */
             rule: string;
             /** Run Id */
             run_id?: number | null;
             /** Trajectory Id */
             trajectory_id?: number | null;
+        } | {
+            env: string;
+        } | {
+            run_id: number;
+        } | {
+            trajectory_id: number;
         };
         /** RuleValidateOut */
         RuleValidateOut: {
@@ -658,8 +716,9 @@ export interface components {
             /**
              * Env
              * @description environment name
+             * @enum {string}
              */
-            env: string;
+            env: "gridworld" | "inventory" | "highway" | "cartpole";
             /**
              * Name
              * @default
@@ -916,6 +975,15 @@ export interface operations {
         responses: {
             /** @description Successful Response */
             200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Health"];
+                };
+            };
+            /** @description the database or the broker does not answer */
+            503: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -1357,6 +1425,92 @@ export interface operations {
             };
             /** @description not found (or not yours) */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description request body too large */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description invalid request: `detail` says what to fix */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description database busy; retry */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+        };
+    };
+    resume_run_api_v1_runs__run_id__resume_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description run id */
+                run_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["RunOut"];
+                };
+            };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description missing or invalid bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description not found (or not yours) */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description conflict with the current state */
+            409: {
                 headers: {
                     [name: string]: unknown;
                 };
@@ -2298,6 +2452,15 @@ export interface operations {
             };
             /** @description invalid request: `detail` says what to fix */
             422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description too many requests of this kind open: retry later */
+            429: {
                 headers: {
                     [name: string]: unknown;
                 };

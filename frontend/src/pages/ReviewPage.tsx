@@ -430,6 +430,11 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
                           #{t ? t.rank + 1 : "?"} · steps {m.start_step}–{m.end_step}
                         </span>
                         <span className="small">{describeExplanation(m.explanation)}</span>
+                        {m.status === "rejected" && (
+                          <span className="small danger-text" role="note" data-testid="mark-rejected">
+                            Not used: {m.reason}. Edit or remove this mark, then submit again.
+                          </span>
+                        )}
                       </button>
                       {editable && (
                         <span className="mark-tools">

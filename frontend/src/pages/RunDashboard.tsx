@@ -50,6 +50,20 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
     }
   };
 
+  const resume = async () => {
+    if (!r) return;
+    setStopping(true);
+    setStopError(null);
+    try {
+      run.setData(await api.resumeRun(r.id));
+      void its.reload();
+    } catch (e) {
+      setStopError(errorText(e));
+    } finally {
+      setStopping(false);
+    }
+  };
+
   // fetched like every other call (with the bearer token in token mode), then saved from a Blob
   const download = async (label: string, format: ExportFormat, table?: ExportTable) => {
     if (!r) return;
@@ -143,6 +157,11 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
           {!terminal && (
             <button type="button" className="btn danger-ghost" onClick={stop} disabled={stopping}>
               {stopping ? "Stopping…" : "Stop run"}
+            </button>
+          )}
+          {(r.status === "stopped" || r.status === "failed") && (
+            <button type="button" className="btn primary" onClick={() => void resume()} disabled={stopping} data-testid="resume-run">
+              {stopping ? "Resuming…" : "Resume run"}
             </button>
           )}
         </div>

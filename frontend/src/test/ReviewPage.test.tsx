@@ -173,3 +173,17 @@ describe("ReviewPage marking", () => {
     await waitFor(() => expect(screen.getByTestId("marks")).toHaveTextContent("steps 2–3"));
   });
 });
+
+describe("ReviewPage rejected marks", () => {
+  it("shows why the worker could not use a mark", async () => {
+    state.marks = [
+      { ...makeMark(5, { trajectory_id: 101, start_step: 0, end_step: 3, explanation: { kind: "rule", rule: "COUNT(action = 0) > 3" } }),
+        status: "rejected", reason: "the marked steps do not satisfy their rule" },
+      makeMark(6, { trajectory_id: 101, start_step: 4, end_step: 6, explanation: { kind: "action" } }),
+    ];
+    await renderPage();
+    const notes = await screen.findAllByTestId("mark-rejected");
+    expect(notes).toHaveLength(1);
+    expect(notes[0]).toHaveTextContent("Not used: the marked steps do not satisfy their rule");
+  });
+});

@@ -137,3 +137,22 @@ describe("filenameFromDisposition", () => {
     expect(filenameFromDisposition(header)).toBe(name);
   });
 });
+
+describe("resume", () => {
+  it("offers to resume a failed run and shows it running again", async () => {
+    const failed = { ...run, status: "failed", error: "iteration 1: train attempt 3 of 3 failed: OSError: disk full" };
+    let resumed = false;
+    const { requests } = stubFetch(
+      (r) => (r.url.pathname === "/api/v1/runs/7/resume" && r.method === "POST" ? ((resumed = true), json({ ...run, status: "running", error: null })) : undefined),
+      (r) => (r.url.pathname === "/api/v1/runs/7" ? json(resumed ? { ...run, status: "running", error: null } : failed) : undefined),
+      (r) => (r.url.pathname === "/api/v1/runs/7/iterations" ? json({ items: [iteration], total: 1, limit: 50, offset: 0 }) : undefined),
+      (r) => (r.url.pathname === "/api/v1/runs/7/events" ? sseStream().response : undefined),
+    );
+    await renderDashboard();
+    expect(screen.getByText(/disk full/)).toBeInTheDocument();
+    await userEvent.click(screen.getByTestId("resume-run"));
+    await waitFor(() => expect(requests.some((r) => r.url.pathname === "/api/v1/runs/7/resume")).toBe(true));
+    await waitFor(() => expect(screen.queryByTestId("resume-run")).not.toBeInTheDocument());
+    expect(screen.queryByText(/disk full/)).not.toBeInTheDocument();
+  });
+});

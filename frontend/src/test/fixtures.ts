@@ -97,5 +97,7 @@ export const makeMark = (id: number, m: NewMark): Mark => ({
   author: null,
   created_at: T0,
   updated_at: T0,
+  status: "pending",
+  reason: null,
   ...m,
 });

@@ -35,6 +35,12 @@ class LazyCeleryQueue:
             self._queue = CeleryQueue(make_celery(self._settings))
         self._queue.enqueue(task, **kwargs)
 
+    def ping(self) -> bool:
+        """Whether the broker answers (``/healthz``); no Celery client is built for it."""
+        from iters.queue import broker_reachable
+
+        return broker_reachable(self._settings.broker_url)
+
 
 def create_app(
     settings: Settings | None = None,

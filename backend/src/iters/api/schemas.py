@@ -289,6 +289,11 @@ class MarkBase(BaseModel):
 
 class MarkOut(MarkBase):
     updated_at: datetime
+    status: Literal["pending", "applied", "rejected"] = Field(
+        "pending", description="pending until the worker learns from the mark (applied); rejected when it "
+                               "could not use it: see reason, then edit or delete the mark and submit again "
+                               "(a rejected mark left as it is is not learned from)")
+    reason: str | None = Field(None, description="why the mark was rejected (what to fix)")
 
 
 class MarkList(BaseModel):
@@ -337,4 +342,6 @@ class RunExport(BaseModel):
 class Health(BaseModel):
     status: Literal["ok", "degraded"]
     database: bool
+    broker: bool | None = Field(None, description="the task queue's broker answers (null: not checked)")
+    down: list[Literal["database", "broker"]] = Field(default_factory=list, description="what does not answer")
     version: str

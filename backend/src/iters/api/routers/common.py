@@ -78,7 +78,8 @@ def mark_out(session: Session, mark: Mark, index: int, rank: int | None = None,
         author = session.scalar(select(User.name).where(User.id == mark.author_id))
     return MarkOut(id=mark.id, iteration=index, trajectory_id=mark.trajectory_id, trajectory_rank=rank,
                    start_step=mark.start_step, end_step=mark.end_step, explanation=mark.explanation,
-                   author=author, created_at=mark.created_at, updated_at=mark.updated_at)
+                   author=author, created_at=mark.created_at, updated_at=mark.updated_at,
+                   status=mark.status, reason=mark.reason)
 
 
 def _simulated_users(task: TaskSpec) -> list[SimulatedUserOut]:

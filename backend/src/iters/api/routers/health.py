@@ -1,9 +1,9 @@
-"""``GET /healthz``: liveness and database reachability (no token needed)."""
+"""``GET /healthz``: liveness, database and broker reachability (no token needed); 503 when one is down."""
 from __future__ import annotations
 
 from importlib.metadata import PackageNotFoundError, version
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Response
 from sqlalchemy import text
 
 from iters.api.deps import State
@@ -17,12 +17,23 @@ except PackageNotFoundError:  # pragma: no cover - source checkout without insta
     VERSION = "0"
 
 
-@router.get("/healthz", response_model=Health)
-def healthz(state: State) -> Health:
+@router.get("/healthz", response_model=Health,
+            responses={503: {"model": Health, "description": "the database or the broker does not answer"}})
+def healthz(state: State, response: Response) -> Health:
+    """``ok``, or 503 ``degraded`` with what is down (``database``, ``broker``)."""
     try:
         with state.read_sessions() as session:
             session.execute(text("SELECT 1"))
-        ok = True
+        database = True
     except Exception:
-        ok = False
-    return Health(status="ok" if ok else "degraded", database=ok, version=VERSION)
+        database = False
+    ping = getattr(state.queue, "ping", None)
+    try:
+        broker = bool(ping()) if callable(ping) else None
+    except Exception:
+        broker = False
+    down = [name for name, up in (("database", database), ("broker", broker)) if up is False]
+    if down:
+        response.status_code = 503
+    return Health(status="degraded" if down else "ok", database=database, broker=broker, down=down,
+                  version=VERSION)

@@ -171,6 +171,7 @@ def edit_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, body: MarkPatch, 
     explanation = mark.explanation if body.explanation is None else body.explanation.model_dump()
     check_explanation(state.catalog.get_task(run.env), explanation)
     mark.start_step, mark.end_step, mark.explanation = start, end, explanation
+    mark.status, mark.reason = "pending", None  # an edited mark is checked afresh
     session.flush()
     out = mark_out(session, mark, index, traj.rank)
     session.commit()

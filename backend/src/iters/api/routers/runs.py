@@ -18,7 +18,7 @@ from iters.api.errors import ApiError, invalid, not_found, responses
 from iters.api.routers.common import RunId, iteration_out, mark_counts, owned_run, run_out
 from iters.api.schemas import ExportMark, Page, RunCreate, RunExport, RunOut
 from iters.core.spec import TaskSpec
-from iters.queue import DELETE_RUN_FILES, START_RUN
+from iters.queue import APPLY_FEEDBACK, DELETE_RUN_FILES, START_RUN, TRAIN_ITERATION
 from iters.store import iterations as it_repo
 from iters.store import marks as marks_repo
 from iters.store import runs as runs_repo
@@ -180,6 +180,39 @@ def stop_run(run_id: RunId, session: DbSession, user: UserDep) -> RunOut:
     """Stop a run (idempotent): the worker ends it before its next chunk. Done/failed runs stay."""
     run = owned_run(session, run_id, user.id)
     runs_repo.stop_run(session, run.id)
+    session.refresh(run)
+    return run_out(run)
+
+
+PHASE_TASKS = {"start_run": START_RUN, "train_iteration": TRAIN_ITERATION, "apply_feedback": APPLY_FEEDBACK}
+
+
+@router.post("/runs/{run_id}/resume", response_model=RunOut, responses=responses(409))
+def resume_run(run_id: RunId, state: State, session: DbSession, user: UserDep) -> RunOut:
+    """Resume a stopped or failed run where it stood (once the cause of a failure is fixed).
+
+    The current iteration goes on from its last completed phase: a chunk restarts from the previous
+    checkpoint, feedback is applied again with the iteration's marks, and a failed phase gets its
+    attempts back. Idempotent: a run that is going on is returned as it is. A done run is a 409, and so
+    is a stopped run whose worker is still finishing a chunk (retry shortly).
+    """
+    run = owned_run(session, run_id, user.id)
+    try:
+        step = runs_repo.resume_run(session, run.id, stale_after_s=state.settings.stale_after_s)
+    except runs_repo.RunNotResumable as exc:
+        headers = {"Retry-After": "5"} if exc.reason == "claimed" else None
+        raise ApiError(409, "conflict", str(exc), headers=headers) from None
+    if step is not None:
+        name, index = step
+        kwargs = {"run_id": run.id} if name == "start_run" else {"run_id": run.id, "iteration": index}
+        try:
+            state.queue.enqueue(PHASE_TASKS[name], **kwargs)
+        except Exception:  # the run stays resumed: the worker's recovery sweep sends the task later
+            log.exception("enqueue %s after resuming run %s failed", name, run.id)
+            if index:
+                it_repo.note_enqueue_failed(session, run.id, index)
+            raise ApiError(503, "queue_unavailable", f"run {run.id} was resumed, but the task queue is "
+                           "unreachable; the worker picks the run up once the queue is back") from None
     session.refresh(run)
     return run_out(run)
 
