@@ -6,8 +6,10 @@ Used by ``make run`` / ``make dev`` and, with ``-- CMD ...``, by the end-to-end 
 CMD with ``ITERS_E2E_URL`` set, stop everything, exit with CMD's status).
 
 Ctrl-C (SIGINT) or SIGTERM stops the children: SIGTERM to each process group, SIGKILL after a grace
-period. Children die with this supervisor even if it is killed (PR_SET_PDEATHSIG). If a child exits on
-its own, the others are stopped and the supervisor exits non-zero.
+period. Children die with this supervisor even if it is killed (PR_SET_PDEATHSIG). A worker that exits
+on its own is restarted (its leftover pool processes killed first), after 1 s, then 2, 4 ... up to 30 s
+while it keeps dying within a minute of its start; each restart is logged. If the API (or Vite) exits,
+the others are stopped and the supervisor exits non-zero.
 """
 from __future__ import annotations
 
@@ -43,21 +45,72 @@ def _die_with_parent() -> None:
 
 
 class Supervisor:
+    RESTART_FIRST_S = 1.0
+    RESTART_MAX_S = 30.0
+    STABLE_S = 60.0  # a child up this long starts over from the first backoff when it dies
+
     def __init__(self, grace_s: float) -> None:
         self.children: dict[str, subprocess.Popen] = {}
         self.grace_s = grace_s
         self.stopping = False
+        self._specs: dict[str, tuple[list[str], dict[str, str], Path]] = {}
+        self._restart: set[str] = set()
+        self._started_at: dict[str, float] = {}
+        self._backoff: dict[str, float] = {}
+        self._due: dict[str, float] = {}  # name -> when a dead restartable child starts again
+        self.restarts: dict[str, int] = {}
 
-    def start(self, name: str, cmd: list[str], env: dict[str, str], cwd: Path = ROOT) -> None:
-        log(f"starting {name}: {' '.join(cmd)}")
-        self.children[name] = subprocess.Popen(cmd, env=env, cwd=cwd, preexec_fn=_die_with_parent)
+    def start(self, name: str, cmd: list[str], env: dict[str, str], cwd: Path = ROOT,
+              restart: bool = False) -> None:
+        """Start a child; with ``restart`` it is started again whenever it exits (see :meth:`tend`)."""
+        self._specs[name] = (cmd, env, cwd)
+        if restart:
+            self._restart.add(name)
+        self._spawn(name)
+
+    def _spawn(self, name: str) -> None:
+        cmd, env, cwd = self._specs[name]
+        proc = subprocess.Popen(cmd, env=env, cwd=cwd, preexec_fn=_die_with_parent)
+        log(f"starting {name} (pid {proc.pid}): {' '.join(cmd)}")
+        self.children[name] = proc
+        self._started_at[name] = time.time()
 
     def exited(self) -> tuple[str, int] | None:
+        """A child that exited and is not restarted (name, exit code), if any."""
         for name, proc in self.children.items():
             rc = proc.poll()
-            if rc is not None:
+            if rc is not None and name not in self._restart:
                 return name, rc
         return None
+
+    def tend(self) -> tuple[str, int] | None:
+        """Restart dead restartable children with backoff; return a dead child that is not restarted."""
+        now = time.time()
+        for name in sorted(self._restart):
+            if self.stopping:
+                break
+            proc = self.children[name]
+            if name in self._due:
+                if now >= self._due[name]:
+                    del self._due[name]
+                    self.restarts[name] = self.restarts.get(name, 0) + 1
+                    log(f"restarting {name} (restart {self.restarts[name]})")
+                    self._spawn(name)
+                continue
+            rc = proc.poll()
+            if rc is None:
+                continue
+            try:  # pool processes left behind by a killed worker
+                os.killpg(proc.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+            up_s = now - self._started_at.get(name, now)
+            wait = self.RESTART_FIRST_S if up_s >= self.STABLE_S else min(
+                self.RESTART_MAX_S, self._backoff.get(name, self.RESTART_FIRST_S / 2) * 2)
+            self._backoff[name] = wait
+            self._due[name] = now + wait
+            log(f"{name} (pid {proc.pid}) exited with code {rc} after {up_s:.0f}s; restarting it in {wait:.0f}s")
+        return self.exited()
 
     def stop(self) -> None:
         if self.stopping:
@@ -87,7 +140,7 @@ class Supervisor:
 def wait_ready(url: str, sup: Supervisor, timeout_s: float) -> bool:
     deadline = time.time() + timeout_s
     while time.time() < deadline:
-        if sup.exited():
+        if sup.tend():
             return False
         try:
             with urllib.request.urlopen(url, timeout=2) as resp:
@@ -162,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
                 name = f"worker{i + 1}" if args.workers > 1 else "worker"
                 sup.start(name, [sys.executable, "-m", "celery", "-A", "iters_worker.app", "worker",
                                  "--loglevel=INFO", f"--concurrency={args.concurrency}",
-                                 f"--hostname={name}@%h", "-Q", "training"], env)
+                                 f"--hostname={name}@%h", "-Q", "training"], env, restart=True)
     if args.vite and (ROOT / "frontend" / "package.json").is_file():
         sup.start("vite", ["npm", "run", "dev", "--", "--host", "127.0.0.1", "--port", "5173", "--strictPort"],
                   dict(env, ITERS_API_URL=f"http://{args.host}:{args.port}"), cwd=ROOT / "frontend")
@@ -188,6 +241,7 @@ def main(argv: list[str] | None = None) -> int:
             proc = subprocess.Popen(cmd, env=cenv, cwd=ROOT / "frontend" if cmd[0] in ("npm", "npx") else ROOT,
                                     preexec_fn=_die_with_parent)
             while proc.poll() is None and not stop_signal:
+                sup.tend()
                 time.sleep(0.2)
             if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGTERM)
@@ -196,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
             log(f"{cmd[0]} finished with exit code {rc}")
             return rc
         while not stop_signal:
-            dead = sup.exited()
+            dead = sup.tend()
             if dead:
                 log(f"{dead[0]} exited with code {dead[1]}; stopping the rest")
                 return dead[1] or 1

@@ -99,3 +99,48 @@ def test_port_in_use_is_refused() -> None:
                               env=env_with_stub(), capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1
     assert "already in use" in proc.stdout
+
+
+def test_a_worker_that_dies_is_restarted(tmp_path: Path) -> None:
+    """SIGKILL the worker: the supervisor logs it and starts a new one within seconds; Ctrl-C still
+    stops everything."""
+    import queue
+    import re
+    import threading
+
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, str(SCRIPT), "--var-dir", str(tmp_path), "--port", str(port)],
+                            env=env_with_stub(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: "queue.Queue[str]" = queue.Queue()
+    seen: list[str] = []
+    threading.Thread(target=lambda: [lines.put(line) for line in proc.stdout], daemon=True).start()
+
+    def wait_for(pattern: str, timeout: float) -> re.Match:
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            try:
+                line = lines.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            seen.append(line)
+            if m := re.search(pattern, line):
+                return m
+        raise AssertionError(f"no line matching {pattern!r} within {timeout}s:\n{''.join(seen[-60:])}")
+
+    try:
+        first = int(wait_for(r"starting worker \(pid (\d+)\)", 90).group(1))
+        wait_for(r"is up:", 90)
+        time.sleep(1.0)
+        os.kill(first, signal.SIGKILL)
+        t0 = time.time()
+        wait_for(r"worker \(pid %d\) exited with code -9" % first, 10)
+        wait_for(r"restarting worker \(restart 1\)", 10)
+        second = int(wait_for(r"starting worker \(pid (\d+)\)", 5).group(1))
+        assert second != first and alive(second) and time.time() - t0 < 10
+        wait_for(r"celery@\S+ ready|iters worker ready", 60)  # the new worker serves the queue
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=60)
+    assert proc.returncode == 0, "".join(seen[-60:])
+    time.sleep(0.5)
+    assert not alive(second)
