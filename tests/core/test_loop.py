@@ -242,19 +242,31 @@ def test_b0_from_m_env_keeps_the_buffer_and_the_baseline(tmp_path: Path) -> None
     assert loop.apply_feedback(cfg, 1, [])["buffer_size"] == res["buffer_size"]
 
 
-def test_incremental_scaled_rs_fit_refits_on_the_changed_rows(tmp_path: Path) -> None:
-    """rs_fit="incremental": the second refit trains on the new/recounted rows plus rehearsal, not all of B;
-    rs_scale_inputs: the saved R_s carries the input scaling."""
+def test_default_rs_fit_is_incremental_and_full_is_the_reference(tmp_path: Path) -> None:
+    """The default refit trains on the new/recounted rows plus rehearsal (from the first fit on) with a
+    scaled Adam R_s and stops early; rs_fit="full" is the reference: RMSprop on raw inputs, 20 epochs
+    over all of B."""
     from iters.core.reward_model import RewardModel
 
-    cfg = dataclasses.replace(tiny_cfg(tmp_path / "run"), rs_fit="incremental", rs_scale_inputs=True)
+    cfg = tiny_cfg(tmp_path / "run")
+    assert cfg.rs_fit == "incremental" and cfg.resolved().rs_scale_inputs is True
     rows = loop.run_iters(cfg, always_mark, progress=False)
     fb1 = json.loads((tmp_path / "run/feedback/iter_1/result.json").read_text())
     fb2 = json.loads((tmp_path / "run/feedback/iter_2/result.json").read_text())
-    assert "n_per_epoch" not in fb1  # the first fit has nothing to rehearse against: all of B
+    assert fb1["rs_fit"] == "incremental" and 0 < fb1["n_per_epoch"] <= fb1["n"]
     assert fb2["mark_counts"] == [2.0] and fb2["n"] == rows[1]["buffer_size"]
-    assert 0 < fb2["n_per_epoch"] <= fb2["n"]
-    assert RewardModel.load(tmp_path / "run/feedback/iter_2/rs.pt").scaled
+    assert 0 < fb2["n_per_epoch"] <= fb2["n"] and 1 <= fb2["epochs"] <= 20
+    assert fb2["rows_trained"] == fb2["epochs"] * fb2["n_per_epoch"] and fb2["fit_threads"] >= 1
+    rs = RewardModel.load(tmp_path / "run/feedback/iter_2/rs.pt")
+    assert rs.scaled and rs.optimizer_name == "adam"
+
+    full = dataclasses.replace(tiny_cfg(tmp_path / "full", n=1), rs_fit="full")
+    assert full.resolved().rs_scale_inputs is False
+    loop.run_iters(full, always_mark, progress=False)
+    fb = json.loads((tmp_path / "full/feedback/iter_1/result.json").read_text())
+    assert "n_per_epoch" not in fb and fb["epochs"] == 20 and fb["rows_trained"] == 20 * round(fb["n"] * 0.8)
+    rs = RewardModel.load(tmp_path / "full/feedback/iter_1/rs.pt")
+    assert not rs.scaled and rs.optimizer_name == "rmsprop"
     with pytest.raises(ValueError, match="rs_fit"):
         loop.RunConfig(env="gridworld", workdir=str(tmp_path), rs_fit="sometimes")
 

@@ -1,6 +1,7 @@
 """R_s: learns -M on a toy buffer, predicts batched, saves/loads atomically."""
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -8,7 +9,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from iters.core.reward_model import RewardModel  # noqa: E402
+from iters.core.reward_model import RefitPlan, RewardModel, new_reward_model, refit_threads  # noqa: E402
 
 
 @dataclass
@@ -76,7 +77,8 @@ def test_incremental_fit_learns_the_change_and_keeps_the_rest() -> None:
     model = RewardModel(size, seed=0, epochs=10, batch_size=256)
     model.fit(ToyBuffer(w[:n_old], m[:n_old]))
     w[n_old:, 5], m[n_old:] = 2.0, 2.0  # pattern B (feature 5 == 2), marked twice in iteration 2
-    res = model.fit_incremental(w, -m, np.arange(n_old, n_old + n_new), min_rehearsal=1000)
+    res = model.fit_incremental(w, -m, np.arange(n_old, n_old + n_new),
+                                RefitPlan(min_rehearsal=1000, max_epochs=10, patience=10, target_loss=0.0))
     assert res["n"] == n_old + n_new and res["n_per_epoch"] < (n_old + n_new) / 4
     pred = model.predict(w)
     assert abs(pred[n_old:].mean() + 2.0) < 0.25, pred[n_old:].mean()
@@ -84,14 +86,61 @@ def test_incremental_fit_learns_the_change_and_keeps_the_rest() -> None:
     assert abs(pred[1500:n_old].mean()) < 0.25, pred[1500:n_old].mean()
 
 
-def test_first_fit_ignores_changed_and_full_fit_is_unchanged() -> None:
-    """Before any fit there is nothing to rehearse against: ``changed`` falls back to a full fit."""
-    buf = toy_buffer(n=1200)
+def test_first_fit_with_changed_is_incremental_and_full_fit_is_unchanged() -> None:
+    """A fresh model given ``changed`` learns from those rows plus rehearsal (the unchanged rows teach it
+    R_s = 0), training far fewer rows than the full fit, which stays the reference's."""
+    buf = toy_buffer(n=6000)
     a, b = RewardModel(16, seed=2, epochs=3), RewardModel(16, seed=2, epochs=3)
     ra = a.fit(buf)
-    rb = b.fit(buf, changed=np.arange(10))
-    assert "n_per_epoch" not in rb and ra == rb
-    np.testing.assert_array_equal(a.predict(buf.windows), b.predict(buf.windows))
+    assert ra["epochs"] == 3 and ra["rows_trained"] == 3 * (6000 - 1200) and "n_per_epoch" not in ra
+    rb = b.fit(buf, changed=np.arange(100), plan=RefitPlan(min_rehearsal=500, max_epochs=3, patience=3))
+    assert rb["n_per_epoch"] == 80 + 500 and rb["rows_trained"] <= 3 * 580
+
+
+def test_incremental_refit_stops_early_and_keeps_its_best_epoch() -> None:
+    """Patience on the validation loss: the refit stops before max_epochs once the loss stalls or reaches
+    the target, and the weights it keeps are the best epoch's (the reported val_loss is that minimum)."""
+    rng = np.random.default_rng(1)
+    w = rng.random((8000, 8)).astype(np.float32)
+    m = (w[:, 0] > 0.5).astype(np.float32)
+    model = RewardModel(8, seed=0, lr=3e-3, optimizer="adam")
+    res = model.fit_incremental(w, -m, np.flatnonzero(m), RefitPlan(max_epochs=50, patience=2, target_loss=0.02))
+    assert res["epochs"] < 50
+    assert res["val_loss"] == min(res["val_history"])
+    assert res["val_loss"] <= 0.02 or res["val_history"][-1] > res["val_loss"]
+    pred = model.predict(w)
+    assert abs(pred[m == 1].mean() + 1) < 0.2 and abs(pred[m == 0].mean()) < 0.2
+    assert model.optimizer.param_groups[0]["lr"] == 3e-3  # plateau decay does not carry into the next refit
+
+
+def test_refit_is_the_same_with_one_or_two_threads() -> None:
+    """The refit's thread count (refit_threads) changes its speed only: the weights are bitwise equal."""
+    import torch
+
+    rng = np.random.default_rng(2)
+    w = rng.random((3000, 12)).astype(np.float32)
+    m = (w[:, :2].sum(axis=1) > 1).astype(np.float32)
+    before = torch.get_num_threads()
+    preds = []
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            model = RewardModel(12, seed=3, lr=3e-3, optimizer="adam")
+            model.fit_incremental(w, -m, np.arange(1500), RefitPlan(max_epochs=3, patience=3, target_loss=0.0))
+            preds.append(model.predict(w))
+    finally:
+        torch.set_num_threads(before)
+    np.testing.assert_array_equal(preds[0], preds[1])
+
+
+def test_new_reward_model_by_refit_mode_and_refit_threads() -> None:
+    assert new_reward_model(8, "full").optimizer_name == "rmsprop"
+    inc = new_reward_model(8, "incremental", input_bounds=(np.zeros(8), np.ones(8)))
+    assert inc.optimizer_name == "adam" and inc.scaled and inc.lr == 3e-3
+    with pytest.raises(ValueError, match="rs_fit"):
+        new_reward_model(8, "sometimes")
+    assert refit_threads(3) == 3 and refit_threads(0) == 1
+    assert 1 <= refit_threads() <= len(os.sched_getaffinity(0))
 
 
 def test_input_scaling_fast_forward_and_save_load(tmp_path) -> None:

@@ -33,16 +33,16 @@ class WorkerSettings(Settings):
     summary_episodes: int = 50
     eval_episodes: int = 100
     torch_threads: int = 1
-    # R_s refit after feedback: "full" (all of B every epoch, the reference) or "incremental"
-    # (changed rows + rehearsal; bench/rs_refit_modes.py compares them).
-    rs_fit: Literal["full", "incremental"] = "full"
-    # R_s inputs scaled to [0, 1] by the window bounds (the reference feeds raw values).
-    rs_scale_inputs: bool = False
+    # R_s refit after feedback: "incremental" (changed rows + rehearsal until validation stalls) or
+    # "full" (the reference's 20 epochs over all of B); bench/rs_refit_modes.py compares them.
+    rs_fit: Literal["full", "incremental"] = "incremental"
+    # R_s inputs scaled to [0, 1] by the window bounds (unset: on with "incremental", off with "full").
+    rs_scale_inputs: bool | None = None
     # Episodes of B⁽⁰⁾ (None: the task's default, e.g. 100 for GridWorld); small in tests.
     b0_episodes: int | None = None
     # B⁽⁰⁾ windows: "all" lengths 1..l per step, or "full" (length l only: reproduces the published
-    # GridWorld curves by penalising every short window; docs/ARCHITECTURE.md).
-    b0_windows: Literal["all", "full"] = "all"
+    # GridWorld curves by penalising every short window; docs/ARCHITECTURE.md). Unset: the env's default.
+    b0_windows: Literal["all", "full"] | None = None
     # Where rule explanations are evaluated on stored windows: "marked" (the marked steps) or "window"
     # (all l step slots, random padding included: the reference's; R_s then also penalises prefixes).
     # Unset: the environment's default.

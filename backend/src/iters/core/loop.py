@@ -37,7 +37,7 @@ from iters.core.buffer import FeedbackBuffer
 from iters.core.encoding import WindowCodec
 from iters.core.envs.registry import get_task
 from iters.core.evaluation import evaluate_policy
-from iters.core.reward_model import RewardModel, configure_torch_threads
+from iters.core.reward_model import FIT_MODES, RewardModel, configure_torch_threads, new_reward_model, refit_threads
 from iters.core.spec import MarkSpec, TaskSpec, Trajectory
 from iters.core.summary import random_act, policy_act, summarize as summarize_policy, unroll
 from iters.core import training
@@ -69,8 +69,9 @@ class RunConfig:
     b0_episodes: int | None = None
     b0_policy: str | None = None  # "random" | "m_env"
     # B⁽⁰⁾ windows: "all" lengths 1..l at every step (R_s sees unmarked windows of every length) |
-    # "full": length-l windows only (then R_s has no unmarked short windows and penalises them all)
-    b0_windows: str = "all"
+    # "full": length-l windows only (then R_s has no unmarked short windows and penalises them all);
+    # None: the task's default ("all" unless its defaults say otherwise)
+    b0_windows: str | None = None
     # where rule explanations are evaluated on a window: "marked" (its first L steps) | "window" (all l
     # slots, random padding included: the reference's, which also penalises prefixes of the pattern);
     # None: the task's default ("marked" unless its defaults say otherwise)
@@ -80,8 +81,16 @@ class RunConfig:
     deterministic_summary: bool = True
     artifacts: str | None = None  # shared cache (baselines); default workdir/artifacts
     threads: int = 1
-    rs_fit: str = "full"  # "full": every epoch over all of B (reference) | "incremental": changed rows + rehearsal
-    rs_scale_inputs: bool = False  # R_s sees window elements scaled to [0, 1] by their bounds (reference: raw)
+    # torch threads of the R_s refit (bitwise the same result for any number); None: every CPU this
+    # process may use while they are idle, else 1 (reward_model.refit_threads)
+    fit_threads: int | None = None
+    # R_s refit after feedback (reward_model.FIT_MODES): "incremental" (default: Adam on the rows that
+    # changed + rehearsal of the rest until the validation loss stalls) | "full" (the reference: RMSprop,
+    # 20 epochs over all of B)
+    rs_fit: str = "incremental"
+    # R_s sees window elements scaled to [0, 1] by their bounds; None: on with "incremental", off with
+    # "full" (the reference feeds raw values)
+    rs_scale_inputs: bool | None = None
     user: str = "default"  # which of the task's simulated users gives the feedback (TaskSpec.user)
     prune: bool = True  # drop replay buffers / feedback buffers older than the previous iteration
     # env processes stepping each chunk (training.make_train_env); None: the task's default (Highway: the
@@ -98,14 +107,16 @@ class RunConfig:
             b0_policy=str(pick(self.b0_policy, "b0_policy", "random")),
             noise_std=float(pick(self.noise_std, "noise_std", 0.001)),
             rule_scope=str(pick(self.rule_scope, "rule_scope", "marked")),
+            b0_windows=str(pick(self.b0_windows, "b0_windows", "all")),
+            rs_scale_inputs=bool(self.rs_fit == "incremental" if self.rs_scale_inputs is None else self.rs_scale_inputs),
             n_envs=int(pick(self.n_envs, "n_envs", 1)),
             env_kwargs={**(d.get("env_kwargs") or {}), **self.env_kwargs},
             artifacts=self.artifacts or str(Path(self.workdir) / "artifacts"))
 
     def __post_init__(self) -> None:
-        if self.rs_fit not in ("full", "incremental"):
-            raise ValueError(f"rs_fit must be 'full' or 'incremental', not {self.rs_fit!r}")
-        if self.b0_windows not in ("all", "full"):
+        if self.rs_fit not in FIT_MODES:
+            raise ValueError(f"rs_fit must be one of {', '.join(FIT_MODES)}, not {self.rs_fit!r}")
+        if self.b0_windows not in (None, "all", "full"):
             raise ValueError(f"b0_windows must be 'all' or 'full', not {self.b0_windows!r}")
         if self.rule_scope not in (None, "marked", "window"):
             raise ValueError(f"rule_scope must be 'marked' or 'window', not {self.rule_scope!r}")
@@ -298,15 +309,20 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, A
     rs = _reward_model_before(wd, i)
     if aug:
         if rs is None:
-            rs = RewardModel(codec.size, seed=c.seed, input_bounds=codec.bounds() if c.rs_scale_inputs else None)
-        configure_torch_threads(c.threads)
-        res.update(rs.fit(buf, changed=buf.last_changed if c.rs_fit == "incremental" else None))
+            rs = new_reward_model(codec.size, c.rs_fit, c.seed, codec.bounds() if c.rs_scale_inputs else None)
+        res["fit_threads"] = configure_torch_threads(refit_threads(c.fit_threads))
+        try:
+            fit = rs.fit(buf, changed=buf.last_changed if c.rs_fit == "incremental" else None)
+        finally:
+            configure_torch_threads(c.threads)
+        res.update({k: v for k, v in fit.items() if k != "val_history"})
+        res["rs_fit"] = c.rs_fit
         keys = np.stack([a.key_window for a in aug])
         res["rs_marked_mean"] = float(rs.predict(keys).mean())
         res["rs_augmented_mean"] = float(np.mean([rs.predict(a.windows[:256]).mean() for a in aug]))
-        unmarked = buf.windows[buf.counts == 0]
+        unmarked = np.flatnonzero(buf.counts == 0)[:2048]  # indices: no copy of B's unmarked rows
         if len(unmarked):
-            res["rs_unmarked_mean"] = float(rs.predict(unmarked[:2048]).mean())
+            res["rs_unmarked_mean"] = float(rs.predict(buf.windows[unmarked]).mean())
         rs.save(out / "rs.pt")
     t_fit = time.perf_counter()
     res.update({"augment_seconds": t_aug - t0, "buffer_seconds": t_buf - t_aug, "fit_seconds": t_fit - t_buf,

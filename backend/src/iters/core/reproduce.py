@@ -45,11 +45,13 @@ def register(subparsers: Any) -> None:
     p.add_argument("--baselines-only", action="store_true", help="train (or collect) the baselines, no ITERS run")
     p.add_argument("--baseline-n", type=int, default=None, help="iterations of the baselines (default n)")
     p.add_argument("--no-relabel", action="store_true", help="keep stale shaped rewards in the replay buffer")
-    p.add_argument("--rs-fit", choices=("full", "incremental"), default="full",
-                   help="R_s refit: all of B every epoch (reference) or changed rows + rehearsal")
-    p.add_argument("--rs-scale-inputs", action="store_true", help="R_s inputs scaled to [0, 1] by their bounds")
-    p.add_argument("--b0-windows", choices=("all", "full"), default="all",
-                   help="B⁽⁰⁾: windows of every length 1..l (default) or of length l only")
+    p.add_argument("--rs-fit", choices=("incremental", "full"), default="incremental",
+                   help="R_s refit: changed rows + rehearsal until validation stalls (default) or the reference's "
+                        "20 epochs over all of B")
+    p.add_argument("--rs-scale-inputs", action=argparse.BooleanOptionalAction, default=None,
+                   help="R_s inputs scaled to [0, 1] by their bounds (default: on with the incremental refit)")
+    p.add_argument("--b0-windows", choices=("all", "full"), default=None,
+                   help="B⁽⁰⁾: windows of every length 1..l or of length l only (default: the task's)")
     p.add_argument("--rule-scope", choices=("marked", "window"), default=None,
                    help="rules hold on a window's marked steps or on all l slots incl. padding (the reference's); "
                         "default: the task's")
@@ -67,10 +69,11 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=main)
 
 
-def _tag(env: str, lmbda: float, seed: int, k: int, n: int, relabel: bool, rs_fit: str = "full",
-         rs_scaled: bool = False, extra: str = "") -> str:
+def _tag(env: str, lmbda: float, seed: int, k: int, n: int, relabel: bool, rs_fit: str = "incremental",
+         rs_scaled: bool | None = None, extra: str = "") -> str:
+    scaled = "" if rs_scaled is None else ("-rsscaled" if rs_scaled else "-rsraw")
     return (f"{env}-l{lmbda:g}-s{seed}-k{k}-n{n}{'' if relabel else '-norelabel'}"
-            f"{'' if rs_fit == 'full' else '-rs' + rs_fit}{'-rsscaled' if rs_scaled else ''}{extra}")
+            f"{'' if rs_fit == 'incremental' else '-rs' + rs_fit}{scaled}{extra}")
 
 
 def _overrides_tag(args: argparse.Namespace) -> str:
@@ -80,7 +83,8 @@ def _overrides_tag(args: argparse.Namespace) -> str:
              ("se", args.summary_episodes), ("b0", args.b0_episodes))
     tag = "".join(f"-{short}{v}" for short, v in given if v is not None)
     user = getattr(args, "user", "default")
-    return (tag + ("-b0full" if getattr(args, "b0_windows", "all") == "full" else "")
+    b0 = getattr(args, "b0_windows", None)
+    return (tag + (f"-b0{b0}" if b0 else "")
             + (f"-rs{args.rule_scope}" if getattr(args, "rule_scope", None) else "")
             + ("" if user == "default" else f"-u{user}"))
 
@@ -142,8 +146,8 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
     base = {"env": args.env, "k": k, "n": n, "m": args.m, "l": args.l, "p": args.p,
             "eval_episodes": args.eval_episodes or 100, "summary_episodes": args.summary_episodes or 50,
             "b0_episodes": args.b0_episodes, "relabel": not args.no_relabel, "artifacts": artifacts,
-            "rs_fit": getattr(args, "rs_fit", "full"), "rs_scale_inputs": bool(getattr(args, "rs_scale_inputs", False)),
-            "b0_windows": getattr(args, "b0_windows", "all"), "user": getattr(args, "user", "default"),
+            "rs_fit": getattr(args, "rs_fit", "incremental"), "rs_scale_inputs": getattr(args, "rs_scale_inputs", None),
+            "b0_windows": getattr(args, "b0_windows", None), "user": getattr(args, "user", "default"),
             "rule_scope": getattr(args, "rule_scope", None), "n_envs": n_envs}
     try:
         task.user(base["user"])  # an unknown --user fails here, before anything trains

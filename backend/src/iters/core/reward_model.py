@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -16,7 +17,31 @@ import numpy as np
 import torch
 from torch import nn
 
-__all__ = ["RewardModel", "configure_torch_threads", "buffer_arrays"]
+__all__ = ["RewardModel", "RefitPlan", "FIT_MODES", "configure_torch_threads", "refit_threads", "new_reward_model",
+           "buffer_arrays"]
+
+#: R_s optimizers: the reference's RMSprop, or Adam (the incremental refit's: it converges in far fewer rows).
+OPTIMIZERS: dict[str, Callable[..., torch.optim.Optimizer]] = {"rmsprop": torch.optim.RMSprop,
+                                                              "adam": torch.optim.Adam}
+
+#: "incremental": changed rows + rehearsal until validation stalls (default); "full": the reference's
+#: 20 epochs over all of B.
+FIT_MODES = ("incremental", "full")
+
+
+@dataclass(frozen=True)
+class RefitPlan:
+    """How much an incremental refit trains (see :meth:`RewardModel.fit_incremental`)."""
+
+    rows_per_epoch: int = 16384  # changed rows per epoch
+    rehearsal: float = 1.0  # unchanged rows per epoch, relative to the changed ones
+    min_rehearsal: int = 4096
+    max_epochs: int = 20
+    patience: int = 2
+    min_improvement: float = 0.02
+    target_loss: float = 0.01  # stop once the validation MSE is this low (R_s within ~0.1 of -M)
+    plateau_lr_factor: float = 0.5  # the learning rate shrinks by this after an epoch without improvement
+    val_rows: int = 4096  # validation rows held out of each part, at most
 
 
 def configure_torch_threads(n: int | None = None) -> int:
@@ -30,6 +55,32 @@ def configure_torch_threads(n: int | None = None) -> int:
     if torch.get_num_threads() != n:
         torch.set_num_threads(n)
     return n
+
+
+def refit_threads(requested: int | None = None) -> int:
+    """Torch threads for an R_s refit: ``requested``, or every CPU this process may use while the
+    1-minute load average leaves them idle (else 1).
+
+    The fit's result does not depend on the thread count (tests/core/test_reward_model.py), only its
+    speed: two threads on an idle second core are ≈ 1.4× faster, but spin against a busy one and can be
+    slower than one, hence the load check.
+    """
+    if requested is not None:
+        return max(1, int(requested))
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    others = max(0.0, os.getloadavg()[0] - 1.0)  # one unit of the load is this process's own past work
+    return max(1, min(cpus, round(cpus - others)))
+
+
+def new_reward_model(input_size: int, mode: str, seed: int = 0,
+                     input_bounds: tuple[np.ndarray, np.ndarray] | None = None) -> "RewardModel":
+    """A fresh R_s for a run's refit mode: the reference's RMSprop (lr 1e-3) for ``"full"``, Adam
+    (lr 3e-3) for ``"incremental"``, whose refits stop after a few epochs."""
+    if mode not in FIT_MODES:
+        raise ValueError(f"rs_fit must be one of {', '.join(FIT_MODES)}, not {mode!r}")
+    if mode == "full":
+        return RewardModel(input_size, seed=seed, input_bounds=input_bounds)
+    return RewardModel(input_size, seed=seed, lr=3e-3, optimizer="adam", input_bounds=input_bounds)
 
 
 def buffer_arrays(buffer: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -65,7 +116,9 @@ class RewardModel:
 
     def __init__(self, input_size: int, seed: int = 0, epochs: int = 20, batch_size: int = 512,
                  lr: float = 1e-3, val_fraction: float = 0.2,
-                 input_bounds: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+                 input_bounds: tuple[np.ndarray, np.ndarray] | None = None, optimizer: str = "rmsprop") -> None:
+        if optimizer not in OPTIMIZERS:
+            raise ValueError(f"optimizer must be one of {', '.join(OPTIMIZERS)}, not {optimizer!r}")
         self.input_size = int(input_size)
         self.seed = int(seed)
         self.epochs = epochs
@@ -87,13 +140,14 @@ class RewardModel:
             if np.shape(low) != (self.input_size,) or np.shape(high) != (self.input_size,):
                 raise ValueError(f"input_bounds must be two arrays of shape ({self.input_size},)")
             self.net.insert(0, InputScale(low, high))
-        self.optimizer = torch.optim.RMSprop(self.net.parameters(), lr=self.lr)
+        self.optimizer_name = optimizer
+        self.optimizer = OPTIMIZERS[optimizer](self.net.parameters(), lr=self.lr)
         self.n_fits = 0
         self.version = 0  # bumped whenever the weights change (fit, load): invalidates fast forwards
         self.net.eval()
 
     # ------------------------------------------------------------------ training
-    def fit(self, buffer: Any, changed: np.ndarray | None = None) -> dict[str, float]:
+    def fit(self, buffer: Any, changed: np.ndarray | None = None, plan: RefitPlan | None = None) -> dict[str, float]:
         """Train on the buffer (windows -> -M); returns train/val MSE and N.
 
         ``changed`` (row indices that are new or whose M changed since the last fit) switches a model
@@ -101,8 +155,8 @@ class RewardModel:
         (the reference's behaviour).
         """
         x_np, m_np = buffer_arrays(buffer)
-        if changed is not None and self.n_fits > 0:
-            return self.fit_incremental(x_np, -m_np, changed)
+        if changed is not None:
+            return self.fit_incremental(x_np, -m_np, changed, plan)
         return self.fit_arrays(x_np, -m_np)
 
     def fit_arrays(self, x_np: np.ndarray, y_np: np.ndarray) -> dict[str, float]:
@@ -117,37 +171,62 @@ class RewardModel:
         return self._train(x_np, y_np, lambda _epoch: train_idx, val_idx, n)
 
     def fit_incremental(self, x_np: np.ndarray, y_np: np.ndarray, changed: np.ndarray,
-                        rehearsal: float = 1.0, min_rehearsal: int = 4096) -> dict[str, float]:
-        """Continue from the current weights on the ``changed`` rows plus rehearsal of the others.
+                        plan: "RefitPlan | None" = None) -> dict[str, float]:
+        """Continue from the current weights where B changed, rehearsing the rest, until validation stalls.
 
-        Each epoch trains on the changed rows (minus their validation share) and a fresh random sample
-        of the unchanged rows, ``max(rehearsal * len(changed), min_rehearsal)`` of them, so the old
-        targets stay learnt while a refit costs O(changed) instead of O(|B|). The validation set is the
-        same split of both parts (the unchanged part capped to the rehearsal size).
+        An epoch is a window of at most ``plan.rows_per_epoch`` changed rows (a fresh permutation, taken
+        in turn, so every changed row is seen once every ⌈changed / rows_per_epoch⌉ epochs) plus a new
+        random sample of the unchanged rows, ``max(plan.rehearsal × that, plan.min_rehearsal)`` of them,
+        so the old targets stay learnt while a refit costs what changed instead of O(|B|). Validation
+        holds out ``val_fraction`` of both parts (each capped at ``plan.val_rows``); its loss weights the
+        two parts by their share of B, so it estimates the MSE over all of B like the full refit's. The
+        fit stops once that loss has not improved by ``plan.min_improvement`` (relative) for
+        ``plan.patience`` epochs, or after ``plan.max_epochs``, and keeps the best epoch's weights.
+        The row budget, not a clock, decides, so a refit is the same on any machine.
         """
+        plan = plan or RefitPlan()
         n = self._check(x_np)
         changed = np.unique(np.asarray(changed, dtype=np.int64))
         if n == 0 or len(changed) == 0:
-            return {"train_loss": float("nan"), "val_loss": float("nan"), "n": n, "n_per_epoch": 0}
+            return {"train_loss": float("nan"), "val_loss": float("nan"), "n": n, "n_per_epoch": 0,
+                    "epochs": 0, "rows_trained": 0}
         rng = np.random.default_rng(self.seed + 7919 * self.n_fits)
         is_changed = np.zeros(n, bool)
         is_changed[changed] = True
         old = np.flatnonzero(~is_changed)
-        n_old = min(len(old), max(int(rehearsal * len(changed)), min_rehearsal))
-        new_perm = rng.permutation(changed)
-        old_perm = rng.permutation(old)
-        nv_new = int(round(len(new_perm) * self.val_fraction))
-        nv_old = int(round(n_old * self.val_fraction))
-        val_idx = np.concatenate([new_perm[:nv_new], old_perm[:nv_old]])
-        new_tr, old_pool = new_perm[nv_new:], old_perm[nv_old:]
-        per_epoch = n_old - nv_old
+        new_perm, old_perm = rng.permutation(changed), rng.permutation(old)
+        nv_new = min(int(round(len(new_perm) * self.val_fraction)), plan.val_rows)
+        nv_old = min(int(round(len(old_perm) * self.val_fraction)), plan.val_rows)
+        val_new, new_tr = new_perm[:nv_new], new_perm[nv_new:]
+        val_old, old_pool = old_perm[:nv_old], old_perm[nv_old:]
+        w_new = len(changed) / n  # the parts' shares of B weight their validation losses
+        take = min(len(new_tr), plan.rows_per_epoch)
+        n_old = min(len(old_pool), max(int(round(plan.rehearsal * take)), plan.min_rehearsal))
+        order = {"perm": rng.permutation(new_tr), "pos": 0}
 
         def rows(_epoch: int) -> np.ndarray:
-            return np.concatenate([new_tr, rng.choice(old_pool, per_epoch, replace=False)]) \
-                if per_epoch and len(old_pool) else new_tr
+            perm, pos = order["perm"], order["pos"]
+            if pos + take > len(perm):  # wrap around with a fresh order
+                perm, pos = rng.permutation(new_tr), 0
+            order["perm"], order["pos"] = perm, pos + take
+            part = perm[pos:pos + take]
+            return np.concatenate([part, rng.choice(old_pool, n_old, replace=False)]) if n_old else part
 
-        res = self._train(x_np, y_np, rows, val_idx, n)
-        res["n_per_epoch"] = len(new_tr) + (per_epoch if len(old_pool) else 0)
+        def val_loss(net_out: Callable[[np.ndarray], torch.Tensor], y: torch.Tensor) -> float:
+            parts = [(w_new, val_new), (1.0 - w_new, val_old)]
+            loss, weight = 0.0, 0.0
+            for w, idx in parts:
+                if len(idx) and w > 0:
+                    vi = torch.from_numpy(idx)
+                    loss += w * float(torch.mean((net_out(vi) - y[vi]) ** 2))
+                    weight += w
+            return loss / weight if weight else float("nan")
+
+        res = self._train(x_np, y_np, rows, None, n, epochs=plan.max_epochs, val_fn=val_loss,
+                          patience=plan.patience, min_improvement=plan.min_improvement,
+                          target_loss=plan.target_loss, plateau_lr_factor=plan.plateau_lr_factor)
+        res["n_per_epoch"] = take + n_old
+        res["changed"] = int(len(changed))
         return res
 
     def _check(self, x_np: np.ndarray) -> int:
@@ -156,18 +235,33 @@ class RewardModel:
         return int(x_np.shape[0])
 
     def _train(self, x_np: np.ndarray, y_np: np.ndarray, epoch_rows: Callable[[int], np.ndarray],
-               val_idx: np.ndarray, n: int) -> dict[str, float]:
-        """``epochs`` passes of minibatch RMSprop over ``epoch_rows(epoch)``; MSE on ``val_idx``."""
+               val_idx: np.ndarray | None, n: int, epochs: int | None = None,
+               val_fn: Callable[[Callable[[torch.Tensor], torch.Tensor], torch.Tensor], float] | None = None,
+               patience: int | None = None, min_improvement: float = 0.0,
+               target_loss: float = 0.0, plateau_lr_factor: float = 1.0) -> dict[str, float]:
+        """Minibatch RMSprop over ``epoch_rows(epoch)`` for ``epochs`` (default ``self.epochs``) epochs.
+
+        Without ``patience``: a fixed number of epochs, then the MSE on ``val_idx`` (the reference).
+        With it: ``val_fn`` after every epoch; stop after ``patience`` epochs without a relative
+        improvement of ``min_improvement``, or once it is below ``target_loss``, and restore the best
+        epoch's weights.
+        """
         x = torch.from_numpy(np.ascontiguousarray(x_np, dtype=np.float32))
         y = torch.from_numpy(np.ascontiguousarray(y_np, dtype=np.float32)).reshape(-1, 1)
         gen = torch.Generator().manual_seed(self.seed + self.n_fits)
         loss_fn = nn.MSELoss()
-        self.net.train()
-        train_loss = float("nan")
-        for epoch in range(self.epochs):
+        epochs = self.epochs if epochs is None else int(epochs)
+
+        def evaluate(idx: torch.Tensor) -> torch.Tensor:
+            return self.net(x[idx])
+
+        train_loss, best, best_state, since_best = float("nan"), float("inf"), None, 0
+        done, rows_trained, history = 0, 0, []
+        for epoch in range(epochs):
             idx = torch.from_numpy(np.asarray(epoch_rows(epoch), dtype=np.int64))
             idx = idx[torch.randperm(len(idx), generator=gen)]
             x_ep, y_ep = x[idx], y[idx]
+            self.net.train()
             total, count = 0.0, 0
             for s in range(0, len(idx), self.batch_size):
                 xb, yb = x_ep[s:s + self.batch_size], y_ep[s:s + self.batch_size]
@@ -178,15 +272,40 @@ class RewardModel:
                 total += float(loss.detach()) * len(xb)
                 count += len(xb)
             train_loss = total / max(count, 1)
+            done, rows_trained = epoch + 1, rows_trained + count
+            if patience is None or val_fn is None:
+                continue
+            self.net.eval()
+            with torch.inference_mode():
+                v = val_fn(evaluate, y)
+            history.append(v)
+            if v < best * (1.0 - min_improvement) or best_state is None:
+                since_best = 0
+            else:
+                since_best += 1
+                for group in self.optimizer.param_groups:
+                    group["lr"] *= plateau_lr_factor
+            if v < best:
+                best, best_state = v, {k: t.detach().clone() for k, t in self.net.state_dict().items()}
+            if since_best >= patience or best <= target_loss:
+                break
+        if best_state is not None:
+            self.net.load_state_dict(best_state)
+        for group in self.optimizer.param_groups:  # the next refit starts at the base rate again
+            group["lr"] = self.lr
         self.net.eval()
         self.n_fits += 1
         self.version += 1
-        val_loss = float("nan")
-        if len(val_idx):
+        res = {"train_loss": train_loss, "val_loss": float("nan"), "n": n, "epochs": done,
+               "rows_trained": rows_trained}
+        if patience is not None and val_fn is not None:
+            res["val_loss"] = best
+            res["val_history"] = history
+        elif val_idx is not None and len(val_idx):
             with torch.inference_mode():
                 vi = torch.from_numpy(np.asarray(val_idx, dtype=np.int64))
-                val_loss = float(loss_fn(self.net(x[vi]), y[vi]))
-        return {"train_loss": train_loss, "val_loss": val_loss, "n": n}
+                res["val_loss"] = float(loss_fn(self.net(x[vi]), y[vi]))
+        return res
 
     # ---------------------------------------------------------------- inference
     def predict(self, windows: np.ndarray) -> np.ndarray:
@@ -230,7 +349,8 @@ class RewardModel:
         return {"input_size": self.input_size, "seed": self.seed, "n_fits": self.n_fits,
                 "net": self.net.state_dict(), "optimizer": self.optimizer.state_dict(),
                 "hparams": {"epochs": self.epochs, "batch_size": self.batch_size, "lr": self.lr,
-                            "val_fraction": self.val_fraction}, "scaled": self.scaled}
+                            "val_fraction": self.val_fraction, "optimizer": self.optimizer_name},
+                "scaled": self.scaled}
 
     def save(self, path: str | Path) -> None:
         """Atomic save (tmp file + os.replace)."""

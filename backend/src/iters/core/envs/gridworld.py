@@ -128,6 +128,9 @@ def build_task() -> TaskSpec:
             "k": 20000, "n": 50, "m": 10, "l": 5, "p": 10000, "lmbda": 0.1,
             "lambdas": [0.01, 0.05, 0.1, 0.2], "gamma": 0.98, "noise_std": 0.001,
             "b0_episodes": 100, "b0_policy": "random", "dqn": dqn_defaults(0.98), "env_kwargs": {},
+            # B⁽⁰⁾ of length-l windows only: R_s then has no unmarked short windows and penalises them,
+            # which reproduces the published curves (docs/ARCHITECTURE.md, "B⁽⁰⁾ windows")
+            "b0_windows": "full",
         },
         explanation_kinds=("feature", "action", "rule"),
         has_true_reward=True,
