@@ -222,3 +222,14 @@ def augment_marks(marks: Sequence[tuple[Any, int, int, object]], codec: WindowCo
         first.others = rejected[1:]
         raise first
     return out
+
+
+def check_mark(states: np.ndarray, actions: np.ndarray, start: int, end: int, explanation: object,
+               codec: WindowCodec, rng: np.random.Generator, rule_scope: str = "marked") -> None:
+    """Raise :class:`MarkRejected` (or ``RuleError``) when :func:`augment_mark` could not use this mark.
+
+    The same code with no copies made: the range and length, known features, a rule holding on the
+    marked steps and, in rule scope ``"window"``, a padding of the window that makes it hold. The API
+    runs it when a mark is sent, so that the worker does not meet the problem at the submit.
+    """
+    augment_mark(states, actions, start, end, explanation, codec, 0, rng, rule_scope=rule_scope)

@@ -20,6 +20,8 @@ stock; the first reset, a reset mid-episode, or ``reset(options={"stock": s})`` 
 """
 from __future__ import annotations
 
+import math
+import numbers
 from typing import Any
 
 import gymnasium as gym
@@ -33,6 +35,7 @@ MAX_STOCK = 50
 ORDER_SIZES = (0, 10, 20, 30, 40)
 DAYS = 15  # reference: 14 + 1 (see module docstring)
 DEMAND_MEAN = 10.0
+MAX_DEMAND_MEAN = 10_000.0  # 200 times the largest stock: anything above is not an inventory to manage
 PRICE, COST, UNMET_COST = 2.0, 1.0, 1.0
 WEEK, MAX_ORDERS, ORDER_PENALTY = 7, 5, 10.0
 
@@ -44,8 +47,13 @@ class InventoryEnv(gym.Env):
 
     def __init__(self, demand_mean: float = DEMAND_MEAN, days: int = DAYS, max_stock: int = MAX_STOCK,
                  initial_stock: int = MAX_STOCK, carry_stock: bool = True):
+        if not isinstance(demand_mean, numbers.Real) or isinstance(demand_mean, bool):
+            raise TypeError(f"demand_mean must be a number, got {type(demand_mean).__name__}")
         if demand_mean < 0:
             raise ValueError(f"demand_mean must be >= 0, got {demand_mean}")
+        if not math.isfinite(demand_mean) or demand_mean > MAX_DEMAND_MEAN:
+            raise ValueError(f"demand_mean must be a finite number of at most {MAX_DEMAND_MEAN:g} items per day, "
+                             f"got {demand_mean:g}")
         if days < 1:
             raise ValueError(f"days must be >= 1, got {days}")
         if not 0 <= initial_stock <= max_stock:

@@ -185,3 +185,34 @@ def matching_steps(rule: "Rule", states: np.ndarray, actions: np.ndarray, window
     diff[:nw] += ok
     diff[w:w + nw] -= ok
     return np.cumsum(diff)[:t] > 0
+
+
+def condition_values(rule: "Rule", states: np.ndarray, actions: np.ndarray,
+                     feature_index: Mapping[str, int] | None = None) -> list[tuple[str, float]]:
+    """The value of each ``AGG(expr)`` of the rule over one window's steps, for messages such as
+    "COUNT(action > 0) = 3": (``"COUNT(expr)"`` as written, value; NaN = undefined), in rule order.
+
+    ``states`` (L, d) or (L+1, d) and ``actions`` (L,) are the window's steps.
+    """
+    actions = np.asarray(actions)
+    steps = actions.shape[0]
+    fi = feature_index if feature_index is not None else rule.default_feature_index()
+    ctx = _Ctx(np.asarray(states)[None, :steps], actions[None].astype(np.float64), fi)
+    valid = np.ones((1, steps), dtype=bool)
+    out: list[tuple[str, float]] = []
+    todo: list[A.Cond] = [rule.ast]
+    while todo:
+        node = todo.pop(0)
+        if isinstance(node, A.Condition):
+            is_bool = node.expr.type == "bool"
+            with np.errstate(all="ignore"):
+                v = np.broadcast_to(np.asarray(_expr(node.expr, ctx), dtype=bool if is_bool else np.float64),
+                                    valid.shape)
+                value = float(_aggregate(node.agg, v, is_bool, valid)[0])
+            text = rule.text[node.expr.span.pos:node.expr.span.end]
+            out.append((f"{node.agg.upper()}({text})", value))
+        elif isinstance(node, (A.RuleAnd, A.RuleOr)):
+            todo[:0] = [node.left, node.right]
+        elif isinstance(node, A.RuleNot):
+            todo.insert(0, node.arg)
+    return out
