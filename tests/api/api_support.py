@@ -49,9 +49,9 @@ def _pg_available() -> bool:
 class World:
     """The app under test plus direct store access to play the worker's part."""
 
-    def __init__(self, url: str, auth_required: bool = False) -> None:
-        self.settings = Settings(database_url=url, auth_required=auth_required, secret_key="test-secret-123456",
-                                 max_body_bytes=200_000)
+    def __init__(self, url: str, auth_required: bool = False, **settings: Any) -> None:
+        self.settings = Settings(**{"database_url": url, "auth_required": auth_required,
+                                    "secret_key": "test-secret-123456", "max_body_bytes": 200_000, **settings})
         self.queue = RecordingQueue()
         self.engine = make_engine(url)
         self.app = create_app(self.settings, self.queue, engine=self.engine, events_poll_s=0.05)
@@ -99,3 +99,20 @@ class World:
         self.engine.dispose()
 
 
+
+
+def inventory_summary(world: World, run_id: int, actions: list[list[int]], index: int = 1) -> None:
+    """Save Inventory trajectories with the given daily actions (0 = buy nothing) as iteration ``index``'s
+    summary, awaiting feedback."""
+    trajs = []
+    for acts in actions:
+        T = len(acts)
+        stock = np.clip(np.arange(T + 1) * 3 % 50, 0, 50).astype(np.float32)[:, None]
+        trajs.append(Trajectory(states=stock, actions=np.asarray(acts, dtype=np.int64), env_rewards=np.zeros(T),
+                                true_rewards=np.zeros(T), train_rewards=np.zeros(T),
+                                frames=[{"day": d} for d in range(T + 1)]))
+    with world.sessions() as s:
+        it_repo.ensure_iteration(s, run_id, index)
+        it_repo.set_iteration_status(s, run_id, index, "training")
+        it_repo.save_summary(s, run_id, index, trajs)
+        it_repo.set_iteration_status(s, run_id, index, "awaiting_feedback")

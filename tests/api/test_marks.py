@@ -125,7 +125,8 @@ def test_edit_and_delete_a_mark(world: World) -> None:
 def test_worker_reads_the_marks_as_core_specs(world: World) -> None:
     run_id, trajs = _setup(world)
     _mark(world, run_id, trajs[1]["id"], 2, 4, {"kind": "feature", "features": ["agent_y"]})
-    _mark(world, run_id, trajs[0]["id"], 0, 0, {"kind": "rule", "rule": "COUNT(action > 0) > 5"})
+    # a rule that holds on the marked step (step 0 moves forward, action 0)
+    assert _mark(world, run_id, trajs[0]["id"], 0, 0, {"kind": "rule", "rule": "COUNT(action == 0) >= 1"}).status_code == 201
     from iters.core.explanations import FeatureExplanation, RuleExplanation
     from iters.store import iterations as it_repo
 
@@ -133,7 +134,7 @@ def test_worker_reads_the_marks_as_core_specs(world: World) -> None:
         specs = it_repo.mark_specs_for_iteration(s, run_id, 1)
     assert [(m.trajectory, m.start, m.end) for m in specs] == [(1, 2, 4), (0, 0, 0)]
     assert specs[0].explanation == FeatureExplanation(("agent_y",))
-    assert specs[1].explanation == RuleExplanation("COUNT(action > 0) > 5")
+    assert specs[1].explanation == RuleExplanation("COUNT(action == 0) >= 1")
 
 
 def test_concurrent_marks_are_all_stored(world: World) -> None:

@@ -24,6 +24,13 @@ def test_api_process_imports_no_training_stack(tmp_path) -> None:
         run = c.post("/api/v1/runs", json={{"env": "highway", "k": 10}}).json()
         c.post("/api/v1/rules/validate", json={{"env": "highway", "rule": "COUNT(y != prev(y)) > 2"}})
         c.get(f"/api/v1/runs/{{run['id']}}/export")
+        # send-time checks: env kwargs build the env, a rule mark is checked by the augmentation's code
+        assert c.post("/api/v1/runs", json={{"env": "inventory", "env_kwargs": {{"demand_mean": 20.0}}}}).status_code == 201
+        from iters.api.checks import rule_mark_problem
+        from iters.core.envs.registry import get_task
+        steps = [{{"features": {{"stock": 5.0}}, "action": a}} for a in (1, 0, 1)]
+        assert "does not hold" in rule_mark_problem(get_task("inventory"), 7, 1, steps, {{"features": {{"stock": 5.0}}}},
+                                                    0, 2, "COUNT(action > 0) > 2")
         bad = [m for m in ("torch", "stable_baselines3", "highway_env") if m in sys.modules]
         print("LOADED", bad)
         sys.exit(1 if bad else 0)

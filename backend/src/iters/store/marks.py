@@ -7,10 +7,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from iters.store.models import Iteration, Mark, TrajectoryRow
+from iters.store.models import Iteration, Mark, TrajectoryRow, User
 
 
 def lock_iteration(session: Session, iteration_id: int) -> Iteration | None:
@@ -49,6 +49,44 @@ def get_mark(session: Session, iteration_id: int, mark_id: int) -> Mark | None:
 def list_marks(session: Session, iteration_id: int) -> list[Mark]:
     """The marks of an iteration, oldest first."""
     return list(session.scalars(select(Mark).where(Mark.iteration_id == iteration_id).order_by(Mark.id)))
+
+
+def list_marks_with_authors(session: Session, iteration_id: int) -> list[tuple[Mark, int, str | None]]:
+    """The marks of an iteration, oldest first, each with its trajectory's rank and its author's name
+    (one query, however many marks and authors)."""
+    rows = session.execute(
+        select(Mark, TrajectoryRow.rank, User.name)
+        .join(TrajectoryRow, Mark.trajectory_id == TrajectoryRow.id)
+        .outerjoin(User, Mark.author_id == User.id)
+        .where(Mark.iteration_id == iteration_id)
+        .order_by(Mark.id)
+    ).all()
+    return [(m, int(r), name) for m, r, name in rows]
+
+
+def mark_by_idempotency_key(session: Session, iteration_id: int, key: str) -> Mark | None:
+    """The iteration's mark made by the POST with this ``Idempotency-Key``, or None."""
+    return session.scalars(
+        select(Mark).where(Mark.iteration_id == iteration_id, Mark.idempotency_key == key)
+    ).first()
+
+
+def count_marks(session: Session, iteration_id: int) -> int:
+    """How many marks the iteration has."""
+    return int(session.scalar(select(func.count()).select_from(Mark).where(Mark.iteration_id == iteration_id)) or 0)
+
+
+def authored_marks_of_run(session: Session, run_id: int) -> list[tuple[Mark, int, int, str | None]]:
+    """Every mark of a run with its iteration index, trajectory rank and author name, for export."""
+    rows = session.execute(
+        select(Mark, Iteration.index, TrajectoryRow.rank, User.name)
+        .join(Iteration, Mark.iteration_id == Iteration.id)
+        .join(TrajectoryRow, Mark.trajectory_id == TrajectoryRow.id)
+        .outerjoin(User, Mark.author_id == User.id)
+        .where(Iteration.run_id == run_id)
+        .order_by(Iteration.index, Mark.id)
+    ).all()
+    return [(m, int(i), int(r), name) for m, i, r, name in rows]
 
 
 def marks_of_run(session: Session, run_id: int) -> list[tuple[Mark, int, int]]:

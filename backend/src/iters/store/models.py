@@ -187,7 +187,8 @@ class Mark(Base):
     """A marked inclusive step range of one trajectory with its explanation (feature|action|rule)."""
 
     __tablename__ = "marks"
-    __table_args__ = NEVER_REUSE_IDS
+    __table_args__ = (Index("uq_marks_iteration_idempotency_key", "iteration_id", "idempotency_key", unique=True),
+                      NEVER_REUSE_IDS)
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     iteration_id: Mapped[int] = mapped_column(
@@ -203,6 +204,10 @@ class Mark(Base):
     # pending (not used yet), applied (learned from), rejected (the worker could not use it: ``reason``)
     status: Mapped[str] = mapped_column(String(16), default="pending", server_default="pending")
     reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+    # the client's Idempotency-Key of the POST that made the mark, with a digest of its body: a retry
+    # of that request returns this mark (unique per iteration; null without a key)
+    idempotency_key: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    idempotency_hash: Mapped[str | None] = mapped_column(String(64), nullable=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(
         UTCDateTime(), default=utcnow, onupdate=utcnow

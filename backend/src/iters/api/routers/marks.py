@@ -1,13 +1,17 @@
 """Marks: add, list, edit and remove marked step ranges with explanations (rules of the game)."""
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Response
-from sqlalchemy import and_, bindparam, insert, select
+from fastapi import APIRouter, Header, Response
+from sqlalchemy import and_, bindparam, func, insert, select
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from iters.api.checks import rule_mark_problem
 from iters.api.deps import DbSession, ReadSession, State, UserDep
 from iters.api.errors import conflict, invalid, not_found, responses
 from iters.api.routers.common import IterIndex, ObjId, RunId, mark_out, owned_iteration
@@ -101,20 +105,40 @@ def _trajectory(session: Session, it: Iteration | IterRef, trajectory_id: int) -
     return TrajectoryRef(int(row[0]), int(row[1]), int(row[2]))
 
 
+def check_rule_holds(session: Session, task: TaskSpec | None, l: int, trajectory_id: int,  # noqa: E741
+                     start: int, end: int, explanation: dict[str, Any]) -> None:
+    """A rule explanation must be one the worker can learn from on these steps (422 saying why not)."""
+    if task is None or explanation.get("kind") != "rule":
+        return
+    row = session.execute(select(TrajectoryRow.steps, TrajectoryRow.final)
+                          .where(TrajectoryRow.id == trajectory_id)).first()
+    if row is None:  # pragma: no cover - the trajectory was checked just before
+        return
+    problem = rule_mark_problem(task, l, trajectory_id, row[0] or [], row[1] or {}, start, end, explanation["rule"])
+    if problem is not None:
+        raise invalid(problem, field="explanation.rule")
+
+
+def _body_digest(body: MarkIn) -> str:
+    return hashlib.sha256(json.dumps(body.model_dump(mode="json"), sort_keys=True,
+                                     separators=(",", ":")).encode()).hexdigest()
+
+
 @router.get("/runs/{run_id}/iterations/{index}/marks", response_model=MarkList, responses=responses())
 def list_marks(run_id: RunId, index: IterIndex, session: ReadSession, user: UserDep) -> MarkList:
     _, it = owned_iteration(session, run_id, index, user.id)
-    ranks = {int(i): int(r) for i, r in session.execute(
-        select(TrajectoryRow.id, TrajectoryRow.rank).where(TrajectoryRow.iteration_id == it.id))}
-    items = [mark_out(session, m, index, ranks.get(m.trajectory_id, 0)) for m in marks_repo.list_marks(session, it.id)]
+    items = [mark_out(session, m, index, rank, author)
+             for m, rank, author in marks_repo.list_marks_with_authors(session, it.id)]
     return MarkList(items=items, total=len(items))
 
 
-# Built once (hot path): the run, its iteration (row-locked against a concurrent submit) and the
-# named trajectory if it belongs to that iteration; then INSERT ... RETURNING.
+# Built once (hot path): the run, its iteration (row-locked against a concurrent submit), its number
+# of marks and the named trajectory if it belongs to that iteration; then INSERT ... RETURNING.
+_MARK_COUNT = (select(func.count()).select_from(Mark).where(Mark.iteration_id == Iteration.id)
+               .correlate(Iteration).scalar_subquery())
 _MARK_CONTEXT = (
     select(Run.id, Run.status, Run.l, Run.env, Iteration.id, Iteration.status,
-           TrajectoryRow.id, TrajectoryRow.rank, TrajectoryRow.length)
+           TrajectoryRow.id, TrajectoryRow.rank, TrajectoryRow.length, _MARK_COUNT)
     .join(Iteration, Iteration.run_id == Run.id)
     .outerjoin(TrajectoryRow, and_(TrajectoryRow.iteration_id == Iteration.id,
                                    TrajectoryRow.id == bindparam("trajectory_id")))
@@ -125,11 +149,24 @@ _MARK_CONTEXT = (
 _MARK_INSERT = insert(Mark).returning(Mark.id, Mark.created_at, Mark.updated_at)
 
 
+# Typed ``str`` (not ``str | None``): the schema of a header that may be left out is a plain string.
+IdempotencyKey = Annotated[str, Header(
+    alias="Idempotency-Key", min_length=1, max_length=200, pattern=r"^[\x21-\x7e]+$",
+    description="any unique string of printable ASCII (e.g. a UUID): sending the same request with the same "
+                "key again returns the mark it made instead of adding another (a retry after a lost answer)")]
+
+
 @router.post("/runs/{run_id}/iterations/{index}/marks", response_model=MarkOut, status_code=201,
              responses=responses(409))
 def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, session: DbSession,
-             user: UserDep) -> MarkOut:
-    """Mark steps start_step..end_step (inclusive, at most l) of one trajectory and explain why."""
+             user: UserDep, response: Response,
+             idempotency_key: IdempotencyKey = None) -> MarkOut:  # type: ignore[assignment]
+    """Mark steps start_step..end_step (inclusive, at most l) of one trajectory and explain why.
+
+    A rule explanation must hold on the marked steps (checked as the worker will). With an
+    ``Idempotency-Key``, a repeat of the request answers the mark it made (as it is now), also after
+    the submit; the same key with another body is a 422.
+    """
     conn = session.connection()
     row = conn.execute(_MARK_CONTEXT, {"run_id": run_id, "owner_id": user.id, "index": index,
                                        "trajectory_id": body.trajectory_id}).first()
@@ -138,20 +175,53 @@ def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, sessio
         raise not_found(f"iteration {index} of run {run_id}")  # pragma: no cover - raised above
     run = RunRef(int(row[0]), row[1], int(row[2]), row[3])
     it = IterRef(int(row[4]), row[5], index)
+    digest = _body_digest(body) if idempotency_key is not None else None
+    if idempotency_key is not None:
+        replay = _replay(session, it, index, idempotency_key, digest, response)
+        if replay is not None:
+            return replay
     _require_open(run, it)
+    limit = state.settings.max_marks_per_iteration
+    if int(row[9]) >= limit:
+        raise conflict(f"iteration {index} already has {int(row[9])} marks, and one iteration takes at most "
+                       f"{limit}: edit or delete marks, or submit the feedback")
     if row[6] is None:
         _trajectory(session, it, body.trajectory_id)  # raises the 422 listing the valid ids
     traj = TrajectoryRef(int(row[6]), int(row[7]), int(row[8]))
     check_range(run, traj, body.start_step, body.end_step)
     explanation = body.explanation.model_dump()
-    check_explanation(state.catalog.get_task(run.env), explanation)
-    mark_id, created, updated = conn.execute(_MARK_INSERT, {
-        "iteration_id": it.id, "trajectory_id": traj.id, "start_step": body.start_step,
-        "end_step": body.end_step, "explanation": explanation, "author_id": user.id}).one()
-    session.commit()
+    task = state.catalog.get_task(run.env)
+    check_explanation(task, explanation)
+    check_rule_holds(session, task, run.l, traj.id, body.start_step, body.end_step, explanation)
+    try:
+        mark_id, created, updated = conn.execute(_MARK_INSERT, {
+            "iteration_id": it.id, "trajectory_id": traj.id, "start_step": body.start_step,
+            "end_step": body.end_step, "explanation": explanation, "author_id": user.id,
+            "idempotency_key": idempotency_key, "idempotency_hash": digest}).one()
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        if idempotency_key is not None:  # the same key sent twice at once: the other request stored it
+            replay = _replay(session, it, index, idempotency_key, digest, response)
+            if replay is not None:
+                return replay
+        raise
     return MarkOut(id=int(mark_id), iteration=index, trajectory_id=traj.id, trajectory_rank=traj.rank,
                    start_step=body.start_step, end_step=body.end_step, explanation=explanation,
                    author=user.name, created_at=created, updated_at=updated)
+
+
+def _replay(session: Session, it: IterRef, index: int, key: str, digest: str | None,
+            response: Response) -> MarkOut | None:
+    """The mark an earlier request with this Idempotency-Key made (422 if its body differed), or None."""
+    earlier = marks_repo.mark_by_idempotency_key(session, it.id, key)
+    if earlier is None:
+        return None
+    if earlier.idempotency_hash != digest:
+        raise invalid(f"Idempotency-Key {key!r} was already used for another request (it made mark {earlier.id}); "
+                      "send a new key with a new mark", field="Idempotency-Key")
+    response.headers["Idempotent-Replayed"] = "true"
+    return mark_out(session, earlier, index)
 
 
 @router.patch("/runs/{run_id}/iterations/{index}/marks/{mark_id}", response_model=MarkOut,
@@ -169,7 +239,9 @@ def edit_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, body: MarkPatch, 
     end = mark.end_step if body.end_step is None else body.end_step
     check_range(run, traj, start, end)
     explanation = mark.explanation if body.explanation is None else body.explanation.model_dump()
-    check_explanation(state.catalog.get_task(run.env), explanation)
+    task = state.catalog.get_task(run.env)
+    check_explanation(task, explanation)
+    check_rule_holds(session, task, run.l, traj.id, start, end, explanation)
     mark.start_step, mark.end_step, mark.explanation = start, end, explanation
     mark.status, mark.reason = "pending", None  # an edited mark is checked afresh
     session.flush()

@@ -10,9 +10,9 @@ from typing import Any, Literal
 
 from fastapi import APIRouter, Query, Response
 from fastapi.responses import JSONResponse
-from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 
+from iters.api.checks import env_kwargs_problem
 from iters.api.deps import DbSession, ReadSession, State, UserDep, revoked
 from iters.api.errors import ApiError, invalid, not_found, responses
 from iters.api.routers.common import RunId, iteration_out, mark_counts, owned_run, run_out
@@ -22,7 +22,6 @@ from iters.queue import APPLY_FEEDBACK, DELETE_RUN_FILES, START_RUN, TRAIN_ITERA
 from iters.store import iterations as it_repo
 from iters.store import marks as marks_repo
 from iters.store import runs as runs_repo
-from iters.store.models import User
 
 log = logging.getLogger("iters.api")
 router = APIRouter(tags=["runs"])
@@ -103,6 +102,10 @@ def resolve_params(task: TaskSpec, body: RunCreate) -> dict[str, Any]:
         if isinstance(value, float) and not math.isfinite(value):
             raise invalid(f"env_kwargs.{key} must be a finite number, got {value}", field=f"env_kwargs.{key}")
         env_kwargs[key] = value
+    if body.env_kwargs:  # the environment itself decides, as it will in the worker
+        problem = env_kwargs_problem(task, env_kwargs)
+        if problem is not None:
+            raise invalid(problem, field="env_kwargs")
     dqn = dict(defaults.get("dqn") or {})
     for key, value in body.dqn.items():
         if key in ("net_arch", "policy_kwargs"):
@@ -258,12 +261,11 @@ def export_run(
     run = owned_run(session, run_id, user.id)
     counts = mark_counts(session, run.id)
     iterations = [iteration_out(it, counts.get(it.id, 0)) for it in it_repo.list_iterations(session, run.id)]
-    names = {u.id: u.name for u in session.scalars(select(User))}
     marks = [
         ExportMark(id=m.id, iteration=i, trajectory_id=m.trajectory_id, trajectory_rank=r,
                    start_step=m.start_step, end_step=m.end_step, explanation=m.explanation,
-                   author=names.get(m.author_id) if m.author_id else None, created_at=m.created_at)
-        for m, i, r in marks_repo.marks_of_run(session, run.id)
+                   author=author, created_at=m.created_at)
+        for m, i, r, author in marks_repo.authored_marks_of_run(session, run.id)
     ]
     if format == "json":
         data = RunExport(run=run_out(run), iterations=iterations, marks=marks)

@@ -5,7 +5,7 @@ A mark is ``pending`` until the worker learns from it (``applied``) or finds it 
 iterations that are already done were applied.
 
 Revision ID: 0006
-Revises: 0004
+Revises: 0005
 Create Date: 2027-01-05 10:00:00
 """
 from __future__ import annotations
@@ -14,7 +14,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision = '0006'
-down_revision = '0004'
+down_revision = '0005'
 branch_labels = None
 depends_on = None
 

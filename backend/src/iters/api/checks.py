@@ -1,0 +1,102 @@
+"""Send-time checks with the worker's own code: a rule mark must be one the augmentation can use, and
+env kwargs must build the environment. Each returns what to fix (or None); the routers answer 422.
+
+Only numpy and gymnasium are imported here (the API process never loads the training stack).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+from typing import Any
+
+import numpy as np
+
+from iters.core.spec import TaskSpec
+
+log = logging.getLogger("iters.api")
+
+# The padding search in rule scope "window" draws random windows; a fixed seed makes the answer
+# for one mark the same on every request.
+_CHECK_SEED = 0
+
+
+def _number(value: float) -> str:
+    return "undefined" if math.isnan(value) else f"{value:g}"
+
+
+def rule_mark_problem(task: TaskSpec, l: int, trajectory_id: int, steps: list[Any], final: dict[str, Any],  # noqa: E741
+                      start: int, end: int, rule_text: str) -> str | None:
+    """Why the worker could not learn from a rule mark on steps start..end of a stored trajectory.
+
+    Runs :func:`iters.core.augment.check_mark` on the trajectory rebuilt as the worker rebuilds it
+    (``trajectory_from_api``), in the environment's rule scope.
+    """
+    from iters.client.simulate import trajectory_from_api
+    from iters.core.augment import MarkRejected, check_mark
+    from iters.core.encoding import WindowCodec
+    from iters.core.explanations import RuleExplanation
+    from iters.core.rules import RuleError, parse_rule
+    from iters.core.rules.evaluate import condition_values
+
+    try:
+        traj = trajectory_from_api({"steps": steps, "final": final}, task.feature_names)
+    except (TypeError, ValueError, KeyError):  # e.g. an undefined feature value: the worker decides
+        log.warning("trajectory %s: cannot rebuild it to check a rule mark", trajectory_id, exc_info=True)
+        return None
+    codec = WindowCodec(task, l)
+    scope = str(task.defaults.get("rule_scope", "marked"))
+    try:
+        check_mark(traj.states, traj.actions, start, end, RuleExplanation(rule_text), codec,
+                   np.random.default_rng(_CHECK_SEED), rule_scope=scope)
+        return None
+    except RuleError as exc:
+        return f"the rule does not parse: {exc}"
+    except MarkRejected as exc:
+        reason = exc.reason
+    rule = parse_rule(rule_text, task.feature_names)
+    where = f"steps {start}–{end}" if end > start else f"step {start}"
+    seg_states, seg_actions = traj.states[start:end + 1], traj.actions[start:end + 1]
+    holds = bool(rule.evaluate(seg_states[None], seg_actions[None], np.array([end - start + 1]),
+                               codec.feature_index)[0])
+    if not holds:
+        values = " and ".join(f"{text} = {_number(v)}"
+                              for text, v in condition_values(rule, seg_states, seg_actions, codec.feature_index))
+        return (f"the rule `{rule_text}` does not hold on {where} of trajectory {trajectory_id}: there {values}. "
+                "A rule explanation must hold on the marked steps: mark steps where it holds "
+                "(POST /rules/validate with this trajectory_id lists them) or change the rule")
+    if scope == "window" and end - start + 1 < l:
+        return (f"the rule `{rule_text}` holds on {where}, but this environment reads rules over whole windows "
+                f"of l={l} steps and no window that starts with these steps makes it hold: mark {l} "
+                "consecutive steps where it holds, or change the rule")
+    return reason
+
+
+def env_kwargs_problem(task: TaskSpec, env_kwargs: dict[str, Any]) -> str | None:
+    """Why the environment cannot be built (and reset and stepped once) with ``env_kwargs``.
+
+    An environment whose packages the API process lacks (the API image has no training stack) is
+    not checked here; the worker builds it as before.
+    """
+    shown = json.dumps(env_kwargs, sort_keys=True, default=str)
+    env = None
+    try:
+        env = task.make_env(**env_kwargs)
+        env.reset(seed=0)
+        env.step(0)
+    except ImportError:
+        log.info("environment %s cannot be built in the API process; its env_kwargs are checked by the worker",
+                 task.name)
+        return None
+    except (ValueError, TypeError, ArithmeticError) as exc:
+        return f"environment {task.name!r} rejects env_kwargs {shown}: {exc}"
+    except Exception:  # a plug-in's own failure: log it, tell the user which values to look at
+        log.exception("environment %s failed to build with env_kwargs %s", task.name, shown)
+        return f"environment {task.name!r} could not be built with env_kwargs {shown}; check these values"
+    finally:
+        if env is not None:
+            try:
+                env.close()
+            except Exception:  # pragma: no cover - closing is best effort
+                log.debug("closing %s failed", task.name, exc_info=True)
+    return None

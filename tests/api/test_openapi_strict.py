@@ -1,0 +1,66 @@
+"""The OpenAPI schema is as strict as the server: what it allows, the server takes (no NUL in text,
+registered env names only, a validate body with its context), and the Idempotency-Key header is in it."""
+from __future__ import annotations
+
+import re
+
+from iters.api.openapi import schema
+from iters.core.envs.registry import task_names
+
+DOC = schema()
+SCHEMAS = DOC["components"]["schemas"]
+
+
+def _strings(node: object, where: str = ""):
+    """(path, schema) of every string schema below ``node``."""
+    if isinstance(node, dict):
+        if node.get("type") == "string":
+            yield where, node
+        for k, v in node.items():
+            yield from _strings(v, f"{where}.{k}")
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from _strings(v, f"{where}[{i}]")
+
+
+def test_request_strings_the_server_rejects_nul_in_say_so() -> None:
+    for model in ("RunCreate", "FeatureExplanationIn", "RuleExplanationIn"):
+        for where, s in _strings(SCHEMAS[model], model):
+            if "enum" in s or "const" in s:
+                continue
+            assert "pattern" in s and re.fullmatch(s["pattern"], "abc") and not re.search(s["pattern"], "a\x00b"), where
+
+
+def test_env_names_are_an_enum_of_the_registered_envs() -> None:
+    names = set(task_names())
+    assert set(SCHEMAS["RunCreate"]["properties"]["env"]["enum"]) == names
+    env = SCHEMAS["RuleValidateIn"]["properties"]["env"]
+    enums = [s.get("enum") for s in env.get("anyOf", [env]) if s.get("type") == "string"]
+    assert enums and set(enums[0]) == names
+
+
+def test_a_validate_body_needs_env_run_or_trajectory() -> None:
+    model = SCHEMAS["RuleValidateIn"]
+    alternatives = model.get("anyOf") or []
+    required = sorted(tuple(a.get("required", [])) for a in alternatives)
+    assert required == [("env",), ("run_id",), ("trajectory_id",)], model
+
+
+def test_integers_in_request_bodies_are_integers() -> None:
+    for model in ("RunCreate", "MarkIn", "MarkPatch", "RuleValidateIn"):
+        for name, prop in SCHEMAS[model]["properties"].items():
+            kinds = {s.get("type") for s in prop.get("anyOf", [prop])}
+            if "integer" in kinds:
+                assert kinds <= {"integer", "null"}, (model, name, prop)
+
+
+def test_mark_post_documents_the_idempotency_key() -> None:
+    op = DOC["paths"]["/api/v1/runs/{run_id}/iterations/{index}/marks"]["post"]
+    params = {p["name"]: p for p in op["parameters"]}
+    assert params["Idempotency-Key"]["in"] == "header"
+    assert params["Idempotency-Key"]["schema"].get("maxLength")
+
+
+def test_429_and_409_are_documented_where_they_happen() -> None:
+    assert "429" in DOC["paths"]["/api/v1/runs/{run_id}/events"]["get"]["responses"]
+    assert "409" in DOC["paths"]["/api/v1/runs/{run_id}/iterations/{index}/marks"]["post"]["responses"]
