@@ -267,3 +267,12 @@ def test_listing_marks_takes_a_constant_number_of_queries(auth_world: World) -> 
         assert all(m["author"] == "u0" for m in r.json()["items"])
         results.append(len(statements))
     assert results[0] == results[1], results
+
+
+def test_validate_takes_no_empty_env(world: World) -> None:
+    """The schema names the environments; an empty name is not one of them (not "take the run's")."""
+    run = world.create_run()
+    r = world.client.post(f"{API}/rules/validate", json={"env": "", "run_id": run["id"], "rule": "COUNT(action > 0) > 1"})
+    assert r.status_code == 422 and r.json()["field"] == "env", r.text
+    r = world.client.post(f"{API}/rules/validate", json={"run_id": run["id"], "rule": "COUNT(action > 0) > 1"})
+    assert r.status_code == 200 and r.json()["valid"] is True

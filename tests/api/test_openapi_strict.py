@@ -41,7 +41,7 @@ def test_env_names_are_an_enum_of_the_registered_envs() -> None:
 
 def test_a_validate_body_needs_env_run_or_trajectory() -> None:
     model = SCHEMAS["RuleValidateIn"]
-    alternatives = model.get("anyOf") or []
+    alternatives = [alt for part in model.get("allOf", []) for alt in part.get("anyOf", [])]
     required = sorted(tuple(a.get("required", [])) for a in alternatives)
     assert required == [("env",), ("run_id",), ("trajectory_id",)], model
 

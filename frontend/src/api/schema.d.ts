@@ -260,6 +260,10 @@ export interface paths {
         /**
          * Add Mark
          * @description Mark steps start_step..end_step (inclusive, at most l) of one trajectory and explain why.
+         *
+         *     A rule explanation must hold on the marked steps (checked as the worker will). With an
+         *     ``Idempotency-Key``, a repeat of the request answers the mark it made (as it is now), also after
+         *     the submit; the same key with another body is a 422.
          */
         post: operations["add_mark_api_v1_runs__run_id__iterations__index__marks_post"];
         delete?: never;
@@ -686,13 +690,13 @@ export interface components {
             run_id?: number | null;
             /** Trajectory Id */
             trajectory_id?: number | null;
-        } | {
+        } & ({
             env: string;
         } | {
             run_id: number;
         } | {
             trajectory_id: number;
-        };
+        });
         /** RuleValidateOut */
         RuleValidateOut: {
             /** Valid */
@@ -2042,7 +2046,10 @@ export interface operations {
     add_mark_api_v1_runs__run_id__iterations__index__marks_post: {
         parameters: {
             query?: never;
-            header?: never;
+            header?: {
+                /** @description any unique string of printable ASCII (e.g. a UUID): sending the same request with the same key again returns the mark it made instead of adding another (a retry after a lost answer) */
+                "Idempotency-Key"?: string;
+            };
             path: {
                 /** @description run id */
                 run_id: number;

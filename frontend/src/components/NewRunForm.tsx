@@ -55,7 +55,7 @@ export function validateRun(v: Values): Partial<Record<Field | "env", string>> {
 
 export function toNewRun(v: Values): NewRun {
   return {
-    env: v.env,
+    env: v.env as NewRun["env"], // one of GET /envs (the schema's enum names the built-in ones)
     ...(v.name.trim() ? { name: v.name.trim() } : {}),
     k: Number(v.k),
     n: Number(v.n),

@@ -128,8 +128,9 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
   const trajMarks = marks.filter((m) => traj && m.trajectory_id === traj.id);
   const validateRule = useCallback(
     (rule: string, signal: AbortSignal) =>
-      api.validateRule({ rule, env: run.data?.env ?? "", run_id: runId, trajectory_id: traj?.id }, signal),
-    [run.data?.env, runId, traj?.id],
+      // the run names the environment (the server reads it from there)
+      api.validateRule({ rule, run_id: runId, trajectory_id: traj?.id }, signal),
+    [runId, traj?.id],
   );
   const highlights = d.kind === "rule" && ruleState.state === "valid" ? ruleState.matches ?? [] : [];
   const problem = !selection ? "Select a range first: drag on the timeline or press [ and ]." : draftProblem(d, ruleState);

@@ -307,11 +307,13 @@ class RuleValidateIn(BaseModel):
 
     Give at least one of ``env``, ``run_id`` or ``trajectory_id`` (the environment comes from it)."""
 
-    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra={"anyOf": [
+    # "allOf": [{"anyOf": ...}] rather than a bare anyOf, so generated clients intersect it with the
+    # properties (openapi-typescript turns a bare one into a union).
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra={"allOf": [{"anyOf": [
         {"required": ["env"], "properties": {"env": {"type": "string"}}},
         {"required": ["run_id"], "properties": {"run_id": {"type": "integer"}}},
         {"required": ["trajectory_id"], "properties": {"trajectory_id": {"type": "integer"}}},
-    ]})
+    ]}]})
     env: SafeStr | None = Field(None, max_length=100, description="environment (or give run_id)")
     rule: str = Field(..., max_length=2000)
     run_id: int | None = Field(None, ge=1, le=INT32_MAX)

@@ -39,7 +39,7 @@ def validate_rule(body: RuleValidateIn, state: State, session: ReadSession, user
             raise invalid(f"trajectory {traj.id} belongs to run {run.id}, not run {body.run_id}", field="run_id")
     elif body.run_id is not None:
         run = owned_run(session, body.run_id, user.id)
-    env_name = body.env or (run.env if run is not None else None)
+    env_name = body.env if body.env is not None else (run.env if run is not None else None)
     if env_name is None:
         raise invalid("give env (an environment name), run_id or trajectory_id", field="env")
     if run is not None and body.env is not None and body.env != run.env:
