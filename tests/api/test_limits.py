@@ -276,3 +276,18 @@ def test_validate_takes_no_empty_env(world: World) -> None:
     assert r.status_code == 422 and r.json()["field"] == "env", r.text
     r = world.client.post(f"{API}/rules/validate", json={"run_id": run["id"], "rule": "COUNT(action > 0) > 1"})
     assert r.status_code == 200 and r.json()["valid"] is True
+
+
+def test_an_unexpected_error_is_a_json_500_without_internals(sqlite_url: str) -> None:
+    from iters.api.catalog import RegistryCatalog
+
+    class Broken(RegistryCatalog):
+        def list_tasks(self):  # a bug somewhere below a route
+            raise RuntimeError("boom at /srv/iters/secret.py on host-7:1234")
+
+    upgrade_db(sqlite_url)
+    app = create_app(Settings(database_url=sqlite_url), queue=None, catalog=Broken())
+    with TestClient(app, raise_server_exceptions=False) as c:
+        r = c.get(f"{API}/envs")
+    assert r.status_code == 500 and r.json()["code"] == "internal_error", r.text
+    assert "boom" not in r.text and "/srv" not in r.text and "Traceback" not in r.text

@@ -108,6 +108,14 @@ def install_error_handlers(app: FastAPI) -> None:
         payload = ErrorOut(detail="internal database error", code="db_error").model_dump(exclude_none=True)
         return JSONResponse(payload, status_code=500)
 
+    @app.exception_handler(Exception)
+    async def _internal(request: Request, exc: Exception) -> JSONResponse:
+        # A bug, not the request: the answer names no path or host. The server re-raises it after
+        # this answer, so its traceback is logged once there.
+        log.error("unexpected %s on %s %s", type(exc).__name__, request.method, request.url.path)
+        payload = ErrorOut(detail="internal error; it was logged on the server", code="internal_error")
+        return JSONResponse(payload.model_dump(exclude_none=True), status_code=500)
+
 
 class BodySizeLimit:
     """Pure ASGI middleware: answer 413 when a request body exceeds ``max_bytes``.
