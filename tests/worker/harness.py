@@ -115,3 +115,48 @@ def flush_redis_db(url: str) -> None:
     import redis
 
     redis.Redis.from_url(url).flushdb()
+
+
+class RedisServer:
+    """A private ``redis-server`` on a free loopback port (no persistence) that a test may stop and
+    start again on the same port, to take the broker away from a worker."""
+
+    def __init__(self, log_dir: Path) -> None:
+        import shutil
+        import socket
+
+        self.binary = shutil.which("redis-server")
+        if self.binary is None:
+            import pytest
+
+            pytest.skip("redis-server is not installed")
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            self.port = sock.getsockname()[1]
+        self.url = f"redis://127.0.0.1:{self.port}/0"
+        self.log_path = log_dir / f"redis-{self.port}.log"
+        self.proc: subprocess.Popen | None = None
+        self.start()
+
+    def start(self) -> None:
+        import redis
+
+        self.proc = subprocess.Popen([self.binary, "--port", str(self.port), "--bind", "127.0.0.1", "--save", "",
+                                      "--appendonly", "no", "--logfile", str(self.log_path)],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, start_new_session=True)
+        client = redis.Redis.from_url(self.url, socket_connect_timeout=0.5)
+        wait_until(lambda: self._ping(client), 10, f"redis-server on port {self.port}", poll=0.05)
+
+    @staticmethod
+    def _ping(client: Any) -> bool:
+        try:
+            return bool(client.ping())
+        except Exception:
+            return False
+
+    def stop(self) -> None:
+        """SIGKILL the server (queued messages are lost, as with a crash without persistence)."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=10)
+        self.proc = None

@@ -129,6 +129,10 @@ class ItersClient:
     def stop(self, run_id: int) -> dict[str, Any]:
         return self.request("POST", f"/runs/{run_id}/stop", idempotent=True)
 
+    def resume(self, run_id: int) -> dict[str, Any]:
+        """Resume a stopped or failed run where it stood (409 for a done run)."""
+        return self.request("POST", f"/runs/{run_id}/resume", idempotent=True)
+
     def delete_run(self, run_id: int) -> None:
         """Delete a stopped/done/failed run (409 while it is active: ``stop`` it first)."""
         self.request("DELETE", f"/runs/{run_id}")

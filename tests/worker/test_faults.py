@@ -1,0 +1,172 @@
+"""Fault injection with real Celery workers (fake core, tiny k): a worker SIGKILLed mid-shaping, the broker
+killed at the end of a phase, and a mark the core cannot use. Checks: no lost marks, no phase done twice,
+the run goes on within seconds, a person's input never fails a run."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+
+from iters.client.rest import ItersClient
+from iters.store import iterations as its
+from iters.store.marks import add_mark
+from iters.store.models import Mark, Run
+
+from .harness import ApiServer, RedisServer, Worker, wait_until, worker_env
+
+pytestmark = pytest.mark.redis
+RECOVERY_TARGET_S = 60.0
+
+
+def _calls(path: Path) -> list[tuple[str, int]]:
+    if not path.exists():
+        return []
+    return [(w, int(i)) for w, i, _ in (line.split() for line in path.read_text().splitlines())]
+
+
+def _iteration(factory, run_id: int, index: int):
+    with factory() as s:
+        return its.get_iteration(s, run_id, index)
+
+
+def test_workers_killed_mid_chunk_then_mid_shaping(pg_store, tmp_path: Path):
+    """One iteration, two deaths: the worker training chunk 1 is SIGKILLed, the next one takes the chunk
+    over and is SIGKILLed while applying the feedback; a third applies it (all marks, once) and trains
+    chunk 2, each time well within the recovery target (a throttle per iteration waited 10 minutes)."""
+    db_url, factory = pg_store
+    art, calls = tmp_path / "artifacts", tmp_path / "calls.log"
+    redis = RedisServer(tmp_path)
+    base = dict(ITERS_STEPS="fakes:FakeSteps", FAKE_CALL_LOG=calls, ITERS_REQUEUE_AFTER_S=600)
+    api = ApiServer(db_url, redis.url, art)
+    a = Worker(worker_env(db_url, redis.url, art, FAKE_TRAIN_S=120, **base), "a-slow-chunk", tmp_path)
+    b = c_ = None
+    try:
+        with ItersClient(api.url) as c:
+            rid = c.create_run("gridworld", k=3000, n=2, m=3, l=5, p=50, lmbda=0.1, seed=0)["id"]
+            wait_until(lambda: (it := _iteration(factory, rid, 1)) is not None and it.steps_done > 0, 30,
+                       "a to train chunk 1", poll=0.05, workers=[a])
+            b = Worker(worker_env(db_url, redis.url, art, FAKE_FEEDBACK_S=120, **base), "b-slow-feedback",
+                       tmp_path)
+            time.sleep(3)  # b is up (its startup sweep ran) while a still trains: no takeover
+            assert _iteration(factory, rid, 1).claimed_by.endswith(f":{a.proc.pid}")
+            a.kill()
+            t_kill = time.monotonic()
+            c.wait_for(rid, ["awaiting_feedback"], timeout_s=RECOVERY_TARGET_S, poll_s=0.1)
+            chunk_recovered_s = time.monotonic() - t_kill
+            trajs = c.trajectories(rid, 1)
+            posted = [c.add_mark(rid, 1, trajs[r]["id"], 0, 3, {"kind": "action"})["id"] for r in range(3)]
+            c.submit(rid, 1)
+            wait_until(lambda: (it := _iteration(factory, rid, 1)).claim_phase == "feedback" and it.claimed_by,
+                       20, "b to claim the feedback", workers=[b])
+            c_ = Worker(worker_env(db_url, redis.url, art, **base), "c-rescuer", tmp_path)
+            time.sleep(3)
+            assert _iteration(factory, rid, 1).claimed_by.endswith(f":{b.proc.pid}")
+            assert ("feedback", 1) not in _calls(calls)
+            b.kill()
+            t_kill = time.monotonic()
+            wait_until(lambda: (it := _iteration(factory, rid, 2)) is not None and it.steps_done > 0,
+                       RECOVERY_TARGET_S, "chunk 2 to make progress after the second kill", poll=0.1,
+                       workers=[c_])
+            feedback_recovered_s = time.monotonic() - t_kill
+            c.wait_for(rid, ["awaiting_feedback"], after=1, timeout_s=30, poll_s=0.1)
+        with factory() as s:
+            assert s.get(Run, rid).status == "awaiting_feedback"
+            it1 = its.get_iteration(s, rid, 1)
+            assert it1.status == "done" and it1.metrics["feedback"]["marks"] == 3  # no mark lost
+            assert [m.id for m in its.marks_for_iteration(s, rid, 1)] == posted
+            assert {s.get(Mark, m).status for m in posted} == {"applied"}
+            claims = {ph: [x["worker"] for x in it1.timings["claims"] if x["phase"] == ph] for ph in ("train", "feedback")}
+            assert len(claims["train"]) == 2 and len(set(claims["train"])) == 2  # a's, then b's
+            assert len(claims["feedback"]) == 2 and len(set(claims["feedback"])) == 2  # b's, then c's
+            it2 = its.get_iteration(s, rid, 2)
+            assert len([x for x in it2.timings["claims"] if x["phase"] == "train"]) == 1
+        # no double training: each chunk and the feedback finished exactly once
+        assert sorted(_calls(calls)) == [("feedback", 1), ("train", 1), ("train", 2)]
+        assert chunk_recovered_s < RECOVERY_TARGET_S and feedback_recovered_s < RECOVERY_TARGET_S
+        print(f"\nchunk 1 done {chunk_recovered_s:.1f}s after the first SIGKILL, "
+              f"chunk 2 progressed {feedback_recovered_s:.1f}s after the second")
+    finally:
+        for w in (a, b):
+            if w is not None:
+                w.kill()
+        if c_ is not None:
+            c_.stop()
+        api.stop()
+        redis.stop()
+
+
+def test_broker_down_at_the_end_of_a_phase(store, tmp_path: Path):
+    """Redis dies while a chunk trains, so its follow-up cannot be sent: it is retried, noted, and sent by
+    the sweep once Redis is back (not after ITERS_REQUEUE_AFTER_S)."""
+    db_url, factory = store
+    art, calls = tmp_path / "artifacts", tmp_path / "calls.log"
+    redis = RedisServer(tmp_path)
+    env = worker_env(db_url, redis.url, art, ITERS_STEPS="fakes:FakeSteps", FAKE_CALL_LOG=calls,
+                     FAKE_TRAIN_S=4, ITERS_REQUEUE_AFTER_S=600, ITERS_ENQUEUE_RETRY_S=1)
+    api = ApiServer(db_url, redis.url, art)
+    w = Worker(env, "survivor", tmp_path)
+    try:
+        with ItersClient(api.url) as c:
+            rid = c.create_run("gridworld", k=300, n=2, m=3, l=5, p=50, lmbda=0.1, seed=0, auto=True)["id"]
+        wait_until(lambda: (it := _iteration(factory, rid, 1)) is not None and it.steps_done > 0, 30,
+                   "chunk 1 to start", poll=0.05, workers=[w])
+        redis.stop()
+        wait_until(lambda: "enqueue_failed_at" in (_iteration(factory, rid, 1).timings or {}), 30,
+                   "the unsent follow-up to be noted", workers=[w])
+        time.sleep(3)  # the sweep tries (and fails) meanwhile
+        assert _iteration(factory, rid, 1).status == "shaping"
+        redis.start()
+        t_up = time.monotonic()
+        wait_until(lambda: (it := _iteration(factory, rid, 2)) is not None and it.steps_done > 0,
+                   RECOVERY_TARGET_S, "chunk 2 to make progress after Redis came back", poll=0.1, workers=[w])
+        recovered_s = time.monotonic() - t_up
+        wait_until(lambda: _iteration(factory, rid, 2).status == "done", 30, "the run to finish", workers=[w])
+        with factory() as s:
+            assert s.get(Run, rid).status == "done"
+        assert sorted(_calls(calls)) == [("feedback", 1), ("feedback", 2), ("train", 1), ("train", 2)]
+        assert recovered_s < RECOVERY_TARGET_S
+        print(f"\nchunk 2 progressed {recovered_s:.1f}s after Redis came back")
+    finally:
+        w.stop()
+        api.stop()
+        redis.stop()
+
+
+def test_a_mark_the_core_rejects_never_fails_the_run(store, tmp_path: Path):
+    """A mark the worker cannot use (here stored past the API's checks) is rejected with its reason; the
+    iteration awaits feedback again and the run goes on once the person resubmits."""
+    db_url, factory = store
+    art = tmp_path / "artifacts"
+    redis = RedisServer(tmp_path)
+    api = ApiServer(db_url, redis.url, art)
+    w = Worker(worker_env(db_url, redis.url, art, ITERS_STEPS="fakes:FakeSteps", ITERS_RETRY_COUNTDOWN_S=0.2),
+               "w", tmp_path)
+    try:
+        with ItersClient(api.url) as c:
+            rid = c.create_run("gridworld", k=300, n=1, m=3, l=5, p=50, lmbda=0.1, seed=0)["id"]
+            c.wait_for(rid, ["awaiting_feedback"], timeout_s=30, poll_s=0.1)
+            trajs = c.trajectories(rid, 1)
+            good = c.add_mark(rid, 1, trajs[0]["id"], 0, 3, {"kind": "action"})["id"]
+            with factory() as s:
+                it = its.get_iteration(s, rid, 1)
+                bad = add_mark(s, it.id, trajs[1]["id"], 0, 4, {"kind": "rule", "rule": "COUNT(action == 0) > 3"},
+                               None).id
+                s.commit()
+            c.submit(rid, 1)
+            wait_until(lambda: {m["id"]: m["status"] for m in c.marks(rid, 1)}.get(bad) == "rejected", 30,
+                       "the mark to be rejected", workers=[w])
+            marks = {m["id"]: m for m in c.marks(rid, 1)}
+            assert "do not satisfy their rule" in marks[bad]["reason"] and marks[good]["status"] == "pending"
+            assert c.run(rid)["status"] == "awaiting_feedback" and c.run(rid)["error"] is None
+            assert c.iteration(rid, 1)["status"] == "awaiting_feedback"
+            c.delete_mark(rid, 1, bad)
+            c.submit(rid, 1)
+            wait_until(lambda: c.run(rid)["status"] in ("done", "failed"), 30, "the run to finish", workers=[w])
+            assert c.run(rid)["status"] == "done"
+            assert c.iteration(rid, 1)["metrics"]["feedback"]["marks"] == 1
+            assert [m["status"] for m in c.marks(rid, 1)] == ["applied"]
+    finally:
+        w.stop()
+        api.stop()
+        redis.stop()
