@@ -27,8 +27,9 @@ class Settings(BaseSettings):
     # Longest chunk we expect (highway, k=10000 at ~20 steps/s is ~10 min); redelivery only after this.
     visibility_timeout_s: int = 6 * 3600
     # A worker claim whose heartbeat is older than this is abandoned (the worker died): the worker
-    # takes such work over, and the API lets a stopped run with only such claims be deleted.
-    stale_after_s: float = 60.0
+    # takes such work over, and the API lets a stopped run with only such claims be deleted or resumed.
+    # Six missed heartbeats (5 s each): a dead worker's phase goes on elsewhere within about 40 s.
+    stale_after_s: float = 30.0
     host: str = "127.0.0.1"
     port: int = 8000
     # Single-user mode: no token needed (only allowed when bound to loopback).
