@@ -33,6 +33,18 @@ def transport_options(broker_url: str, visibility_timeout_s: int) -> dict[str, A
     return {}
 
 
+EMBEDDED_POLL_S = 0.05
+
+
+def _poll_embedded_broker_often() -> None:
+    """The embedded broker is a table that kombu polls, by default once a second while it is empty: a
+    submit then waits up to that long twice (feedback task, next chunk). kombu's SQLAlchemy transport
+    hands its transport options to ``create_engine``, so the interval is set on the transport class."""
+    from kombu.transport import sqlalchemy as kombu_sqla
+
+    kombu_sqla.Transport.polling_interval = EMBEDDED_POLL_S
+
+
 def make_celery(settings: Settings | None = None, name: str = "iters") -> Celery:
     """A Celery app configured for long, idempotent training tasks."""
     s = settings or get_settings()
@@ -40,6 +52,8 @@ def make_celery(settings: Settings | None = None, name: str = "iters") -> Celery
         from pathlib import Path
 
         Path(s.broker_url.removeprefix("sqla+sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
+    if s.broker_url.startswith("sqla+"):
+        _poll_embedded_broker_often()
     transport = transport_options(s.broker_url, s.visibility_timeout_s)
     app = Celery(name, broker=s.broker_url, backend=s.result_backend)
     app.conf.update(
