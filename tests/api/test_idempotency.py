@@ -72,3 +72,23 @@ def test_a_malformed_key_is_422(world: World) -> None:
     assert r.status_code == 422 and "Idempotency-Key" in r.text, r.text
     r = _post(world, run_id, body, "")
     assert r.status_code == 422, r.text
+
+
+def test_the_same_key_sent_at_once_from_many_threads_stores_one_mark(world: World) -> None:
+    import threading
+
+    run_id, traj = _setup(world)
+    body = {"trajectory_id": traj, "start_step": 2, "end_step": 2, "explanation": {"kind": "action"}}
+    answers: list = []
+
+    def post() -> None:
+        answers.append(_post(world, run_id, body, "burst"))
+
+    threads = [threading.Thread(target=post) for _ in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert [r.status_code for r in answers] == [201] * 8, [r.text for r in answers]
+    assert len({r.json()["id"] for r in answers}) == 1
+    assert world.client.get(f"{API}/runs/{run_id}/iterations/1/marks").json()["total"] == 1
