@@ -51,3 +51,21 @@ def test_a_deleted_users_cached_token_is_401_on_every_route(auth_world: World) -
     assert w.client.get(f"{API}/runs", headers=bob).status_code == 401
     assert w.client.get(f"{API}/envs", headers=bob).status_code == 401
     assert w.queue.calls == []
+
+
+def test_a_token_that_cannot_be_confirmed_is_a_503_not_a_crash(auth_world: World, monkeypatch) -> None:
+    from sqlalchemy.exc import OperationalError
+
+    from iters.api import deps
+
+    w = auth_world
+    alice = w.new_user("alice")
+    assert w.client.get(f"{API}/envs", headers=alice).status_code == 200  # cached now
+
+    def database_down(_state) -> None:
+        raise OperationalError("SELECT 1", {}, Exception("connection refused"))
+
+    monkeypatch.setattr(deps, "_verify_pending", database_down)
+    r = w.client.get(f"{API}/envs", headers=alice)  # a route without a session of its own
+    assert r.status_code == 503 and r.json()["code"] == "db_unavailable", r.text
+    assert r.headers.get("retry-after") == "1" and "refused" not in r.text

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from collections import OrderedDict
+import logging
 import time
 from collections.abc import AsyncIterator
 from contextvars import ContextVar
@@ -22,6 +23,8 @@ from iters.queue import TaskQueue
 from iters.settings import Settings
 from iters.store import users as users_repo
 from iters.store.models import User
+
+log = logging.getLogger("iters.api")
 
 
 class BytesCache:
@@ -222,6 +225,12 @@ class TokenCheck:
                     except ApiError as exc:
                         replaced = True
                         await _send_error(send, exc)
+                        return
+                    except Exception:  # the database does not answer: the token cannot be confirmed
+                        log.warning("cannot confirm a token: the database is unavailable", exc_info=True)
+                        replaced = True
+                        await _send_error(send, ApiError(503, "db_unavailable", "the database is busy or "
+                                                         "unavailable; retry in a moment", headers={"Retry-After": "1"}))
                         return
             await send(msg)
 
