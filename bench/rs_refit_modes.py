@@ -1,13 +1,13 @@
-"""R_s refit: the reference's full refit (20 epochs over all of B) vs the incremental one (20 epochs over
-the changed rows + an equal-size rehearsal sample of the rest), side by side on the same marks.
+"""R_s refit: the default incremental refit vs the reference's full refit, side by side on the same marks.
 
-For each env: B⁽⁰⁾ from the env's reference B⁽⁰⁾ size of random-policy episodes, then ``--iterations``
-feedback rounds of one simulated-user-style mark each (GridWorld: 4 turns, action explanation; Inventory:
-7 days with > 5 orders, rule ``COUNT(action > 0) > 5``), augmented p times and added by Algorithm 1. Two
-R_s models (same seed) follow the same buffer: one refits fully, one incrementally; the two fits of an
-iteration run back to back (alternating which goes first) so they see the same machine load.
-Quality after each refit, for both: MSE against −M over all of B, R_s of the real marked windows (target:
-−M of their augmented copies) and of the unmarked windows (target 0).
+For each env: B⁽⁰⁾ exactly as the product builds it (``loop.init_run`` with the env's defaults: episodes,
+window lengths, rule scope), then ``--iterations`` feedback rounds of one simulated-user-style mark each
+(GridWorld: the same 4-turn spin marked again, action explanation; Inventory: 7 days with > 5 orders,
+rule ``COUNT(action > 0) > 5``), augmented p times and added by Algorithm 1. Two R_s follow the same
+buffer, each built as ``loop.apply_feedback`` builds it for its mode (``reward_model.new_reward_model``);
+the two fits of a round run back to back (alternating which goes first) so they see the same load.
+Quality after each refit, for both: the figures an iteration reports (R_s of the marked window, of its
+augmented copies and of unmarked windows; validation loss) and the MSE against −M over all of B.
 
     python bench/rs_refit_modes.py --budget reduced     # GridWorld + Inventory, 3 feedback rounds
 """
@@ -65,23 +65,32 @@ def quality(rs: RewardModel, buf: FeedbackBuffer, keys: np.ndarray, key_rows: np
 
 
 def run_env(name: str, iterations: int, p: int, seed: int) -> dict:
-    task = get_task(name)
-    codec = WindowCodec(task, task.defaults["l"])
-    b0_eps = int(task.defaults.get("b0_episodes", 100))
-    trajs = unroll(task, task.defaults.get("env_kwargs"), random_act(task.n_actions, seed), b0_eps, seed, codec,
+    import tempfile
+
+    from iters.core import loop
+    from iters.core.reward_model import new_reward_model, refit_threads
+
+    with tempfile.TemporaryDirectory() as wd:
+        cfg = loop.RunConfig(env=name, workdir=wd, p=p, seed=seed)
+        c = cfg.resolved()
+        task = get_task(name)
+        codec = WindowCodec(task, c.l)
+        loop.init_run(cfg)
+        buf = FeedbackBuffer.load(Path(wd) / "feedback" / "iter_0" / "buffer.npz", codec)
+    b0 = len(buf)
+    trajs = unroll(task, c.env_kwargs, random_act(task.n_actions, seed + 99), 300, seed + 99, codec,
                    record_frames=False)
-    wrng = np.random.default_rng(seed)
-    windows = np.concatenate([codec.trajectory_windows(t, wrng) for t in trajs])
-    buf = FeedbackBuffer(codec, capacity=len(windows) + (iterations + 1) * p)
-    buf.add_initial(windows)
-    rng = np.random.default_rng(seed)
-    models = {"full": RewardModel(codec.size, seed=seed), "incremental": RewardModel(codec.size, seed=seed)}
     chosen = marks(task, trajs, iterations)
+    if name == "gridworld":  # its simulated user marks the same kind of spin again
+        chosen = [chosen[0]] * iterations
+    rng = np.random.default_rng(seed)
+    models = {mode: new_reward_model(codec.size, mode, seed, codec.bounds() if mode == "incremental" else None)
+              for mode in ("full", "incremental")}
     key_list: list[np.ndarray] = []
     aug_rows: list[int] = []
     rows = []
     for it, (traj, s, e, expl) in enumerate(chosen, start=1):
-        aug = augment_mark(traj.states, traj.actions, s, e, expl, codec, p, rng)
+        aug = augment_mark(traj.states, traj.actions, s, e, expl, codec, p, rng, c.noise_std, c.rule_scope)
         n_before = len(buf)
         stats = buf.add_iteration([aug])
         changed = buf.last_changed
@@ -91,15 +100,37 @@ def run_env(name: str, iterations: int, p: int, seed: int) -> dict:
         order = ("full", "incremental") if it % 2 else ("incremental", "full")
         row = {"iteration": it, "buffer": len(buf), "changed": int(len(changed)), "matched": stats["matched"]}
         for mode in order:
+            threads = configure_torch_threads(refit_threads())
             t0 = time.perf_counter()
             fit = models[mode].fit(buf, changed=changed if mode == "incremental" else None)
             row[f"{mode}_s"] = time.perf_counter() - t0
-            row[f"{mode}_rows_per_epoch"] = fit.get("n_per_epoch", fit["n"] - round(fit["n"] * 0.2))
-            row.update({f"{mode}_{k}": v for k, v in quality(models[mode], buf, keys, key_rows).items()})
+            configure_torch_threads(1)
+            rs = models[mode]
+            row[f"{mode}_threads"] = threads
+            row[f"{mode}_epochs"] = fit["epochs"]
+            row[f"{mode}_rows"] = fit["rows_trained"]
+            row[f"{mode}_val"] = fit["val_loss"]
+            row[f"{mode}_aug"] = float(rs.predict(aug.windows[:256]).mean())
+            row.update({f"{mode}_{k}": v for k, v in quality(rs, buf, keys, key_rows).items()})
         row["speedup"] = row["full_s"] / row["incremental_s"]
         print(name, row, flush=True)
         rows.append(row)
-    return {"b0_windows": len(windows), "b0_episodes": b0_eps, "rows": rows}
+    return {"b0_windows": b0, "b0_episodes": c.b0_episodes, "b0_layout": c.b0_windows,
+            "rule_scope": c.rule_scope, "rows": rows}
+
+
+def within_tolerance(r: dict) -> tuple[bool, str]:
+    """The incremental refit is at least as close to the targets as the full one, within a margin:
+    R_s of the marked / augmented windows no further from −M than the full fit's + 0.1, unmarked windows
+    no further from 0 than max(0.05, the full fit's), MSE over B ≤ 1.25 × the full fit's + 0.005."""
+    target = r["full_marked_target"]
+    checks = {
+        "marked": abs(r["incremental_marked_pred"] - target) <= abs(r["full_marked_pred"] - target) + 0.1,
+        "augmented": abs(r["incremental_aug"] - target) <= abs(r["full_aug"] - target) + 0.1,
+        "unmarked": abs(r["incremental_unmarked_pred"]) <= max(0.05, abs(r["full_unmarked_pred"])),
+        "mse": r["incremental_mse_all"] <= 1.25 * r["full_mse_all"] + 0.005,
+    }
+    return all(checks.values()), ", ".join(k for k, ok in checks.items() if not ok) or "all within"
 
 
 def main() -> None:
@@ -119,30 +150,40 @@ def main() -> None:
     tables, targets = [], []
     for name, res in out.items():
         tables.append({
-            "title": f"{name}: B⁽⁰⁾ {res['b0_windows']:,} windows ({res['b0_episodes']} random episodes), p = {a.p:,}",
+            "title": f"{name}: B⁽⁰⁾ {res['b0_windows']:,} windows ({res['b0_episodes']} random episodes, "
+                     f"'{res['b0_layout']}' windows, rule scope '{res['rule_scope']}'), p = {a.p:,}",
             "columns": ["iteration", "|B|", "changed rows", "full s", "incremental s", "speedup",
-                        "rows/epoch full", "rows/epoch incr.", "MSE full", "MSE incr.",
-                        "R_s(marked) full", "R_s(marked) incr.", "target", "R_s(unmarked) full",
-                        "R_s(unmarked) incr."],
+                        "epochs full / incr.", "rows trained full / incr.", "threads", "val loss full / incr.",
+                        "MSE(B) full / incr.", "R_s(marked) full / incr.", "R_s(augmented) full / incr.",
+                        "target", "R_s(unmarked) full / incr.", "within tolerance"],
             "rows": [[r["iteration"], r["buffer"], r["changed"], r["full_s"], r["incremental_s"], r["speedup"],
-                      r["full_rows_per_epoch"], r["incremental_rows_per_epoch"], r["full_mse_all"],
-                      r["incremental_mse_all"], r["full_marked_pred"], r["incremental_marked_pred"],
-                      r["full_marked_target"], r["full_unmarked_pred"], r["incremental_unmarked_pred"]]
-                     for r in res["rows"]]})
-        last = res["rows"][-1]
-        targets.append({"item": f"{name}: incremental / full refit time at the last round (|B| = {last['buffer']:,})",
-                        "target": "faster, same quality", "measured": round(1 / last["speedup"], 3), "met": None,
-                        "note": f"MSE {last['incremental_mse_all']:.4f} vs {last['full_mse_all']:.4f}; "
-                                f"R_s(marked) {last['incremental_marked_pred']:.2f} vs {last['full_marked_pred']:.2f} "
-                                f"(target {last['full_marked_target']:.2f})"})
+                      f"{r['full_epochs']} / {r['incremental_epochs']}",
+                      f"{r['full_rows']:,} / {r['incremental_rows']:,}", r["incremental_threads"],
+                      f"{r['full_val']:.4f} / {r['incremental_val']:.4f}",
+                      f"{r['full_mse_all']:.4f} / {r['incremental_mse_all']:.4f}",
+                      f"{r['full_marked_pred']:.3f} / {r['incremental_marked_pred']:.3f}",
+                      f"{r['full_aug']:.3f} / {r['incremental_aug']:.3f}", r["full_marked_target"],
+                      f"{r['full_unmarked_pred']:.4f} / {r['incremental_unmarked_pred']:.4f}",
+                      within_tolerance(r)[1]] for r in res["rows"]]})
+        ok = [within_tolerance(r)[0] for r in res["rows"]]
+        speed = [r["speedup"] for r in res["rows"]]
+        targets.append({"item": f"{name}: incremental refit within tolerance of the full refit, every round",
+                        "target": "all rounds", "measured": f"{sum(ok)} of {len(ok)}", "met": all(ok),
+                        "note": within_tolerance.__doc__.split(":", 1)[1].strip().replace("\n", " ")})
+        targets.append({"item": f"{name}: full / incremental refit time, median over rounds",
+                        "target": "faster", "measured": round(float(np.median(speed)), 2),
+                        "met": bool(np.median(speed) > 1),
+                        "note": f"per round {', '.join(f'{x:.1f}' for x in speed)}"})
     write_result(NAME, {
-        "title": "R_s refit: full (reference) vs incremental (changed rows + rehearsal), same marks",
+        "title": "R_s refit: the default incremental refit vs the reference's full refit, same marks",
         "budget": a.budget, "seconds": time.perf_counter() - t0, "machine": start_machine,
-        "config": {"p": a.p, "iterations": iterations, "epochs": 20, "batch": 512, "torch_threads": 1,
-                   "rehearsal": "max(1 × changed, 4096) unchanged rows per epoch"},
+        "config": {"p": a.p, "iterations": iterations, "batch": 512,
+                   "full": "RMSprop lr 1e-3, raw inputs, 20 epochs over all of B",
+                   "incremental": "Adam lr 3e-3, inputs scaled to [0, 1], RefitPlan() defaults",
+                   "threads": "reward_model.refit_threads() for both"},
         "envs": out, "tables": tables, "targets": targets,
-        "notes": ["Both models start from the same seed and see the same buffer; the incremental one does a full "
-                  "first fit (nothing to rehearse against yet), so round 1 times are equal by construction.",
+        "notes": ["Both models see the same buffer; each is built and refitted as loop.apply_feedback does for its "
+                  "rs_fit mode.",
                   "`changed` = rows appended this round (A(T)) + existing rows whose M Algorithm 1 incremented."],
     }, a.out)
 
