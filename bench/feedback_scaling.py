@@ -1,4 +1,4 @@
-"""Issue 7, item 3: how feedback processing grows with p and with |B|, and the vectorised speedup.
+"""How feedback processing grows with p and with |B|, and the vectorised speedup.
 
 One iteration's feedback processing = augment one mark into p windows (A(T)) + Algorithm 1 on the
 buffer (FeedbackBuffer.add_iteration) + retraining R_s on the whole buffer (RewardModel.fit).

@@ -1,4 +1,4 @@
-"""Issue 7, item 4: highway-fast-v0 steps/s with 1 and with 2 environments in parallel, and the chunk time.
+"""Highway-fast-v0 steps/s with 1 and with 2 environments in parallel, and the chunk time.
 
 The env is the task's (``get_task("highway").make_env()``: highway-fast-v0, 4 lanes, Kinematics of 5
 vehicles, plus ITERS's R_true/frame wrapper), stepped with uniformly random actions (reset on episode end).

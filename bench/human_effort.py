@@ -1,4 +1,4 @@
-"""Issue 7, item 6: marks and iterations the simulated users need until the agent matches M_true.
+"""Marks and iterations the simulated users need until the agent matches M_true.
 
 Per environment: ``iters.core.loop.run_iters`` with the task's simulated user (the paper's), next to the
 baselines M_true (DQN on R_true) and M_env (DQN on R_env), trained with the same k and n

@@ -1,4 +1,4 @@
-"""Issue 7, item 2: a whole ITERS iteration over plain ``DQN.learn(k)`` of the same k on the same env.
+"""A whole ITERS iteration over plain ``DQN.learn(k)`` of the same k on the same env.
 
 ITERS iteration i (i >= 2, so the chunk is shaped by the R_s of iteration i-1), as the worker does it:
   train   = ``loop.train_chunk`` (load DQN + replay buffer checkpoint, relabel, learn k shaped steps,
@@ -14,7 +14,7 @@ The marks are the task's simulated user's; if it marks nothing (the policy alrea
 action-explained mark of the first steps of the best trajectory is used instead, so that every timed
 iteration does its feedback work (counted in ``forced_marks``).
 
-Budget ``reduced`` uses a smaller k (and a smaller B⁽⁰⁾ for Inventory) and says so; the projected
+Every budget builds B⁽⁰⁾ as the product does; ``reduced`` uses a smaller k and says so; the projected
 ratio at the paper's k scales the per-step parts (train) by k and keeps the per-iteration parts fixed.
 
     python bench/iteration_overhead.py --budget reduced
@@ -42,7 +42,7 @@ BUDGETS: dict[str, dict[str, Any]] = {
               "summary_episodes": 4, "b0_episodes": {"gridworld": 5}, "profile": False},
     "reduced": {"envs": ["gridworld", "inventory"], "k": {"gridworld": 3000, "inventory": 3000}, "pairs": 2,
                 "p": None, "eval_episodes": None, "summary_episodes": None,
-                "b0_episodes": {"inventory": 200}, "profile": True},  # profile: first env only (all with full)
+                "b0_episodes": {}, "profile": True},  # B⁽⁰⁾ as the product builds it; profile: first env only
     "full": {"envs": ["gridworld", "inventory"], "k": {}, "pairs": 3, "p": None, "eval_episodes": None,
              "summary_episodes": None, "b0_episodes": {}, "profile": True},
 }
@@ -342,9 +342,10 @@ def _result(per: dict[str, Any], bcfg: dict[str, Any], budget: str, machine: dic
         notes.append(f"Not measured yet: {pending} (if this note is in the final result, the bench was stopped by "
                      "its time limit after the envs above).")
     if budget != "full":
-        notes.append(f"Budget {budget}: k and B⁽⁰⁾ smaller than the paper's ({bcfg['k']}, b0_episodes "
-                     f"{bcfg['b0_episodes']}); the ratio at small k overstates the overhead, see the projection.")
-    res = {"title": "Item 2 — ITERS overhead per iteration (whole iteration / plain DQN.learn(k))", "budget": budget,
+        b0 = f", b0_episodes {bcfg['b0_episodes']}" if bcfg["b0_episodes"] else ""
+        notes.append(f"Budget {budget}: k smaller than the paper's ({bcfg['k']}{b0}); the ratio at small k "
+                     "overstates the overhead, see the projection.")
+    res = {"title": "ITERS overhead per iteration (whole iteration / plain DQN.learn(k))", "budget": budget,
            "machine": machine, "config": bcfg, "command": f"python bench/iteration_overhead.py --budget {budget}"
            + (f" --rs-fit {bcfg['rs_fit']}" if bcfg.get("rs_fit") else ""),
            "envs": {e: {k: v for k, v in r.items() if k != "profile_iteration_1"} for e, r in per.items()},

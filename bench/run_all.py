@@ -1,4 +1,4 @@
-"""The benchmark suite's single entry point (issue 7): runs every bench, then regenerates bench/README.md.
+"""The benchmark suite's single entry point: runs every bench, then regenerates bench/README.md.
 
     python bench/run_all.py --budget reduced     # `make bench`; bounded, < 30 min on the 2-core machine
     python bench/run_all.py --budget full        # the paper's budgets where it matters (hours)

@@ -106,11 +106,9 @@ def main() -> None:
     for n, e in envs.items():
         med = e["ratio_with_relabel"]["median"]
         cpu = e["cpu_ratio"]["median"]
-        targets.append({"item": f"shaped/unshaped chunk, {n} (issue 2)", "target": "<= 1.15", "measured": med,
-                        "met": bool(med <= 1.15), "note": f"wall-clock, k={ks[n]}, {repeats} interleaved repeats, incl. "
+        targets.append({"item": f"shaped/unshaped chunk, {n}", "target": "<= 1.10", "measured": med,
+                        "met": bool(med <= 1.10), "note": f"wall-clock, k={ks[n]}, {repeats} interleaved repeats, incl. "
                         f"relabel; CPU-time ratio {cpu:.3f}"})
-        targets.append({"item": f"shaped/unshaped chunk, {n} (issue 7)", "target": "<= 1.10", "measured": med,
-                        "met": bool(med <= 1.10), "note": f"same measurement; CPU-time ratio {cpu:.3f}"})
     write_result("shaping_overhead", {
         "title": "Shaping overhead: shaped vs unshaped DQN chunk (side by side)", "budget": a.budget,
         "seconds": time.perf_counter() - t_start, "config": {"k": ks, "repeats": repeats, "torch_threads": 1,
