@@ -1,0 +1,372 @@
+"""Env processes per chunk: the product's chunk with n_envs = 1 vs 2, side by side, and what limits it.
+
+Each arm is ``loop.train_chunk(cfg, 2)`` at the task's defaults (its DQN settings, λ, l; the ITERS stack:
+ShapedReward with an R_s in every env, ShapingReplayBuffer, relabel, checkpoint load and save, env
+processes started and closed), after a chunk 1 trained once per arm (untimed). Each repeat deletes
+checkpoint 2 and trains that chunk again from checkpoint 1, as a next or resumed chunk does. The arms
+alternate (1, 2 then 2, 1 ...) and the ratio is taken per repeat. GridWorld is the contrast: an env whose
+step is cheaper than the pipe round trip.
+
+Breakdown, measured inside the timed chunks (the chunk's VecEnv is wrapped in a clock, and ``DQN.train``
+is clocked: the same transitions, a few µs per step): the main process's wait for the env step (incl. IPC
+and lock-step with 2), its gradient steps, starting and stopping the env processes, and the rest (SB3's
+per-step Python: action selection, buffer writes; checkpoint load, relabel, save); plus main-process CPU
+(``process_time``). Separately, with random actions and interleaved: the env stack stepped in this process,
+in one env process (minus in-process = IPC: pickling, pipes, waking processes) and in two (minus one =
+lock-step: waiting for the slower env and sharing the cores).
+
+    python bench/vec_env_chunk.py --budget reduced          # k = 2,000, 3 repeats, Highway + GridWorld
+    python bench/vec_env_chunk.py --k 1500 --repeats 3 --envs highway
+"""
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+from stable_baselines3 import DQN
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
+
+from iters.core import loop, training
+from iters.core.encoding import WindowCodec
+from iters.core.envs.registry import get_task
+from iters.core.reward_model import RewardModel, configure_torch_threads
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import report  # noqa: E402
+
+NAME = "vec_env_chunk"
+ARMS = (1, 2)
+
+
+class _Clock:
+    """Seconds the main process spent waiting for env steps, in gradient steps, starting/stopping envs."""
+
+    def __init__(self) -> None:
+        self.env = self.grad = self.procs = 0.0
+        self.vec_steps = 0
+
+
+CLOCK = _Clock()
+
+
+class _TimedVec(VecEnvWrapper):
+    """Clocks step_async → step_wait (for 1 env: DummyVecEnv, exactly what SB3 wraps a gym env in)."""
+
+    def reset(self) -> Any:
+        return self.venv.reset()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._t = time.perf_counter()
+        self.venv.step_async(actions)
+
+    def step_wait(self) -> Any:
+        out = self.venv.step_wait()
+        CLOCK.env += time.perf_counter() - self._t
+        CLOCK.vec_steps += 1
+        return out
+
+    def close(self) -> None:
+        t = time.perf_counter()
+        self.venv.close()
+        CLOCK.procs += time.perf_counter() - t
+
+
+@contextlib.contextmanager
+def _clocked() -> Iterator[None]:
+    make, train = training.make_train_env, DQN.train
+
+    def timed_make(*a: Any, **kw: Any) -> VecEnv:
+        t = time.perf_counter()
+        env = make(*a, **kw)
+        CLOCK.procs += time.perf_counter() - t
+        return _TimedVec(env if isinstance(env, VecEnv) else DummyVecEnv([lambda: env]))
+
+    def timed_train(self: DQN, *a: Any, **kw: Any) -> None:
+        t = time.perf_counter()
+        train(self, *a, **kw)
+        CLOCK.grad += time.perf_counter() - t
+
+    training.make_train_env, DQN.train = timed_make, timed_train  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        training.make_train_env, DQN.train = make, train  # type: ignore[method-assign]
+
+
+def _cfg(env: str, wd: Path, k: int, n_envs: int) -> loop.RunConfig:
+    return loop.RunConfig(env=env, workdir=str(wd), k=k, n=2, seed=0, n_envs=n_envs)
+
+
+def _setup(env: str, wd: Path, k: int, n_envs: int) -> loop.RunConfig:
+    """Chunk 1 (unshaped, as in a run) and an R_s for chunk 2 (random weights: a fit's forward costs the same)."""
+    cfg = _cfg(env, wd, k, n_envs)
+    loop.train_chunk(cfg, 1)
+    c = cfg.resolved()
+    RewardModel(WindowCodec(get_task(env), c.l).size, seed=0).save(wd / "feedback" / "iter_1" / "rs.pt")
+    return cfg
+
+
+def _timed_chunk(cfg: loop.RunConfig) -> dict[str, float]:
+    shutil.rmtree(Path(cfg.workdir) / "ckpt" / "iter_2", ignore_errors=True)
+    load = os.getloadavg()[0]
+    global CLOCK
+    CLOCK = _Clock()
+    with _clocked():
+        t, c = time.perf_counter(), time.process_time()
+        meta = loop.train_chunk(cfg, 2)
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+    steps = int(meta["num_timesteps"]) - int(meta["start_steps"])
+    return {"wall_s": wall, "main_cpu_s": cpu, "train_s": float(meta["train_seconds"]), "transitions": steps,
+            "steps_per_s": steps / wall, "load1": load, "env_wait_s": CLOCK.env, "gradient_s": CLOCK.grad,
+            "procs_s": CLOCK.procs, "vec_steps": CLOCK.vec_steps,
+            "other_s": wall - CLOCK.env - CLOCK.grad - CLOCK.procs}
+
+
+def _burn_worker(seconds: float, barrier: Any, q: Any) -> None:
+    barrier.wait()
+    t0, x = time.perf_counter(), 0
+    while time.perf_counter() - t0 < seconds:
+        x += 1
+    q.put(x)
+
+
+def _burn(n: int, seconds: float) -> float:
+    """Busy-loop iterations/s of n processes at once: what the machine gives n processes right now."""
+    ctx = mp.get_context("forkserver")
+    barrier, q = ctx.Barrier(n), ctx.Queue()
+    ps = [ctx.Process(target=_burn_worker, args=(seconds, barrier, q)) for _ in range(n)]
+    for p in ps:
+        p.start()
+    total = sum(q.get(timeout=600) for _ in ps)
+    for p in ps:
+        p.join(timeout=60)
+    return total / seconds
+
+
+def _step_loop(env: Any, steps: int, n_actions: int, rng: np.random.Generator) -> float:
+    """Seconds per step (gym env) or per vec-step (VecEnv) with random actions."""
+    vec = hasattr(env, "num_envs")
+    if vec:
+        env.reset()
+    else:
+        env.reset(seed=0)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        if vec:
+            env.step(rng.integers(n_actions, size=env.num_envs))
+        else:
+            _, _, term, trunc, _ = env.step(int(rng.integers(n_actions)))
+            if term or trunc:
+                env.reset()
+    return (time.perf_counter() - t0) / steps
+
+
+def _stepping(env: str, steps: int, repeats: int) -> dict[str, Any]:
+    """Env step in-process, in 1 env process, in 2 env processes (interleaved), and the per-chunk process start."""
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    task = get_task(env)
+    c = _cfg(env, Path("/tmp"), 1, 1).resolved()
+    codec = WindowCodec(task, c.l)
+    rs = RewardModel(codec.size, seed=0)
+
+    def shaped() -> Any:
+        return training.make_shaped_env(task, c.env_kwargs, codec, rs, c.lmbda, 0)
+
+    local = shaped()
+    sub1 = SubprocVecEnv([shaped], start_method=training.ENV_START_METHOD)
+    sub2 = training.make_train_env(task, c.env_kwargs, codec, rs, c.lmbda, 0, n_envs=2)
+    rng = np.random.default_rng(0)
+    for e in (local, sub1, sub2):
+        _step_loop(e, 5, task.n_actions, rng)  # warm-up
+    res: dict[str, list[float]] = {"local": [], "sub1": [], "sub2": []}
+    for r in range(repeats):
+        order = ("local", "sub1", "sub2") if r % 2 == 0 else ("sub2", "sub1", "local")
+        for name in order:
+            res[name].append(_step_loop({"local": local, "sub1": sub1, "sub2": sub2}[name], steps, task.n_actions,
+                                        rng))
+    for e in (local, sub1, sub2):
+        e.close()
+    start = []
+    for _ in range(3):  # what every chunk pays to start and stop its env processes (the forkserver is up)
+        t = time.perf_counter()
+        e = training.make_train_env(task, c.env_kwargs, codec, rs, c.lmbda, 0, n_envs=2)
+        e.reset()
+        e.close()
+        start.append(time.perf_counter() - t)
+    return {k: report.spread(v) for k, v in res.items()} | {"process_start_s": report.spread(start),
+                                                             "steps": steps, "raw": res}
+
+
+def _gradient_step_s(cfg: loop.RunConfig, updates: int) -> dict[str, float]:
+    """Seconds per DQN update (the task's batch size) on the replay buffer of the arm's checkpoint 2."""
+    from stable_baselines3.common.logger import configure
+
+    c = cfg.resolved()
+    task = get_task(c.env)
+    env = training.make_shaped_env(task, c.env_kwargs, WindowCodec(task, c.l), None, 0.0, 0)
+    model = training.load_checkpoint(Path(c.workdir) / "ckpt" / "iter_2", env)
+    model.set_logger(configure(None, []))
+    model.train(gradient_steps=10, batch_size=model.batch_size)  # warm-up
+    times = []
+    for _ in range(3):
+        t = time.perf_counter()
+        model.train(gradient_steps=updates, batch_size=model.batch_size)
+        times.append((time.perf_counter() - t) / updates)
+    env.close()
+    return report.spread(times)
+
+
+def bench_env(env: str, k: int, repeats: int, root: Path, burn_s: float, step_count: int) -> dict[str, Any]:
+    cfgs = {}
+    for n in ARMS:
+        t = time.perf_counter()
+        cfgs[n] = _setup(env, root / f"{env}-e{n}", k, n)
+        print(f"{env}: chunk 1 with n_envs={n} (setup) {time.perf_counter() - t:.1f}s", flush=True)
+    runs: dict[int, list[dict[str, float]]] = {n: [] for n in ARMS}
+    ratios, burns = [], []
+    for r in range(repeats):
+        for n in (ARMS if r % 2 == 0 else ARMS[::-1]):
+            runs[n].append(_timed_chunk(cfgs[n]))
+        a, b = runs[1][-1], runs[2][-1]
+        ratios.append(b["steps_per_s"] / a["steps_per_s"])
+        if burn_s:
+            burns.append(_burn(2, burn_s) / _burn(1, burn_s))
+        print(f"{env} repeat {r}: n_envs=1 {a['wall_s']:.1f}s ({a['steps_per_s']:.1f}/s), n_envs=2 "
+              f"{b['wall_s']:.1f}s ({b['steps_per_s']:.1f}/s), ratio {ratios[-1]:.2f}"
+              + (f", busy-loop 2/1 {burns[-1]:.2f}" if burns else ""), flush=True)
+    stepping = _stepping(env, step_count, repeats)
+    grad = _gradient_step_s(cfgs[1], 300 if env == "highway" else 1000)
+    return {"k": k, "transitions": {n: runs[n][0]["transitions"] for n in ARMS}, "runs": runs,
+            "ratio": report.spread(ratios), "burn_ratio": report.spread(burns) if burns else None,
+            "stepping": stepping, "gradient_step_s": grad,
+            "n_envs_default": get_task(env).defaults.get("n_envs", 1)}
+
+
+def _breakdown(e: dict[str, Any]) -> dict[str, Any]:
+    """Per-transition seconds of each part (medians over repeats), and the projection to more processes."""
+    def per(n: int, key: str) -> float:
+        return float(np.median([r[key] / r["transitions"] for r in e["runs"][n]]))
+
+    parts = {n: {key: per(n, key) for key in ("wall_s", "env_wait_s", "gradient_s", "procs_s", "other_s",
+                                              "main_cpu_s")} for n in ARMS}
+    st = e["stepping"]
+    local, sub1, sub2 = st["local"]["median"], st["sub1"]["median"], st["sub2"]["median"]
+    t1, t2 = parts[1]["wall_s"], parts[2]["wall_s"]
+    wait2 = parts[2]["env_wait_s"]  # per transition: half a vec-step's wait
+    serial = t2 - wait2  # what the main process does itself (or waits for other than the env step)
+    # n processes on n free cores: the wait per vec-step stays that of 2 (optimistic: the slowest of n envs
+    # sets the pace, so it grows with n) and is shared by n transitions; the serial part stays
+    proj = {n: t1 / (wait2 * 2 / n + serial) for n in (2, 4, 8)}
+    return {"parts": parts, "env_step_s": local, "ipc_s": sub1 - local, "lockstep_s": sub2 - sub1,
+            "vec_step_2_s": sub2, "in_chunk_env_1_s": parts[1]["env_wait_s"], "in_chunk_vec_step_2_s": wait2 * 2,
+            "serial_2_s": serial, "projection": proj, "limit": t1 / serial}
+
+
+def main() -> None:
+    a, k, repeats = report.chunk_bench_args(__doc__.splitlines()[0], ["highway", "gridworld"])
+    configure_torch_threads(1)
+    t_start = time.perf_counter()
+    machine = report.machine_info()
+    envs: dict[str, dict[str, Any]] = {}
+    with tempfile.TemporaryDirectory(prefix="vec_env_chunk-") as tmp:
+        for env in a.envs:
+            steps = {"smoke": 30, "reduced": 200, "full": 500}[a.budget] if env == "highway" else \
+                {"smoke": 300, "reduced": 2000, "full": 5000}[a.budget]
+            envs[env] = bench_env(env, k, repeats, Path(tmp), 2.0 if env == "highway" else 0.0, steps)
+            envs[env]["breakdown"] = _breakdown(envs[env])
+    ms = lambda s: s * 1e3  # noqa: E731
+    rows, parts, growth, targets = [], [], [], []
+    for env, e in envs.items():
+        b = e["breakdown"]
+        sps = {n: report.spread([r["steps_per_s"] for r in e["runs"][n]]) for n in ARMS}
+        wall = {n: report.spread([r["wall_s"] for r in e["runs"][n]]) for n in ARMS}
+        rows.append([env, e["k"], e["transitions"][2], wall[1], wall[2], sps[1], sps[2], e["ratio"], e["burn_ratio"],
+                     e["n_envs_default"]])
+        for n in ARMS:
+            p = b["parts"][n]
+            parts.append([env, n, ms(p["wall_s"]), ms(p["env_wait_s"]), ms(p["gradient_s"]), ms(p["procs_s"]),
+                          ms(p["other_s"]), ms(p["main_cpu_s"])])
+        growth.append([env, ms(b["env_step_s"]), ms(b["ipc_s"]), ms(b["lockstep_s"]), ms(b["in_chunk_env_1_s"]),
+                       ms(b["in_chunk_vec_step_2_s"]), e["stepping"]["process_start_s"], e["gradient_step_s"],
+                       *[b["projection"][n] for n in (2, 4, 8)], b["limit"]])
+        if env == "highway":
+            targets.append({"item": "Highway chunk, 2 env processes / 1 (steps/s)", "target": "≥ 1.6",
+                            "measured": e["ratio"], "met": bool(e["ratio"]["median"] >= 1.6),
+                            "note": f"loop.train_chunk at the task's defaults, k = {e['k']} "
+                                    f"({e['transitions'][2]} with 2 envs), {repeats} interleaved repeats"})
+    notes = [
+        "Each arm is the product's chunk (loop.train_chunk, chunk 2 of a run: load checkpoint 1, relabel the buffer "
+        "with R_s, train k transitions with R_s in every env, save checkpoint 2), including the start and stop of "
+        "its env processes; only chunk 1 (setup) is untimed. k with 2 envs is rounded up to a multiple of 2.",
+        "steps/s = transitions / wall s of the whole call; ratio = steps/s(2) / steps/s(1) per repeat (arms "
+        "alternate 1,2 / 2,1), then its median [min–max].",
+        "busy-loop 2/1: two pure-Python busy loops against one, right after each pair: what the shared machine "
+        "gave 2 processes at that moment (2.0 = two free cores); the chunk ratio cannot exceed it by much.",
+        "In-chunk parts per transition: waiting for the env step = step_async → step_wait of the chunk's VecEnv "
+        "(1 env: the DummyVecEnv SB3 would build; 2 envs: incl. IPC and lock-step); gradient = DQN.train; rest = "
+        "wall − those: SB3's per-step Python (action selection, buffer writes) and checkpoint load, relabel, save.",
+        "Projection to n env processes on n free cores: s/transition ≈ (in-chunk env wait per vec-step with 2) / n "
+        "+ (the 2-env chunk's time outside the env wait). Optimistic: the wait per vec-step grows with n (the "
+        "slowest of n envs sets the pace, and the main process needs a core of its own); the limit is the 1-env "
+        "chunk over that serial part.",
+    ]
+    hw = envs.get("highway", {}).get("breakdown")
+    if hw:
+        p1, p2 = hw["parts"][1], hw["parts"][2]
+        notes.append(
+            f"Highway: with 1 env the chunk spends {ms(p1['env_wait_s']):.1f} of {ms(p1['wall_s']):.1f} ms per "
+            f"transition waiting for the env step (random actions, in-process: {ms(hw['env_step_s']):.1f} ms); with 2 "
+            f"processes a vec-step waits {ms(hw['in_chunk_vec_step_2_s']):.1f} ms for 2 transitions (random "
+            f"actions: IPC {ms(hw['ipc_s']):.2f} ms, lock-step {ms(hw['lockstep_s']):.2f} ms), and the serial "
+            f"main-process part is {ms(hw['serial_2_s']):.1f} ms per transition (gradient {ms(p2['gradient_s']):.1f}, "
+            f"process start/stop {ms(p2['procs_s']):.1f}, rest {ms(p2['other_s']):.1f}). More cores shrink only the "
+            f"env wait: projected {hw['projection'][4]:.2f}× with 4 and {hw['projection'][8]:.2f}× with 8 env "
+            f"processes (at most {hw['limit']:.1f}×), hence the default's cap at 4.")
+    if "gridworld" in envs:
+        gb = envs["gridworld"]["breakdown"]
+        notes.append(f"GridWorld: the env step ({ms(gb['env_step_s']) * 1e3:.0f} µs) is smaller than the pipe round "
+                     f"trip ({ms(gb['ipc_s']) * 1e3:.0f} µs), so processes only add cost: its default stays 1 env.")
+    res = {
+        "title": "Env processes per chunk: the product's chunk with n_envs = 1 vs 2 (side by side)",
+        "budget": a.budget, "machine": machine, "seconds": time.perf_counter() - t_start,
+        "command": "python bench/vec_env_chunk.py " + " ".join(sys.argv[1:]),
+        "config": {"k": k, "repeats": repeats, "envs": a.envs, "torch_threads": 1,
+                   "start_method": training.ENV_START_METHOD, "cpus": len(os.sched_getaffinity(0))},
+        "envs": envs,
+        "tables": [
+            {"title": "Chunk (loop.train_chunk, chunk 2) with 1 and 2 env processes",
+             "columns": ["env", "k", "k with 2 envs", "1 env s", "2 envs s", "1 env steps/s", "2 envs steps/s",
+                         "ratio 2/1", "busy-loop 2/1 (machine)", "task default n_envs"], "rows": rows},
+            {"title": "Where a transition's time goes inside the timed chunks (ms per transition, medians)",
+             "columns": ["env", "n_envs", "chunk", "waiting for env step", "gradient steps",
+                         "env processes start/stop", "rest (main process)", "main-process CPU"], "rows": parts},
+            {"title": "What limits it, and how it would grow with more cores (projection from the parts above)",
+             "columns": ["env", "env step ms (random actions, in-process)", "IPC ms / step",
+                         "lock-step ms / vec-step", "in chunk: env ms / step, 1 env", "in chunk: env ms / vec-step, 2",
+                         "env processes start+stop s", "gradient step s (timed alone)", "projected ×, 2 procs",
+                         "projected ×, 4", "projected ×, 8", "limit ×"], "rows": growth},
+        ],
+        "targets": targets,
+        "notes": notes,
+    }
+    path = report.write_result(NAME, res, a.out)
+    for tbl in res["tables"]:
+        print(tbl["title"])
+        for row in tbl["rows"]:
+            print("   ", [report._cell(c) for c in row])
+    for n in notes[-2:]:
+        print(n)
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
