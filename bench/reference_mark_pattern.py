@@ -19,7 +19,7 @@ from typing import Iterable
 
 import numpy as np
 
-from iters.core.reproduce import shared_dir
+from iters.core.reproduce import reference_dir
 
 ROOT = Path(__file__).resolve().parents[1]
 BINS = (0.0, 0.05, 0.1, 0.2, 0.4, 1.01)  # goal == 0 is its own bin, then [lo, hi)
@@ -54,7 +54,7 @@ def pattern(pairs: Iterable[tuple[float, bool]]) -> dict:
 
 
 def published(variant: str) -> dict[str, dict]:
-    path = shared_dir() / "reference" / "original-eval" / "gridworld" / variant / "IRS.csv"
+    path = reference_dir() / "gridworld" / variant / "IRS.csv"
     rows = list(csv.DictReader(open(path)))
     out = {"all λ": pattern((float(r["goal"]), float(r["feedback"]) > 0) for r in rows)}
     for lm in sorted({r["lmbda"] for r in rows}, key=float):

@@ -3,15 +3,12 @@ from __future__ import annotations
 
 import pytest
 
-pytest.importorskip("pandas")
-
-from iters.core import reproduce  # noqa: E402
+from iters.core import reproduce
 
 
 @pytest.mark.parametrize("env", ["gridworld", "inventory", "highway"])
 def test_reference_summary_reads_each_env(env: str) -> None:
-    if not (reproduce.shared_dir() / "reference" / "original-eval" / env).exists():
-        pytest.skip("../shared/reference is not beside this checkout")
+    assert (reproduce.reference_dir() / env / "best_summary_expl" / "IRS.csv").exists()  # in the repository
     summary = reproduce.reference_summary(env)
     assert "IRS" in summary and "M_env" in summary
     if env == "highway":

@@ -6,7 +6,7 @@ Example::
 
 writes ``metrics.csv`` / ``metrics.json`` (one row per method, λ, seed and iteration), ``summary.json``
 (final figures per method) and ``convergence.png`` (ITERS vs M_env vs M_true, plus the published
-reference curves from ``../shared/reference/original-eval/<env>/`` when present).
+reference curves from ``data/reference/original-eval/<env>/``, see data/reference/README.md).
 Runs resume: run directories (``--workdir``) and baselines (``--artifacts``) are reused.
 """
 from __future__ import annotations
@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -28,8 +27,9 @@ METRIC_REFERENCE_COLUMNS = {"true_return": "True reward", "goal": "goal", "frequ
                             "lane_changes_per_window": "lane_changed"}
 
 
-def shared_dir() -> Path:
-    return Path(os.environ.get("ITERS_SHARED", REPO_ROOT.parent / "shared"))
+def reference_dir() -> Path:
+    """The published per-iteration figures of the reference implementation (data/reference/README.md)."""
+    return REPO_ROOT / "data" / "reference" / "original-eval"
 
 
 def register(subparsers: Any) -> None:
@@ -221,7 +221,7 @@ REFERENCE_COLUMNS = {"iter": "Iteration", "true_reward": "True reward"}
 def reference_frames(env: str) -> dict[str, Any]:
     import pandas as pd
 
-    root = shared_dir() / "reference" / "original-eval" / env
+    root = reference_dir() / env
     out: dict[str, Any] = {}
     for name, rel in (("IRS", "best_summary_expl/IRS.csv"), ("M_env", "model_env.csv"), ("M_true", "expert.csv")):
         path = root / rel
