@@ -122,6 +122,23 @@ def test_edit_and_delete_a_mark(world: World) -> None:
     assert world.client.get(base).json()["total"] == 0
 
 
+def test_a_mark_moves_to_another_trajectory_in_one_patch(world: World) -> None:
+    run_id, trajs = _setup(world)
+    base = f"{API}/runs/{run_id}/iterations/1/marks"
+    mark = _mark(world, run_id, trajs[0]["id"], 0, 1, {"kind": "action"}).json()
+    r = world.client.patch(f"{base}/{mark['id']}", json={"trajectory_id": trajs[1]["id"], "start_step": 5, "end_step": 7})
+    assert r.status_code == 200, r.text
+    moved = r.json()
+    assert (moved["id"], moved["trajectory_id"], moved["trajectory_rank"], moved["start_step"], moved["end_step"]) == (
+        mark["id"], trajs[1]["id"], 1, 5, 7)
+    items = world.client.get(base).json()["items"]
+    assert [(m["id"], m["trajectory_id"]) for m in items] == [(mark["id"], trajs[1]["id"])]
+    # not a trajectory of this iteration: 422 naming the field, the mark stays where it was
+    r = world.client.patch(f"{base}/{mark['id']}", json={"trajectory_id": trajs[1]["id"] + 1000})
+    assert r.status_code == 422 and r.json()["field"] == "trajectory_id"
+    assert world.client.get(base).json()["items"][0]["trajectory_id"] == trajs[1]["id"]
+
+
 def test_worker_reads_the_marks_as_core_specs(world: World) -> None:
     run_id, trajs = _setup(world)
     _mark(world, run_id, trajs[1]["id"], 2, 4, {"kind": "feature", "features": ["agent_y"]})

@@ -291,7 +291,7 @@ export interface paths {
         head?: never;
         /**
          * Edit Mark
-         * @description Change a mark's range or explanation while the iteration awaits feedback.
+         * @description Change a mark's trajectory, range or explanation while the iteration awaits feedback.
          */
         patch: operations["edit_mark_api_v1_runs__run_id__iterations__index__marks__mark_id__patch"];
         trace?: never;
@@ -630,9 +630,14 @@ export interface components {
         };
         /**
          * MarkPatch
-         * @description Change a mark's range and/or explanation (omitted fields stay).
+         * @description Change a mark's trajectory, range and/or explanation (omitted fields stay).
          */
         MarkPatch: {
+            /**
+             * Trajectory Id
+             * @description move the mark to another trajectory of its iteration
+             */
+            trajectory_id?: number | null;
             /** Start Step */
             start_step?: number | null;
             /** End Step */

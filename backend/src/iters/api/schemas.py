@@ -267,9 +267,10 @@ class MarkIn(BaseModel):
 
 
 class MarkPatch(BaseModel):
-    """Change a mark's range and/or explanation (omitted fields stay)."""
+    """Change a mark's trajectory, range and/or explanation (omitted fields stay)."""
 
     model_config = STRICT
+    trajectory_id: int | None = Field(None, ge=1, le=INT32_MAX, description="move the mark to another trajectory of its iteration")
     start_step: int | None = Field(None, ge=0, le=1_000_000)
     end_step: int | None = Field(None, ge=0, le=1_000_000)
     explanation: ExplanationIn | None = None

@@ -228,13 +228,13 @@ def _replay(session: Session, it: IterRef, index: int, key: str, digest: str | N
               responses=responses(409))
 def edit_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, body: MarkPatch, state: State,
               session: DbSession, user: UserDep) -> MarkOut:
-    """Change a mark's range or explanation while the iteration awaits feedback."""
+    """Change a mark's trajectory, range or explanation while the iteration awaits feedback."""
     run, it = owned_iteration(session, run_id, index, user.id, lock=True)
     mark = marks_repo.get_mark(session, it.id, mark_id)
     if mark is None:
         raise not_found(f"mark {mark_id} of iteration {index}")
     _require_open(run, it)
-    traj = _trajectory(session, it, mark.trajectory_id)
+    traj = _trajectory(session, it, mark.trajectory_id if body.trajectory_id is None else body.trajectory_id)
     start = mark.start_step if body.start_step is None else body.start_step
     end = mark.end_step if body.end_step is None else body.end_step
     check_range(run, traj, start, end)
@@ -242,7 +242,7 @@ def edit_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, body: MarkPatch, 
     task = state.catalog.get_task(run.env)
     check_explanation(task, explanation)
     check_rule_holds(session, task, run.l, traj.id, start, end, explanation)
-    mark.start_step, mark.end_step, mark.explanation = start, end, explanation
+    mark.trajectory_id, mark.start_step, mark.end_step, mark.explanation = traj.id, start, end, explanation
     mark.status, mark.reason = "pending", None  # an edited mark is checked afresh
     session.flush()
     out = mark_out(session, mark, index, traj.rank)
