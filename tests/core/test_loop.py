@@ -1,7 +1,6 @@
 """A tiny end-to-end ITERS loop on GridWorld, and resuming it after the process is killed mid-chunk."""
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import signal
@@ -179,14 +178,14 @@ def test_reproduce_user_variant_gets_its_run_directory_and_unknown_users_fail() 
     base = ["reproduce", "--env", "inventory", "--seeds", "0", "--no-baselines", "--workdir", "/r"]
     plain = reproduce.plan(parser.parse_args(base))[0][0]["cfg"]
     summ = reproduce.plan(parser.parse_args([*base, "--user", "summary"]))[0][0]["cfg"]
-    assert plain["user"] == "default" and summ["user"] == "summary"
+    assert plain["simulated_user"] == "default" and summ["simulated_user"] == "summary"
     assert summ["workdir"] == plain["workdir"] + "-usummary"
     with pytest.raises(SystemExit, match="--user: .*no simulated user 'nobody'.*choices: default, summary"):
         reproduce.plan(parser.parse_args([*base, "--user", "nobody"]))
 
 
 def test_run_config_user_picks_the_simulated_user(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """RunConfig.user="summary" makes the inventory run mark what the stricter user marks."""
+    """RunConfig.simulated_user="summary" makes the inventory run mark what the stricter user marks."""
     from iters.core import simulated_users
 
     seen: list[str] = []
@@ -197,11 +196,11 @@ def test_run_config_user_picks_the_simulated_user(tmp_path: Path, monkeypatch: p
         return orig(trajectories, l, inspect)
 
     cfg = loop.RunConfig(env="inventory", workdir=str(tmp_path / "u"), k=60, n=1, p=20, eval_episodes=1,
-                         summary_episodes=2, b0_episodes=2, user="nobody", dqn=dict(TINY_DQN))
+                         summary_episodes=2, b0_episodes=2, simulated_user="nobody", dqn=dict(TINY_DQN))
     with pytest.raises(ValueError, match="no simulated user 'nobody'"):
         loop.run_iters(cfg, progress=False)
     monkeypatch.setattr(simulated_users, "inventory_user", spy)
-    loop.run_iters(dataclasses.replace(cfg, user="summary"), progress=False)
+    loop.run_iters(cfg.replace(simulated_user="summary"), progress=False)
     assert seen == ["summary"]
 
 
@@ -260,7 +259,7 @@ def test_default_rs_fit_is_incremental_and_full_is_the_reference(tmp_path: Path)
     rs = RewardModel.load(tmp_path / "run/feedback/iter_2/rs.pt")
     assert rs.scaled and rs.optimizer_name == "adam"
 
-    full = dataclasses.replace(tiny_cfg(tmp_path / "full", n=1), rs_fit="full")
+    full = tiny_cfg(tmp_path / "full", n=1).replace(rs_fit="full")
     assert full.resolved().rs_scale_inputs is False
     loop.run_iters(full, always_mark, progress=False)
     fb = json.loads((tmp_path / "full/feedback/iter_1/result.json").read_text())

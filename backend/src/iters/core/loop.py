@@ -19,14 +19,12 @@ With ``relabel`` on, the stored rewards of the reloaded replay buffer are recomp
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import fcntl
 import json
 import os
 import pickle
 import tempfile
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
 
@@ -37,7 +35,8 @@ from iters.core.buffer import FeedbackBuffer
 from iters.core.encoding import WindowCodec
 from iters.core.envs.registry import get_task
 from iters.core.evaluation import evaluate_policy
-from iters.core.reward_model import FIT_MODES, RewardModel, configure_torch_threads, new_reward_model, refit_threads
+from iters.core.params import RunParams, resolve_params
+from iters.core.reward_model import RewardModel, configure_torch_threads, new_reward_model, refit_threads
 from iters.core.spec import MarkSpec, TaskSpec, Trajectory
 from iters.core.summary import random_act, policy_act, summarize as summarize_policy, unroll
 from iters.core import training
@@ -49,83 +48,22 @@ Mark = tuple[Trajectory, int, int, Any]  # (trajectory, start, end inclusive, ex
 ProgressFn = Callable[[int, int], Any]
 
 
-@dataclass
-class RunConfig:
-    """One ITERS run. ``None`` fields take the task's defaults (see :meth:`resolved`)."""
+class RunConfig(RunParams):
+    """One ITERS run: its :class:`~iters.core.params.RunParams` plus where its files go and how many
+    threads it may use (nothing that changes what it learns). ``None`` parameters take the task's
+    defaults (see :meth:`resolved`)."""
 
-    env: str
     workdir: str
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    k: int | None = None
-    n: int | None = None
-    m: int | None = None
-    l: int | None = None
-    p: int | None = None
-    lmbda: float | None = None
-    seed: int = 0
-    dqn: dict[str, Any] = field(default_factory=dict)  # overrides of the task's DQN kwargs
-    eval_episodes: int = 100
-    summary_episodes: int = 50
-    b0_episodes: int | None = None
-    b0_policy: str | None = None  # "random" | "m_env"
-    # B⁽⁰⁾ windows: "all" lengths 1..l at every step (R_s sees unmarked windows of every length) |
-    # "full": length-l windows only (then R_s has no unmarked short windows and penalises them all);
-    # None: the task's default ("all" unless its defaults say otherwise)
-    b0_windows: str | None = None
-    # where rule explanations are evaluated on a window: "marked" (its first L steps) | "window" (all l
-    # slots, random padding included: the reference's, which also penalises prefixes of the pattern);
-    # None: the task's default ("marked" unless its defaults say otherwise)
-    rule_scope: str | None = None
-    noise_std: float | None = None
-    relabel: bool = True
-    deterministic_summary: bool = True
     artifacts: str | None = None  # shared cache (baselines); default workdir/artifacts
     threads: int = 1
     # torch threads of the R_s refit (bitwise the same result for any number); None: every CPU this
     # process may use while they are idle, else 1 (reward_model.refit_threads)
     fit_threads: int | None = None
-    # R_s refit after feedback (reward_model.FIT_MODES): "incremental" (default: Adam on the rows that
-    # changed + rehearsal of the rest until the validation loss stalls) | "full" (the reference: RMSprop,
-    # 20 epochs over all of B)
-    rs_fit: str = "incremental"
-    # R_s sees window elements scaled to [0, 1] by their bounds; None: on with "incremental", off with
-    # "full" (the reference feeds raw values)
-    rs_scale_inputs: bool | None = None
-    user: str = "default"  # which of the task's simulated users gives the feedback (TaskSpec.user)
     prune: bool = True  # drop replay buffers / feedback buffers older than the previous iteration
-    # env processes stepping each chunk (training.make_train_env); None: the task's default (Highway: the
-    # CPUs this process may use, at most 4; others 1). A run keeps the number its first chunk used.
-    n_envs: int | None = None
 
-    def resolved(self) -> "RunConfig":
-        d = get_task(self.env).defaults
-        pick = lambda v, key, default=None: v if v is not None else d.get(key, default)  # noqa: E731
-        return dataclasses.replace(
-            self, k=int(pick(self.k, "k")), n=int(pick(self.n, "n")), m=int(pick(self.m, "m", 10)),
-            l=int(pick(self.l, "l", 5)), p=int(pick(self.p, "p", 10000)), lmbda=float(pick(self.lmbda, "lmbda")),
-            b0_episodes=int(pick(self.b0_episodes, "b0_episodes", 100)),
-            b0_policy=str(pick(self.b0_policy, "b0_policy", "random")),
-            noise_std=float(pick(self.noise_std, "noise_std", 0.001)),
-            rule_scope=str(pick(self.rule_scope, "rule_scope", "marked")),
-            b0_windows=str(pick(self.b0_windows, "b0_windows", "all")),
-            rs_scale_inputs=bool(self.rs_fit == "incremental" if self.rs_scale_inputs is None else self.rs_scale_inputs),
-            n_envs=int(pick(self.n_envs, "n_envs", 1)),
-            env_kwargs={**(d.get("env_kwargs") or {}), **self.env_kwargs},
-            artifacts=self.artifacts or str(Path(self.workdir) / "artifacts"))
-
-    def __post_init__(self) -> None:
-        if self.rs_fit not in FIT_MODES:
-            raise ValueError(f"rs_fit must be one of {', '.join(FIT_MODES)}, not {self.rs_fit!r}")
-        if self.b0_windows not in (None, "all", "full"):
-            raise ValueError(f"b0_windows must be 'all' or 'full', not {self.b0_windows!r}")
-        if self.rule_scope not in (None, "marked", "window"):
-            raise ValueError(f"rule_scope must be 'marked' or 'window', not {self.rule_scope!r}")
-        if self.n_envs is not None and int(self.n_envs) < 1:
-            raise ValueError(f"n_envs must be at least 1, not {self.n_envs!r}")
-
-    @classmethod
-    def from_json(cls, path: str | Path) -> "RunConfig":
-        return cls(**json.loads(Path(path).read_text()))
+    def resolved(self, task: TaskSpec | None = None) -> "RunConfig":
+        c = resolve_params(self, task)
+        return c if c.artifacts else c.replace(artifacts=str(Path(self.workdir) / "artifacts"))
 
 
 # --------------------------------------------------------------------------- helpers
@@ -189,7 +127,7 @@ def init_run(cfg: RunConfig) -> dict[str, Any]:
         return json.loads((_fb(wd, 0) / "result.json").read_text())
     t0 = time.perf_counter()
     wd.mkdir(parents=True, exist_ok=True)
-    _write_json(wd / "config.json", dataclasses.asdict(cfg))
+    _write_json(wd / "config.json", cfg.model_dump())
     if c.b0_policy == "m_env":
         from iters.core.baselines import baseline_model_path, train_baseline
         from stable_baselines3 import DQN
@@ -355,7 +293,7 @@ def run_iters(cfg: RunConfig, user: Callable[[Sequence[Trajectory], int], list[M
     directory (the same ``iters reproduce`` command twice) fails at once instead of interleaving writes.
     """
     c, task, codec, wd = _cfg(cfg)
-    user = user or task.user(c.user)
+    user = user or task.user(c.simulated_user)
     with run_dir_lock(wd):
         return _run_iters(cfg, user, progress, on_iteration)
 

@@ -45,7 +45,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--baselines-only", action="store_true", help="train (or collect) the baselines, no ITERS run")
     p.add_argument("--baseline-n", type=int, default=None, help="iterations of the baselines (default n)")
     p.add_argument("--no-relabel", action="store_true", help="keep stale shaped rewards in the replay buffer")
-    p.add_argument("--rs-fit", choices=("incremental", "full"), default="incremental",
+    p.add_argument("--rs-fit", choices=("incremental", "full"), default=None,
                    help="R_s refit: changed rows + rehearsal until validation stalls (default) or the reference's "
                         "20 epochs over all of B")
     p.add_argument("--rs-scale-inputs", action=argparse.BooleanOptionalAction, default=None,
@@ -73,7 +73,7 @@ def _tag(env: str, lmbda: float, seed: int, k: int, n: int, relabel: bool, rs_fi
          rs_scaled: bool | None = None, extra: str = "") -> str:
     scaled = "" if rs_scaled is None else ("-rsscaled" if rs_scaled else "-rsraw")
     return (f"{env}-l{lmbda:g}-s{seed}-k{k}-n{n}{'' if relabel else '-norelabel'}"
-            f"{'' if rs_fit == 'incremental' else '-rs' + rs_fit}{scaled}{extra}")
+            f"{'' if rs_fit in ('incremental', None) else '-rs' + rs_fit}{scaled}{extra}")
 
 
 def _overrides_tag(args: argparse.Namespace) -> str:
@@ -137,22 +137,26 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
         raise SystemExit(f"iters reproduce: --n and --k must be at least 1 (got n={n}, k={k}); "
                          "--baselines-only trains just the baselines")
     lambdas = args.lmbda or [d["lmbda"]]
-    n_envs = getattr(args, "n_envs", None)
-    n_envs = int(n_envs if n_envs is not None else d.get("n_envs", 1))
-    if n_envs < 1:
-        raise SystemExit(f"iters reproduce: --n-envs must be at least 1 (got {n_envs})")
     workdir = Path(args.workdir or REPO_ROOT / "runs" / "reproduce")
     artifacts = str(args.artifacts or REPO_ROOT / "artifacts")
-    base = {"env": args.env, "k": k, "n": n, "m": args.m, "l": args.l, "p": args.p,
-            "eval_episodes": args.eval_episodes or 100, "summary_episodes": args.summary_episodes or 50,
-            "b0_episodes": args.b0_episodes, "relabel": not args.no_relabel, "artifacts": artifacts,
-            "rs_fit": getattr(args, "rs_fit", "incremental"), "rs_scale_inputs": getattr(args, "rs_scale_inputs", None),
-            "b0_windows": getattr(args, "b0_windows", None), "user": getattr(args, "user", "default"),
-            "rule_scope": getattr(args, "rule_scope", None), "n_envs": n_envs}
-    try:
-        task.user(base["user"])  # an unknown --user fails here, before anything trains
+    from iters.core.params import ParamError, RunParams
+    try:  # the same parameters a run created through the API has (an unknown --user fails here)
+        options = dict(
+            k=k, n=n, m=args.m, l=args.l, p=args.p, lmbda=lambdas[0], eval_episodes=args.eval_episodes,
+            summary_episodes=args.summary_episodes, b0_episodes=args.b0_episodes, relabel=not args.no_relabel,
+            rs_fit=getattr(args, "rs_fit", None), rs_scale_inputs=getattr(args, "rs_scale_inputs", None),
+            b0_windows=getattr(args, "b0_windows", None), simulated_user=getattr(args, "user", "default"),
+            rule_scope=getattr(args, "rule_scope", None), n_envs=getattr(args, "n_envs", None))
+        given = RunParams(env=args.env, **{key: v for key, v in options.items() if v is not None})
+        params = given.resolved(task)
+    except ParamError as e:
+        flag = {"simulated_user": "user"}.get(e.field, e.field).replace("_", "-")
+        raise SystemExit(f"iters reproduce: --{flag}: {e}") from None
     except ValueError as e:
-        raise SystemExit(f"iters reproduce: --user: {e}") from None
+        raise SystemExit(f"iters reproduce: {e}") from None
+    n_envs = params.n_envs
+    # what was given (the rest resolves in the loop, as for a run of the API), with the n_envs chosen here
+    base = {**given.model_dump(), "eval_episodes": params.eval_episodes, "n_envs": n_envs, "artifacts": artifacts}
     jobs: list[dict[str, Any]] = []
     baselines: list[dict[str, Any]] = []
     if not args.no_baselines:
@@ -164,8 +168,8 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
     for lmbda in ([] if getattr(args, "baselines_only", False) else lambdas):
         for seed in args.seeds:
             cfg = {**base, "lmbda": lmbda, "seed": seed,
-                   "workdir": str(workdir / _tag(args.env, lmbda, seed, k, n, base["relabel"], base["rs_fit"],
-                                                  base["rs_scale_inputs"],
+                   "workdir": str(workdir / _tag(args.env, lmbda, seed, k, n, params.relabel, params.rs_fit,
+                                                  getattr(args, "rs_scale_inputs", None),  # as given
                                                   # n_envs changes the transitions: its own directory
                                                   _overrides_tag(args) + (f"-e{n_envs}" if n_envs != 1 else "")))}
             jobs.append({"kind": "iters", "env": args.env, "quiet": args.quiet, "cfg": cfg})
@@ -312,7 +316,7 @@ def main(args: argparse.Namespace) -> int:
             rows += _job(j)
     meta.update({"env": args.env, "seconds": time.perf_counter() - t0, "seeds": args.seeds,
                  "budget_scale": args.budget_scale, "relabel": not args.no_relabel,
-                 "rs_fit": args.rs_fit, "rs_scale_inputs": args.rs_scale_inputs, "b0_windows": args.b0_windows,
+                 "rs_fit": args.rs_fit or "incremental", "rs_scale_inputs": args.rs_scale_inputs, "b0_windows": args.b0_windows,
                  "rule_scope": args.rule_scope, "user": args.user, "partial": bool(args.collect), "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
                  "command": "iters reproduce " + " ".join(_argv(args))})
     summary = write_results(rows, out, args.env, meta)
