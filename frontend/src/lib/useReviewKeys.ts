@@ -3,17 +3,23 @@ import { useEffect, useRef } from "react";
 export interface ReviewKeyHandlers {
   togglePlay: () => void;
   step: (delta: number) => void;
+  /** Home (0) / End (the last step) */
+  seek?: (where: "first" | "last") => void;
   setStart: () => void;
   setEnd: () => void;
   addMark: () => void;
   removeMark: () => void;
+  undo?: () => void;
+  redo?: () => void;
   escape?: () => void;
 }
 
-function typingIn(target: EventTarget | null): boolean {
-  const el = target as HTMLElement | null;
+const tagOf = (el: HTMLElement | null) => el?.tagName?.toLowerCase() ?? "";
+
+/** A field that takes typed text (its own space, arrows, Home/End, brackets and Ctrl+Z). */
+function typingIn(el: HTMLElement | null): boolean {
   if (!el || !el.tagName) return false;
-  const tag = el.tagName.toLowerCase();
+  const tag = tagOf(el);
   if (tag === "textarea" || tag === "select" || el.isContentEditable) return true;
   if (tag === "input") {
     const type = (el as HTMLInputElement).type;
@@ -23,8 +29,13 @@ function typingIn(target: EventTarget | null): boolean {
 }
 
 /**
- * Review shortcuts: space play/pause, ←/→ step (shift: 5), [ and ] range start/end,
- * Enter add the mark, Delete/Backspace remove the selected mark. Ignored while typing in a field.
+ * Review shortcuts, whatever has focus: space play/pause, ←/→ step (Shift: 5), Home/End first/last
+ * step, [ and ] range start/end, Enter add (or update) the mark, Delete/Backspace remove the selected
+ * mark, Ctrl+Z / Ctrl+Shift+Z (Ctrl+Y) undo/redo a mark change, Esc clear.
+ * In a text field only Enter (adds the mark: a single-line field has nothing else to do with it) and
+ * Esc (leaves the field) are taken; everything else types. Space and Enter on an ordinary button
+ * click it; on the trajectory and mark buttons (data-review-keys) Enter adds the mark instead of
+ * choosing the same one again. Radios and the scrubber keep their arrows; checkboxes their space.
  */
 export function useReviewKeys(h: ReviewKeyHandlers, enabled = true) {
   const ref = useRef(h);
@@ -32,21 +43,40 @@ export function useReviewKeys(h: ReviewKeyHandlers, enabled = true) {
   useEffect(() => {
     if (!enabled) return;
     const on = (e: KeyboardEvent) => {
-      if (e.altKey || e.ctrlKey || e.metaKey) return;
-      if (typingIn(e.target)) {
-        if (e.key === "Escape") (e.target as HTMLElement).blur();
+      if (e.defaultPrevented || e.isComposing) return;
+      const el = e.target as HTMLElement | null;
+      const tag = tagOf(el);
+      const typing = typingIn(el);
+      const k = e.key;
+      if (e.ctrlKey || e.metaKey) {
+        if (typing || e.altKey) return; // the field's own undo
+        const lower = k.toLowerCase();
+        if (lower === "z") {
+          e.preventDefault();
+          (e.shiftKey ? ref.current.redo : ref.current.undo)?.();
+        } else if (lower === "y") {
+          e.preventDefault();
+          ref.current.redo?.();
+        }
         return;
       }
-      const el = e.target as HTMLElement | null;
-      const tag = el?.tagName?.toLowerCase();
-      const onButton = tag === "button" || tag === "a";
-      // checkboxes, radios and the scrubber keep their own space / arrow behaviour
-      const nativeKeys = tag === "input" && ["checkbox", "radio", "range"].includes((el as HTMLInputElement).type);
-      if (nativeKeys && [" ", "Spacebar", "ArrowLeft", "ArrowRight"].includes(e.key)) return;
-      switch (e.key) {
+      if (e.altKey) return;
+      if (typing) {
+        if (k === "Enter" && tag === "input") {
+          e.preventDefault();
+          ref.current.addMark();
+        } else if (k === "Escape") el?.blur();
+        return;
+      }
+      const onButton = tag === "button" || tag === "a" || tag === "summary";
+      const reviewButton = onButton && el?.dataset.reviewKeys === "true";
+      const type = tag === "input" ? (el as HTMLInputElement).type : "";
+      if ((type === "checkbox" || type === "radio") && (k === " " || k === "Spacebar")) return;
+      if ((type === "radio" || type === "range") && ["ArrowLeft", "ArrowRight", "ArrowUp", "ArrowDown", "Home", "End"].includes(k)) return;
+      switch (k) {
         case " ":
         case "Spacebar":
-          if (onButton) return; // let buttons click
+          if (onButton && !reviewButton) return; // let buttons click
           e.preventDefault();
           ref.current.togglePlay();
           break;
@@ -58,6 +88,14 @@ export function useReviewKeys(h: ReviewKeyHandlers, enabled = true) {
           e.preventDefault();
           ref.current.step(e.shiftKey ? 5 : 1);
           break;
+        case "Home":
+          e.preventDefault();
+          ref.current.seek?.("first");
+          break;
+        case "End":
+          e.preventDefault();
+          ref.current.seek?.("last");
+          break;
         case "[":
           e.preventDefault();
           ref.current.setStart();
@@ -67,7 +105,7 @@ export function useReviewKeys(h: ReviewKeyHandlers, enabled = true) {
           ref.current.setEnd();
           break;
         case "Enter":
-          if (onButton) return;
+          if (onButton && !reviewButton) return;
           e.preventDefault();
           ref.current.addMark();
           break;

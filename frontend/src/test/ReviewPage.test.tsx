@@ -65,9 +65,21 @@ describe("ReviewPage marking", () => {
     expect(screen.getByTestId("step-counter")).toHaveTextContent("step 2 / 19");
     key("[");
     for (let i = 0; i < 8; i++) key("ArrowRight");
-    key("]"); // step 10: range would be 9 long, l = 5 → start follows
-    expect(selected()).toEqual([6, 7, 8, 9, 10]);
-    for (let i = 0; i < 3; i++) key("ArrowLeft");
+    key("]"); // step 10: range would be 9 long, l = 5 → the end stops at 6, as a drag does, and says so
+    expect(selected()).toEqual([2, 3, 4, 5, 6]);
+    expect(screen.getByTestId("limit-note")).toHaveTextContent("limited to 5 steps");
+    for (let i = 0; i < 3; i++) key("ArrowLeft"); // step 7
+    key("End");
+    expect(screen.getByTestId("step-counter")).toHaveTextContent("step 19 / 19");
+    key("Home");
+    expect(screen.getByTestId("step-counter")).toHaveTextContent("step 0 / 19");
+    key("Escape"); // clears the range
+    expect(selected()).toEqual([]);
+    for (let i = 0; i < 10; i++) key("ArrowRight");
+    key("]"); // ] before [: a range ending at 10
+    key("ArrowLeft");
+    key("ArrowLeft");
+    key("ArrowLeft");
     key("["); // start 7, end kept at 10
     expect(selected()).toEqual([7, 8, 9, 10]);
     key("Enter");
@@ -79,9 +91,26 @@ describe("ReviewPage marking", () => {
       explanation: { kind: "feature", features: ["orient"] },
     });
     await waitFor(() => expect(screen.getByTestId("marks")).toHaveTextContent("steps 7–10"));
-    // the new mark is selected: Delete removes it
+    // the next mark starts afresh: no range, no feature ticked
+    expect(selected()).toEqual([]);
+    expect(screen.getByLabelText("orient")).not.toBeChecked();
+    // a click in the list selects the mark (shown on the timeline, edited in place), it adds nothing
+    await user.click(screen.getByText(/Mark 1 · trajectory #1 · steps 7–10/));
+    expect(selected()).toEqual([7, 8, 9, 10]);
+    expect(screen.getByRole("heading", { name: "Edit mark 1" })).toBeInTheDocument();
+    expect(screen.getByLabelText("orient")).toBeChecked();
+    expect(api.addMark).toHaveBeenCalledTimes(1);
+    // Delete removes the selected mark (focus still on the list button)
     key("Delete");
     await waitFor(() => expect(api.deleteMark).toHaveBeenCalledWith(7, 1, 1));
+    await waitFor(() => expect(screen.getByTestId("marks")).not.toHaveTextContent("steps 7–10"));
+    // Ctrl+Z brings it back (a new mark with the same range and explanation), Ctrl+Shift+Z removes it again
+    fireEvent.keyDown(window, { key: "z", ctrlKey: true });
+    await waitFor(() => expect(api.addMark).toHaveBeenCalledTimes(2));
+    expect(vi.mocked(api.addMark).mock.calls[1][2]).toEqual(vi.mocked(api.addMark).mock.calls[0][2]);
+    await waitFor(() => expect(screen.getByTestId("marks")).toHaveTextContent("steps 7–10"));
+    fireEvent.keyDown(window, { key: "Z", ctrlKey: true, shiftKey: true });
+    await waitFor(() => expect(api.deleteMark).toHaveBeenCalledWith(7, 1, 2));
     await waitFor(() => expect(screen.getByTestId("marks")).not.toHaveTextContent("steps 7–10"));
   });
 
@@ -125,7 +154,8 @@ describe("ReviewPage marking", () => {
     vi.mocked(api.listTrajectories).mockResolvedValue([t]);
     try {
       await renderPage();
-      expect(screen.queryByTestId("add-mark")).toBeNull();
+      expect(screen.getByTestId("add-mark")).toBeDisabled();
+      expect(screen.getByTestId("read-only-reason")).toHaveTextContent("Iteration 1 is done; its marks can no longer change.");
       expect(screen.queryByTestId("submit")).toBeNull();
       expect(screen.getByTestId("shaping-strip").children).toHaveLength(10);
       key("ArrowRight");

@@ -2,7 +2,7 @@ import { fireEvent, render, screen } from "@testing-library/react";
 import { useState } from "react";
 import { describe, expect, it, vi } from "vitest";
 import { Timeline } from "../components/Timeline";
-import { dragRange, withEnd, withStart, type Range } from "../lib/range";
+import { dragRange, extendTo, withEnd, withEndL, withStart, withStartL, type Range } from "../lib/range";
 
 function Harness({ length = 20, maxLen = 5, onSelect }: { length?: number; maxLen?: number; onSelect?: (r: Range) => void }) {
   const [sel, setSel] = useState<Range | null>(null);
@@ -32,15 +32,24 @@ describe("range rules", () => {
     expect(dragRange(2, 4, 5, 20)).toEqual({ start: 2, end: 4 });
     expect(dragRange(18, 40, 5, 20)).toEqual({ start: 18, end: 19 });
   });
-  it("[ and ] keep the range within l and in order", () => {
+  it("[ and ] move one edge, keep the other, stop l steps away and say so", () => {
     expect(withStart(null, 4, 5, 20)).toEqual({ start: 4, end: 4 });
     expect(withEnd({ start: 4, end: 4 }, 6, 5, 20)).toEqual({ start: 4, end: 6 });
-    // end too far: the start follows so the range stays ≤ l
-    expect(withEnd({ start: 4, end: 6 }, 12, 5, 20)).toEqual({ start: 8, end: 12 });
-    // start after the end: a fresh one-step range
-    expect(withStart({ start: 4, end: 6 }, 9, 5, 20)).toEqual({ start: 9, end: 9 });
-    // start moved back too far: the end follows
-    expect(withStart({ start: 8, end: 12 }, 2, 5, 20)).toEqual({ start: 2, end: 6 });
+    // end too far: the end stops l steps from the start (as a drag does), flagged as clamped
+    expect(withEndL({ start: 4, end: 6 }, 12, 5, 20)).toEqual({ range: { start: 4, end: 8 }, clamped: true });
+    // start moved back too far: the start stops l steps before the end
+    expect(withStartL({ start: 8, end: 12 }, 2, 5, 20)).toEqual({ range: { start: 8, end: 12 }, clamped: true });
+    expect(withStartL({ start: 8, end: 12 }, 6, 5, 20)).toEqual({ range: { start: 8, end: 12 }, clamped: true });
+    expect(withStartL({ start: 8, end: 12 }, 9, 5, 20)).toEqual({ range: { start: 9, end: 12 }, clamped: false });
+    // ] before [ (the end left of the start): the old start becomes the end, nothing collapses
+    expect(withEnd({ start: 9, end: 11 }, 7, 5, 20)).toEqual({ start: 7, end: 9 });
+    // [ after the end: the old end becomes the start
+    expect(withStart({ start: 4, end: 6 }, 9, 5, 20)).toEqual({ start: 6, end: 9 });
+  });
+  it("Shift-click extends from the farther edge, within l", () => {
+    expect(extendTo({ start: 4, end: 5 }, 7, 5, 20)).toEqual({ range: { start: 4, end: 7 }, clamped: false });
+    expect(extendTo({ start: 4, end: 5 }, 1, 5, 20)).toEqual({ range: { start: 1, end: 5 }, clamped: false });
+    expect(extendTo({ start: 4, end: 5 }, 12, 5, 20)).toEqual({ range: { start: 4, end: 8 }, clamped: true });
   });
 });
 
