@@ -7,6 +7,7 @@ import { ErrorNote, ProgressBar, StatusBadge } from "../components/StatusBadge";
 import { saveBlob } from "../lib/download";
 import { fmtNum, fmtSteps } from "../lib/format";
 import { convergenceRows, references } from "../lib/metrics";
+import { shownIterationStatus } from "../lib/runState";
 import { href } from "../lib/router";
 import { useAsync } from "../lib/useAsync";
 import { useRunEvents } from "../lib/useRunEvents";
@@ -29,11 +30,12 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
   const current = iterations[iterations.length - 1];
   const liveIt = current ? live.iterations[current.index] : undefined;
   const progress = liveIt?.progress ?? current?.progress ?? 0;
-  const itStatus = liveIt?.status ?? current?.status;
+  // true to the run: an iteration of a stopped run shows as stopped, not as the phase it stopped in
+  const itStatus = current ? shownIterationStatus(r?.status, liveIt?.status ?? current.status) : undefined;
   const stepsDone = liveIt?.steps_done ?? current?.steps_done;
   const rows = convergenceRows(iterations, env?.primary_metric);
   const refs = references(r, iterations, env?.primary_metric);
-  const awaiting = iterations.filter((i) => i.status === "awaiting_feedback");
+  const awaiting = iterations.filter((i) => shownIterationStatus(r?.status, i.status) === "awaiting_feedback");
   const terminal = r && ["stopped", "done", "failed"].includes(r.status);
 
   const stop = async () => {
@@ -178,13 +180,13 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
               <a href={href.review(r.id, it.index)} title={`Open iteration ${it.index}`}>
                 <span className="iter-index">{it.index}</span>
                 <span className="iter-body">
-                  <StatusBadge status={it.status} />
+                  <StatusBadge status={shownIterationStatus(r.status, live.iterations[it.index]?.status ?? it.status)} />
                   <span className="mono small muted">
                     R_env {fmtNum(rows.find((x) => x.iteration === it.index)?.env)}
                     {env?.has_true_reward !== false && ` · R_true ${fmtNum(rows.find((x) => x.iteration === it.index)?.true)}`}
                     {` · marks ${fmtNum(rows.find((x) => x.iteration === it.index)?.marks ?? null)}`}
                   </span>
-                  {(live.iterations[it.index]?.status ?? it.status) === "training" && <ProgressBar value={live.iterations[it.index]?.progress ?? it.progress} />}
+                  {shownIterationStatus(r.status, live.iterations[it.index]?.status ?? it.status) === "training" && <ProgressBar value={live.iterations[it.index]?.progress ?? it.progress} />}
                   {it.status === "failed" && it.last_error && <span className="small danger-text iter-error">{it.last_error}</span>}
                 </span>
               </a>

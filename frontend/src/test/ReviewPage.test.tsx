@@ -28,7 +28,8 @@ vi.mock("../api/client", () => ({
       return null;
     }),
     submit: vi.fn(async () => ({})),
-    stopRun: vi.fn(async () => run),
+    stopRun: vi.fn(async () => ({ ...run, status: "stopped" })),
+    resumeRun: vi.fn(async () => run),
     validateRule: vi.fn(async () => ({ valid: true, matching_steps: [1, 2] })),
     eventsUrl: () => "/events",
     // an event stream that never sends anything (the page polls)
@@ -215,5 +216,114 @@ describe("ReviewPage rejected marks", () => {
     const notes = await screen.findAllByTestId("mark-rejected");
     expect(notes).toHaveLength(1);
     expect(notes[0]).toHaveTextContent("Not used: the marked steps do not satisfy their rule");
+  });
+});
+
+describe("ReviewPage state and editing", () => {
+  beforeEach(() => {
+    state.marks = [];
+    state.nextId = 1;
+    vi.mocked(api.addMark).mockClear();
+    vi.mocked(api.updateMark).mockReset();
+  });
+
+  it("a stopped run's review is read-only, says why, and Resume opens it again", async () => {
+    vi.mocked(api.getRun).mockResolvedValueOnce({ ...run, status: "stopped" });
+    await renderPage();
+    expect(screen.getByTestId("review-read-only")).toHaveTextContent("This run is stopped");
+    expect(screen.getByTestId("add-mark")).toBeDisabled();
+    expect(screen.getByTestId("submit")).toBeDisabled();
+    expect(screen.getByRole("button", { name: "Stop run" })).toBeDisabled();
+    expect(document.querySelector("[data-status=stopped]")).not.toBeNull();
+    key("[");
+    expect(selected()).toEqual([]);
+    await act(async () => {
+      fireEvent.click(screen.getByTestId("resume-run"));
+    });
+    expect(api.resumeRun).toHaveBeenCalledWith(7);
+    await waitFor(() => expect(screen.queryByTestId("review-read-only")).toBeNull());
+    expect(screen.getByTestId("submit")).toBeEnabled();
+    expect(screen.queryByTestId("resume-run")).toBeNull();
+  });
+
+  it("Enter in the rule box and on a focused trajectory button adds the mark", async () => {
+    const user = userEvent.setup({ delay: null });
+    await renderPage();
+    const cells = document.querySelectorAll(".tl-cell");
+    fireEvent.mouseDown(cells[2], { button: 0 });
+    fireEvent.mouseOver(cells[3]);
+    fireEvent.mouseUp(window);
+    await user.click(screen.getByLabelText("A rule"));
+    await user.type(screen.getByLabelText("Rule"), "COUNT(action == turn) >= 1");
+    await screen.findByTestId("rule-valid");
+    await user.keyboard("{Enter}");
+    await waitFor(() => expect(api.addMark).toHaveBeenCalledTimes(1));
+    expect(vi.mocked(api.addMark).mock.calls[0][2]).toMatchObject({ start_step: 2, end_step: 3, explanation: { kind: "rule", rule: "COUNT(action == turn) >= 1" } });
+    // the trajectory button has focus: Enter adds the next mark, it does not pick the trajectory again
+    await user.click(screen.getByTestId("traj-1"));
+    fireEvent.mouseDown(document.querySelectorAll(".tl-cell")[5], { button: 0 });
+    fireEvent.mouseUp(window);
+    await user.click(screen.getByLabelText("The actions"));
+    screen.getByTestId("traj-1").focus();
+    await user.keyboard("{Enter}");
+    await waitFor(() => expect(api.addMark).toHaveBeenCalledTimes(2));
+    expect(vi.mocked(api.addMark).mock.calls[1][2]).toMatchObject({ trajectory_id: 102, start_step: 5, end_step: 5 });
+  });
+
+  it("Shift-click extends the range and its edges resize it, within l", async () => {
+    await renderPage();
+    const cell = (i: number) => document.querySelector(`.tl-cell[data-step="${i}"]`) as HTMLElement;
+    fireEvent.mouseDown(cell(4), { button: 0 });
+    fireEvent.mouseUp(window);
+    fireEvent.mouseDown(cell(6), { button: 0, shiftKey: true });
+    expect(selected()).toEqual([4, 5, 6]);
+    fireEvent.mouseDown(cell(12), { button: 0, shiftKey: true });
+    expect(selected()).toEqual([4, 5, 6, 7, 8]);
+    expect(screen.getByTestId("limit-note")).toHaveTextContent("limited to 5 steps");
+    // drag the start edge to the right: the end stays
+    fireEvent.mouseDown(screen.getByTestId("tl-handle-start"), { button: 0 });
+    fireEvent.mouseOver(cell(6));
+    fireEvent.mouseUp(window);
+    expect(selected()).toEqual([6, 7, 8]);
+    // and the end edge back to the left, past the start: the range turns around the start
+    fireEvent.mouseDown(screen.getByTestId("tl-handle-end"), { button: 0 });
+    fireEvent.mouseOver(cell(3));
+    fireEvent.mouseUp(window);
+    expect(selected()).toEqual([3, 4, 5, 6]);
+    // hovering tells the step's details
+    fireEvent.mouseOver(cell(1));
+    expect(screen.getByTestId("tl-hover")).toHaveTextContent("step 1 · action turn (= 1) · R_env 0.000");
+  });
+
+  it("moves the selected mark to another trajectory with one PATCH", async () => {
+    const user = userEvent.setup({ delay: null });
+    state.marks = [makeMark(9, { trajectory_id: 101, start_step: 2, end_step: 4, explanation: { kind: "action" } })];
+    vi.mocked(api.updateMark).mockImplementation(async (_r, _i, id, patch) => {
+      const m = { ...state.marks.find((x) => x.id === id)!, ...patch } as Mark;
+      state.marks = [m];
+      return m;
+    });
+    vi.mocked(api.deleteMark).mockClear();
+    await renderPage();
+    // a click on the mark on the timeline selects it
+    await user.click(await screen.findByRole("button", { name: /1: 2–4/ }));
+    expect(screen.getByRole("heading", { name: "Edit mark 1" })).toBeInTheDocument();
+    await user.click(screen.getByTestId("traj-1"));
+    const cells = document.querySelectorAll(".tl-cell");
+    fireEvent.mouseDown(cells[6], { button: 0 });
+    fireEvent.mouseOver(cells[8]);
+    fireEvent.mouseUp(window);
+    await user.click(screen.getByRole("button", { name: "Update mark" }));
+    await waitFor(() =>
+      expect(api.updateMark).toHaveBeenCalledWith(7, 1, 9, { trajectory_id: 102, start_step: 6, end_step: 8, explanation: { kind: "action" } }),
+    );
+    expect(api.addMark).not.toHaveBeenCalled();
+    expect(api.deleteMark).not.toHaveBeenCalled();
+    await waitFor(() => expect(screen.getByTestId("marks")).toHaveTextContent("Mark 1 · trajectory #2 · steps 6–8"));
+    // undo puts it back where it was, also with one PATCH
+    await user.click(screen.getByTestId("undo"));
+    await waitFor(() =>
+      expect(api.updateMark).toHaveBeenLastCalledWith(7, 1, 9, { trajectory_id: 101, start_step: 2, end_step: 4, explanation: { kind: "action" } }),
+    );
   });
 });
