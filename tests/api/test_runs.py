@@ -114,3 +114,56 @@ def test_queue_down_keeps_the_run_and_answers_503(world: World) -> None:
         runs = s.query(Run).all()
         assert len(runs) == 1 and runs[0].status == "failed" and "task queue" in (runs[0].error or "")
         assert "broker unreachable (test)" not in runs[0].error  # the broker's own error (its address) is logged only
+
+
+def test_every_run_parameter_is_set_by_post_runs_stored_and_returned_resolved(world: World) -> None:
+    body = {"env": "gridworld", "k": 100, "b0_windows": "all", "rule_scope": "window", "rs_fit": "full",
+            "rs_scale_inputs": True, "b0_episodes": 7, "b0_policy": "m_env", "eval_episodes": 3,
+            "summary_episodes": 4, "noise_std": 0.01, "relabel": False, "deterministic_summary": False, "n_envs": 2}
+    r = world.client.post(f"{API}/runs", json=body)
+    assert r.status_code == 201, r.text
+    params = r.json()["params"]
+    assert {k: params[k] for k in body} == body
+    assert (params["n"], params["l"], params["lmbda"], params["seed"]) == (50, 5, 0.1, 0)  # GridWorld's defaults
+    assert params["dqn"]["gamma"] == 0.98
+    with world.sessions() as s:
+        assert s.get(Run, r.json()["id"]).params == params  # stored as returned: the worker reads these
+    plain = world.client.post(f"{API}/runs", json={"env": "inventory"}).json()["params"]
+    assert (plain["b0_windows"], plain["rule_scope"], plain["b0_episodes"], plain["rs_fit"],
+            plain["rs_scale_inputs"], plain["eval_episodes"]) == ("all", "window", 2000, "incremental", True, 100)
+    export = world.client.get(f"{API}/runs/{r.json()['id']}/export").json()
+    assert export["run"]["params"] == params
+    csv_rows = world.client.get(f"{API}/runs/{r.json()['id']}/export",
+                                params={"format": "csv", "table": "params"}).text.splitlines()
+    assert f"{r.json()['id']},b0_windows,all" in csv_rows and f"{r.json()['id']},relabel,False" in csv_rows
+
+
+def test_a_bad_run_parameter_is_a_422_that_names_it_and_says_what_to_fix(world: World) -> None:
+    cases = [({"b0_windows": "short"}, "b0_windows", "'all' or 'full'"),
+             ({"rs_fit": "sometimes"}, "rs_fit", "'incremental' or 'full'"),
+             ({"eval_episodes": 0}, "eval_episodes", "greater than or equal to 1"),
+             ({"relabel": 1}, "relabel", "valid boolean"),
+             ({"n_envs": 65}, "n_envs", "less than or equal to 64"),
+             ({"noise_std": -1}, "noise_std", "greater than or equal to 0")]
+    for extra, field, says in cases:
+        r = world.client.post(f"{API}/runs", json={"env": "gridworld", **extra})
+        assert r.status_code == 422, (extra, r.text)
+        assert r.json()["field"] == field and says in r.json()["detail"], r.json()
+    assert world.queue.calls == []
+
+
+def test_envs_describe_every_run_parameter_with_its_default_there(world: World) -> None:
+    from iters.core.params import RunParams
+
+    envs = {e["name"]: e for e in world.client.get(f"{API}/envs").json()}
+    for env in envs.values():
+        assert [p["name"] for p in env["params"]] == [k for k in RunParams.model_fields if k != "env"]
+        assert all(p["description"] for p in env["params"])
+    grid = {p["name"]: p for p in envs["gridworld"]["params"]}
+    inv = {p["name"]: p for p in envs["inventory"]["params"]}
+    assert grid["b0_windows"]["default"] == "full" and inv["b0_windows"]["default"] == "all"
+    assert grid["b0_windows"]["kind"] == "choice" and grid["b0_windows"]["choices"] == ["all", "full"]
+    assert inv["rule_scope"]["default"] == "window" and grid["rule_scope"]["default"] == "marked"
+    assert (grid["eval_episodes"]["kind"], grid["eval_episodes"]["minimum"], grid["eval_episodes"]["default"]) == \
+        ("integer", 1, 100)
+    assert grid["relabel"]["kind"] == "boolean" and grid["dqn"]["kind"] == "object"

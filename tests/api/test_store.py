@@ -147,3 +147,46 @@ def test_migration_0004_keeps_runs_and_sqlite_autoincrement(sqlite_world: World,
         ddl = c.execute(text("SELECT sql FROM sqlite_master WHERE name = 'runs'")).scalar()
         assert "AUTOINCREMENT" in ddl.upper()
     engine.dispose()
+
+
+def test_migration_0007_gives_existing_runs_the_parameters_they_ran_with(sqlite_world: World,
+                                                                        sqlite_url: str) -> None:
+    """Down to 0006 drops runs.params; up again fills it from the run's columns and what the worker used
+    before runs held their parameters (full R_s refit on raw inputs, B⁽⁰⁾ of every length, 100/50
+    evaluation/summary episodes) with the environment's rule scope and B⁽⁰⁾ episodes; the API reads them back."""
+    import json
+
+    from iters.core.params import RunParams
+    from iters.store.migrate import downgrade_db, upgrade_db
+
+    inv = sqlite_world.create_run(env="inventory", k=100, n=1, l=7, seed=3, b0_windows="full", rs_fit="incremental")
+    grid = sqlite_world.create_run(env="gridworld", k=200, n=2, dqn={"learning_rate": 1e-3})
+    assert inv["params"]["b0_windows"] == "full" and inv["params"]["rs_fit"] == "incremental"
+    sqlite_world.engine.dispose()
+    downgrade_db(sqlite_url, "0006")
+    engine = make_engine(sqlite_url)
+    with engine.connect() as c:
+        cols = [r[1] for r in c.execute(text("PRAGMA table_info(runs)")).all()]
+    engine.dispose()
+    assert "params" not in cols
+    upgrade_db(sqlite_url)
+    engine = make_engine(sqlite_url)
+    with engine.connect() as c:
+        stored = {rid: json.loads(p) for rid, p in c.execute(text("SELECT id, params FROM runs")).all()}
+        ddl = c.execute(text("SELECT sql FROM sqlite_master WHERE name = 'runs'")).scalar()
+    engine.dispose()
+    assert "AUTOINCREMENT" in ddl.upper()
+    old_worker = {"rs_fit": "full", "rs_scale_inputs": False, "b0_windows": "all", "eval_episodes": 100,
+                  "summary_episodes": 50}
+    p_inv, p_grid = stored[inv["id"]], stored[grid["id"]]
+    assert {k: p_inv[k] for k in old_worker} == old_worker == {k: p_grid[k] for k in old_worker}
+    assert (p_inv["rule_scope"], p_inv["b0_episodes"], p_grid["rule_scope"], p_grid["b0_episodes"]) == \
+        ("window", 2000, "marked", 100)
+    assert (p_inv["env"], p_inv["k"], p_inv["n"], p_inv["l"], p_inv["seed"]) == ("inventory", 100, 1, 7, 3)
+    assert p_inv["env_kwargs"] == inv["env_kwargs"] and p_grid["dqn"] == grid["dqn"]
+    assert RunParams.model_validate(p_inv).resolved().model_dump()["b0_windows"] == "all"  # a valid RunParams
+    with make_session_factory(make_engine(sqlite_url))() as s:
+        from iters.api.routers.common import run_out
+        from iters.store.models import Run
+
+        assert run_out(s.get(Run, grid["id"])).params.rs_fit == "full"

@@ -19,9 +19,9 @@ SMALL_DQN = {"policy_kwargs": {"net_arch": [32, 32]}, "learning_starts": 50, "bu
 def test_auto_run_on_sqlalchemy_transport_prefork(store, tmp_path: Path):
     db_url, factory = store
     broker = f"sqla+sqlite:///{tmp_path / 'broker.db'}"
-    env = worker_env(db_url, broker, tmp_path / "artifacts", ITERS_B0_EPISODES=5, ITERS_EVAL_EPISODES=5,
-                     ITERS_SUMMARY_EPISODES=5)
-    run_id = new_run(factory, auto=True, n=2, k=200, p=200, dqn=SMALL_DQN)
+    env = worker_env(db_url, broker, tmp_path / "artifacts")
+    run_id = new_run(factory, auto=True, n=2, k=200, p=200, dqn=SMALL_DQN, b0_episodes=5, eval_episodes=5,
+                     summary_episodes=5)
     queue = CeleryQueue(make_celery(Settings(broker_url=broker, database_url=db_url)))
     queue.enqueue(START_RUN, run_id=run_id)
     w = Worker(env, "embedded", tmp_path, pool="prefork")

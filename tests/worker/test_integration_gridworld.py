@@ -22,7 +22,8 @@ from .harness import ApiServer, Worker, flush_redis_db, wait_until, worker_env
 REDIS = "redis://127.0.0.1:6379/5"
 pytestmark = [pytest.mark.redis, pytest.mark.slow]
 SMALL_DQN = {"policy_kwargs": {"net_arch": [32, 32]}, "learning_starts": 50, "buffer_size": 5000}
-FAST = {"ITERS_B0_EPISODES": 5, "ITERS_EVAL_EPISODES": 5, "ITERS_SUMMARY_EPISODES": 5}
+# tiny budgets: the run's own parameters (the worker's environment has none)
+FAST = {"b0_episodes": 5, "eval_episodes": 5, "summary_episodes": 5}
 
 
 class StatusWatcher:
@@ -68,10 +69,10 @@ def test_two_iterations_scripted_over_rest(store, tmp_path: Path):
     art = tmp_path / "artifacts"
     flush_redis_db(REDIS)
     api = ApiServer(db_url, REDIS, art)
-    w = Worker(worker_env(db_url, REDIS, art, **FAST), "w1", tmp_path)
+    w = Worker(worker_env(db_url, REDIS, art), "w1", tmp_path)
     try:
         with ItersClient(api.url) as c:
-            run = c.create_run("gridworld", k=200, n=2, m=3, l=5, p=200, lmbda=0.1, seed=1, dqn=SMALL_DQN)
+            run = c.create_run("gridworld", k=200, n=2, m=3, l=5, p=200, lmbda=0.1, seed=1, dqn=SMALL_DQN, **FAST)
             watcher = StatusWatcher(factory, run["id"])
             t0 = time.monotonic()
             res = simulate_run(c, run["id"], timeout_s=240, poll_s=0.2)
@@ -123,14 +124,14 @@ def test_sigkill_mid_chunk_resumes_from_checkpoint(store, tmp_path: Path):
     db_url, factory = store
     art = tmp_path / "artifacts"
     flush_redis_db(REDIS)
-    env = worker_env(db_url, REDIS, art, **FAST)
+    env = worker_env(db_url, REDIS, art)
     api = ApiServer(db_url, REDIS, art)
     k = 1500
     w1 = Worker(env, "victim", tmp_path)
     w2 = None
     try:
         with ItersClient(api.url) as c:
-            run = c.create_run("gridworld", k=k, n=2, m=3, l=5, p=200, lmbda=0.1, seed=2, dqn=SMALL_DQN,
+            run = c.create_run("gridworld", k=k, n=2, m=3, l=5, p=200, lmbda=0.1, seed=2, dqn=SMALL_DQN, **FAST,
                                auto=True)
             rid = run["id"]
 
@@ -180,12 +181,12 @@ def test_two_runs_on_two_workers(any_store, tmp_path: Path):
     db_url, factory = any_store
     art = tmp_path / "artifacts"
     flush_redis_db(REDIS)
-    env = worker_env(db_url, REDIS, art, **FAST)
+    env = worker_env(db_url, REDIS, art)
     api = ApiServer(db_url, REDIS, art)
     workers = [Worker(env, "wa", tmp_path), Worker(env, "wb", tmp_path)]
     try:
         with ItersClient(api.url) as c:
-            ids = [c.create_run("gridworld", k=400, n=2, m=3, l=5, p=200, lmbda=0.1, seed=s, dqn=SMALL_DQN,
+            ids = [c.create_run("gridworld", k=400, n=2, m=3, l=5, p=200, lmbda=0.1, seed=s, dqn=SMALL_DQN, **FAST,
                                 auto=True)["id"] for s in (3, 4)]
 
             def all_done() -> bool:
@@ -211,4 +212,36 @@ def test_two_runs_on_two_workers(any_store, tmp_path: Path):
     finally:
         for w in workers:
             w.stop()
+        api.stop()
+
+
+def test_b0_windows_set_on_the_run_is_what_the_worker_trains_with(store, tmp_path: Path):
+    """``b0_windows`` sent with POST /runs (as the new-run form's Advanced section sends it) reaches the
+    worker through the run alone: "full" builds B⁽⁰⁾ of length-l windows only, "all" of every length."""
+    import numpy as np
+
+    db_url, factory = store
+    art = tmp_path / "artifacts"
+    flush_redis_db(REDIS)
+    api = ApiServer(db_url, REDIS, art)
+    w = Worker(worker_env(db_url, REDIS, art), "w1", tmp_path)
+    try:
+        with ItersClient(api.url) as c:
+            ids = {mode: c.create_run("gridworld", k=100, n=1, m=2, l=5, p=50, lmbda=0.1, seed=5, dqn=SMALL_DQN,
+                                      auto=True, b0_windows=mode, **FAST)["id"] for mode in ("full", "all")}
+            assert {mode: c.run(rid)["params"]["b0_windows"] for mode, rid in ids.items()} == \
+                {"full": "full", "all": "all"}
+            wait_until(lambda: all(c.run(r)["status"] in ("done", "failed") for r in ids.values()), 240,
+                       "both runs to finish", workers=[w])
+            assert [c.run(r)["status"] for r in ids.values()] == ["done", "done"], w.log()[-3000:]
+        lengths = {}
+        for mode, rid in ids.items():
+            b0 = art / f"run_{rid}" / "feedback" / "iter_0"
+            assert json.loads((b0 / "result.json").read_text())["b0_windows"] == mode
+            assert json.loads((art / f"run_{rid}" / "config.json").read_text())["b0_windows"] == mode
+            with np.load(b0 / "buffer.npz") as data:
+                lengths[mode] = sorted(set(np.asarray(data["windows"])[:, -1].astype(int).tolist()))
+        assert lengths == {"full": [5], "all": [1, 2, 3, 4, 5]}
+    finally:
+        w.stop()
         api.stop()

@@ -1,4 +1,5 @@
-"""The worker's settings reach the core RunConfig of every run it trains."""
+"""A run trains with its own stored parameters: the worker's environment decides where files go and how
+many threads it uses, never what the run learns."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -8,48 +9,59 @@ import pytest
 
 from iters_worker import config
 
-
-@pytest.fixture
-def settings(monkeypatch: pytest.MonkeyPatch):
-    monkeypatch.setenv("ITERS_B0_WINDOWS", "full")
-    monkeypatch.setenv("ITERS_RULE_SCOPE", "window")
-    monkeypatch.setenv("ITERS_RS_FIT", "incremental")
-    monkeypatch.setenv("ITERS_RS_SCALE_INPUTS", "true")
-    monkeypatch.setenv("ITERS_SUMMARY_EPISODES", "7")
-    config.get_worker_settings.cache_clear()
-    yield config.get_worker_settings()
-    config.get_worker_settings.cache_clear()
+# what used to be worker settings (ITERS_B0_WINDOWS and the like), set two ways
+ENV_A = {"ITERS_B0_WINDOWS": "full", "ITERS_RULE_SCOPE": "window", "ITERS_RS_FIT": "incremental",
+         "ITERS_RS_SCALE_INPUTS": "true", "ITERS_SUMMARY_EPISODES": "7", "ITERS_EVAL_EPISODES": "3",
+         "ITERS_B0_EPISODES": "2", "ITERS_TORCH_THREADS": "1"}
+ENV_B = {"ITERS_B0_WINDOWS": "all", "ITERS_RULE_SCOPE": "marked", "ITERS_RS_FIT": "full",
+         "ITERS_RS_SCALE_INPUTS": "false", "ITERS_SUMMARY_EPISODES": "70", "ITERS_EVAL_EPISODES": "30",
+         "ITERS_B0_EPISODES": "20", "ITERS_TORCH_THREADS": "2"}
 
 
-def test_make_config_passes_the_r_s_and_b0_settings(settings, tmp_path: Path) -> None:
-    pytest.importorskip("torch")
+def _run(**params) -> SimpleNamespace:
+    base = dict(env="gridworld", env_kwargs={}, k=100, n=2, m=3, l=5, p=50, lmbda=0.1, seed=4, dqn={},
+                simulated_user="default")
+    return SimpleNamespace(**base, params={**base, **params})
+
+
+def _config(monkeypatch: pytest.MonkeyPatch, env: dict[str, str], run: SimpleNamespace, workdir: Path):
     from iters_worker.steps import LoopSteps
 
-    run = SimpleNamespace(env="gridworld", env_kwargs={}, k=100, n=2, m=3, l=5, p=50, lmbda=0.1, seed=4, dqn={})
-    cfg = LoopSteps().make_config(run, tmp_path)
-    assert (cfg.b0_windows, cfg.rs_fit, cfg.rs_scale_inputs, cfg.summary_episodes) == ("full", "incremental", True, 7)
-    assert (cfg.k, cfg.n, cfg.m, cfg.seed, cfg.workdir) == (100, 2, 3, 4, str(tmp_path))
-    assert cfg.rule_scope == "window"
-
-
-def test_rule_scope_unset_leaves_the_environment_default(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    pytest.importorskip("torch")
-    from iters_worker.steps import LoopSteps
-
-    monkeypatch.delenv("ITERS_RULE_SCOPE", raising=False)
+    for key, value in env.items():
+        monkeypatch.setenv(key, value)
     config.get_worker_settings.cache_clear()
     try:
-        run = SimpleNamespace(env="inventory", env_kwargs={}, k=100, n=2, m=3, l=7, p=50, lmbda=0.5, seed=0, dqn={})
-        cfg = LoopSteps().make_config(run, tmp_path)
-        assert cfg.rule_scope is None and cfg.resolved().rule_scope == "window"  # Inventory's default
-        monkeypatch.setenv("ITERS_RULE_SCOPE", "padding")
-        with pytest.raises(ValueError, match="rule_scope"):
-            config.WorkerSettings()
+        return LoopSteps().make_config(run, workdir)
     finally:
         config.get_worker_settings.cache_clear()
 
 
-def test_an_unknown_b0_windows_value_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("ITERS_B0_WINDOWS", "short")
-    with pytest.raises(ValueError, match="b0_windows"):
-        config.WorkerSettings()
+def test_two_worker_environments_train_a_run_identically(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    pytest.importorskip("torch")
+    run = _run(b0_windows="all", rule_scope="window", rs_fit="full", eval_episodes=9, summary_episodes=8,
+               b0_episodes=6)
+    a = _config(monkeypatch, ENV_A, run, tmp_path)
+    b = _config(monkeypatch, ENV_B, run, tmp_path)
+    assert a.resolved().params() == b.resolved().params()  # every parameter, resolved
+    assert (a.b0_windows, a.rule_scope, a.rs_fit, a.eval_episodes, a.summary_episodes, a.b0_episodes) == \
+        ("all", "window", "full", 9, 8, 6)  # the run's, not either environment's
+    assert (a.k, a.n, a.m, a.seed, a.workdir) == (100, 2, 3, 4, str(tmp_path))
+    assert (a.threads, b.threads) == (1, 2)  # infrastructure stays the worker's
+
+
+def test_parameters_the_run_leaves_out_take_the_environment_default(monkeypatch: pytest.MonkeyPatch,
+                                                                       tmp_path: Path) -> None:
+    pytest.importorskip("torch")
+    run = SimpleNamespace(env="inventory", env_kwargs={}, k=100, n=2, m=3, l=7, p=50, lmbda=0.5, seed=0, dqn={},
+                          simulated_user="default", params={})
+    cfg = _config(monkeypatch, ENV_A, run, tmp_path)
+    c = cfg.resolved()
+    assert (cfg.k, cfg.l, cfg.lmbda) == (100, 7, 0.5)  # from the columns when params has none
+    assert (c.rule_scope, c.b0_windows, c.b0_episodes, c.rs_fit, c.eval_episodes) == \
+        ("window", "all", 2000, "incremental", 100)  # Inventory's and the global defaults, not ENV_A's
+
+
+def test_the_worker_settings_hold_no_run_parameter() -> None:
+    from iters.core.params import RunParams
+
+    assert not set(RunParams.model_fields) & set(config.WorkerSettings.model_fields)

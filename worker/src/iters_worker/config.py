@@ -1,12 +1,14 @@
-"""Worker settings: the shared :class:`iters.settings.Settings` plus claim/heartbeat/retry knobs."""
+"""Worker settings: the shared :class:`iters.settings.Settings` plus claim/heartbeat/retry knobs.
+
+Only infrastructure lives here (where things are, threads, timings, the steps class). How a run trains
+is the run's own: its stored parameters (``runs.params``, :class:`iters.core.params.RunParams`), so two
+workers with different environments train a run the same way."""
 from __future__ import annotations
 
 import os
 import socket
 from functools import lru_cache
 from pathlib import Path
-from typing import Literal
-
 from iters.settings import Settings
 
 
@@ -29,24 +31,8 @@ class WorkerSettings(Settings):
     enqueue_retry_s: float = 20.0
     # Seconds before a retry of a failed task.
     retry_countdown_s: float = 2.0
-    # Episodes unrolled for the summary (top-m of these) and for the evaluation of each policy.
-    summary_episodes: int = 50
-    eval_episodes: int = 100
+    # torch threads of training, summary and evaluation (how fast, never what a run learns).
     torch_threads: int = 1
-    # R_s refit after feedback: "incremental" (changed rows + rehearsal until validation stalls) or
-    # "full" (the reference's 20 epochs over all of B); bench/rs_refit_modes.py compares them.
-    rs_fit: Literal["full", "incremental"] = "incremental"
-    # R_s inputs scaled to [0, 1] by the window bounds (unset: on with "incremental", off with "full").
-    rs_scale_inputs: bool | None = None
-    # Episodes of B⁽⁰⁾ (None: the task's default, e.g. 100 for GridWorld); small in tests.
-    b0_episodes: int | None = None
-    # B⁽⁰⁾ windows: "all" lengths 1..l per step, or "full" (length l only: reproduces the published
-    # GridWorld curves by penalising every short window; docs/ARCHITECTURE.md). Unset: the env's default.
-    b0_windows: Literal["all", "full"] | None = None
-    # Where rule explanations are evaluated on stored windows: "marked" (the marked steps) or "window"
-    # (all l step slots, random padding included: the reference's; R_s then also penalises prefixes).
-    # Unset: the environment's default.
-    rule_scope: Literal["marked", "window"] | None = None
     # "module:Class" of the core steps (tests substitute a fake to exercise the queue machinery).
     steps: str = "iters_worker.steps:LoopSteps"
 

@@ -13,6 +13,15 @@ from iters.store.models import Run
 from iters_worker.config import get_worker_settings
 
 
+def run_params(run: Run) -> dict[str, Any]:
+    """The parameters stored on the run (``runs.params``); the parameter columns for what is not there
+    (a run written without them)."""
+    from iters.store.runs import PARAM_COLUMNS
+
+    stored = dict(getattr(run, "params", None) or {})
+    return {**{k: getattr(run, k) for k in PARAM_COLUMNS if hasattr(run, k)}, **stored}
+
+
 class LoopSteps:
     """Adapter: store Run -> ``RunConfig``; stored marks -> the loop's ``(traj, start, end, expl)``."""
 
@@ -27,15 +36,11 @@ class LoopSteps:
         return get_task(env)
 
     def make_config(self, run: Run, workdir: Path) -> Any:
+        """The run's stored parameters (nothing of this worker's environment but where files go and the
+        threads) as the core's ``RunConfig``."""
         s = get_worker_settings()
-        return self.loop.RunConfig(
-            env=run.env, workdir=str(workdir), env_kwargs=dict(run.env_kwargs or {}), k=run.k, n=run.n,
-            m=run.m, l=run.l, p=run.p, lmbda=run.lmbda, seed=run.seed, dqn=dict(run.dqn or {}),
-            eval_episodes=s.eval_episodes, summary_episodes=s.summary_episodes,
-            artifacts=str(Path(s.artifacts_dir)), threads=s.torch_threads, b0_episodes=s.b0_episodes,
-            rs_fit=s.rs_fit, rs_scale_inputs=s.rs_scale_inputs, b0_windows=s.b0_windows,
-            rule_scope=s.rule_scope,
-        )
+        return self.loop.RunConfig(**run_params(run), workdir=str(workdir), artifacts=str(Path(s.artifacts_dir)),
+                                   threads=s.torch_threads)
 
     def init_run(self, cfg: Any) -> dict[str, Any]:
         return self.loop.init_run(cfg)

@@ -8,6 +8,8 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, GetJsonSchema
 from pydantic.json_schema import JsonSchemaValue
 from pydantic_core import CoreSchema
 
+from iters.core.params import RunParams
+
 INT32_MAX = 2_147_483_647
 T = TypeVar("T")
 # Text without NUL, as a JSON-schema pattern (the server rejects NUL: PostgreSQL cannot store it).
@@ -101,6 +103,18 @@ class SimulatedUserOut(BaseModel):
     description: str
 
 
+class ParamOut(BaseModel):
+    """One run parameter as an environment offers it: what it does, its type and its default there."""
+
+    name: str
+    kind: Literal["integer", "number", "boolean", "string", "choice", "object"]
+    choices: list[str] | None = Field(None, description="the values a choice takes")
+    minimum: float | None = None
+    maximum: float | None = None
+    description: str
+    default: Any = Field(..., description="what the run gets when the parameter is omitted")
+
+
 class EnvOut(BaseModel):
     """An environment offered by the server (a task spec of the core registry)."""
 
@@ -120,29 +134,25 @@ class EnvOut(BaseModel):
     simulated_users: list[SimulatedUserOut] = Field(
         default_factory=list, description="the users a run's simulated_user may name (first: the default)")
     window_size: int | None = Field(None, description="(l+1)*|s|+l+1 for the default l")
+    params: list[ParamOut] = Field(default_factory=list,
+                                   description="every parameter of POST /runs with its default here")
 
 
 # ---- runs --------------------------------------------------------------------------------------
-class RunCreate(BaseModel):
-    """A new run. Omitted ITERS parameters take the environment's defaults (see ``GET /envs``)."""
+class RunCreate(RunParams):
+    """A new run: every parameter of :class:`RunParams` (omitted ones take the environment's defaults,
+    see ``GET /envs``), plus how the run is answered and named."""
 
     model_config = STRICT
 
     env: SafeStr = Field(..., min_length=1, max_length=100, description="environment name")
     name: SafeStr = Field("", max_length=200)
     env_kwargs: JsonDict = Field(default_factory=dict, description="environment parameters")
-    k: int | None = Field(None, ge=1, le=10_000_000, description="training steps per iteration")
-    n: int | None = Field(None, ge=1, le=1000, description="number of iterations")
-    m: int | None = Field(None, ge=1, le=100, description="summary trajectories per iteration")
-    l: int | None = Field(None, ge=1, le=100, description="maximum marked steps")  # noqa: E741
-    p: int | None = Field(None, ge=1, le=1_000_000, description="augmented copies per mark")
-    lmbda: float | None = Field(None, ge=0, le=1e6, description="shaping weight lambda")
-    seed: int = Field(0, ge=0, le=INT32_MAX)
     dqn: JsonDict = Field(default_factory=dict, description="DQN parameters overriding the defaults")
-    auto: bool = Field(False, description="answer with the built-in simulated user inside the worker")
     simulated_user: SafeStr = Field("default", min_length=1, max_length=100,
                                     description="which of the env's simulated users answers an auto run "
                                                 "(GET /envs lists them)")
+    auto: bool = Field(False, description="answer with the built-in simulated user inside the worker")
     evaluate_baselines: bool = Field(False, description="also train/evaluate M_env and M_true")
 
 
@@ -164,6 +174,7 @@ class RunOut(BaseModel):
     auto: bool
     simulated_user: str
     evaluate_baselines: bool
+    params: RunParams = Field(..., description="every parameter the run trains with, resolved")
     status: Literal["queued", "running", "awaiting_feedback", "stopped", "done", "failed"]
     current_iteration: int
     error: str | None

@@ -249,7 +249,12 @@ def _kind(annotation: Any) -> tuple[str, list[Any] | None]:
 def describe_params(task: "TaskSpec") -> list[dict[str, Any]]:
     """Each parameter (``env`` aside) for ``task``: name, kind (integer | number | boolean | string | choice |
     object), choices, bounds, description and the environment's default (what ``None`` resolves to)."""
-    resolved = resolve_params(RunParams(env=task.name), task)
+    try:
+        resolved: Any = resolve_params(RunParams(env=task.name), task)
+    except ParamError:  # an environment without a default for some parameter: that one must be given
+        plain = RunParams(env=task.name)
+        resolved = type("Defaults", (), {name: getattr(plain, name) if getattr(plain, name) is not None
+                                         else _default_for(name, task) for name in RunParams.model_fields})
     out = []
     for name, info in RunParams.model_fields.items():
         if name == "env":

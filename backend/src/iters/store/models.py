@@ -101,6 +101,9 @@ class Run(Base):
     # which of the env's built-in simulated users answers an auto run (TaskSpec.user)
     simulated_user: Mapped[str] = mapped_column(String(100), default="default", server_default="default")
     evaluate_baselines: Mapped[bool] = mapped_column(Boolean, default=False)
+    # every parameter the run trains with, resolved (iters.core.params.RunParams); the worker reads them
+    # from here alone. The columns above repeat some of them for queries and older readers.
+    params: Mapped[dict[str, Any]] = mapped_column(default=lambda: {})
     status: Mapped[str] = mapped_column(String(32), default="queued")
     current_iteration: Mapped[int] = mapped_column(Integer, default=0)
     error: Mapped[str | None] = mapped_column(Text, nullable=True)

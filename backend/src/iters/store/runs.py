@@ -28,9 +28,27 @@ class RunNotResumable(Exception):
         self.reason = reason
 
 
-def create_run(session: Session, owner_id: int, **fields: Any) -> Run:
-    """Insert a run in status ``queued`` (fields: env, env_kwargs, k, n, m, l, p, lmbda, dqn, ...)."""
-    run = Run(owner_id=owner_id, status="queued", current_iteration=0, **fields)
+# the run parameters that are also columns of ``runs``
+PARAM_COLUMNS = ("env", "env_kwargs", "k", "n", "m", "l", "p", "lmbda", "dqn", "seed", "simulated_user")
+
+
+def create_run(session: Session, owner_id: int, params: dict[str, Any] | None = None, **fields: Any) -> Run:
+    """Insert a run in status ``queued``.
+
+    ``params``: the run's parameters (``RunParams``, resolved); their column copies (k, n, ...) are set
+    from them. Without it, the parameters are the fields given that are ``RunParams`` names (columns such
+    as k or not, such as b0_windows); the worker resolves the others against the environment's defaults.
+    """
+    from iters.core.params import RunParams
+
+    if params is None:
+        params = {k: fields.pop(k) for k in list(fields) if k in RunParams.model_fields and not hasattr(Run, k)}
+        params.update({k: fields[k] for k in PARAM_COLUMNS if k in fields})
+    unknown = [k for k in fields if not hasattr(Run, k)]
+    if unknown:
+        raise TypeError(f"create_run: unknown field(s) {', '.join(unknown)}")
+    fields = {**{k: params[k] for k in PARAM_COLUMNS if k in params}, **fields}
+    run = Run(owner_id=owner_id, status="queued", current_iteration=0, params=dict(params), **fields)
     session.add(run)
     session.flush()
     return run

@@ -8,10 +8,13 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from iters.api.errors import not_found
-from iters.api.schemas import INT32_MAX, EnvOut, FeatureOut, IterationOut, MarkOut, RunOut, SimulatedUserOut
+from iters.api.schemas import (INT32_MAX, EnvOut, FeatureOut, IterationOut, MarkOut, ParamOut, RunOut,
+                               SimulatedUserOut)
+from iters.core.params import RunParams, describe_params
 from iters.core.spec import TaskSpec
 from iters.store import iterations as it_repo
 from iters.store import runs as runs_repo
+from iters.store.runs import PARAM_COLUMNS
 from iters.store.iterations import _jsonable
 from iters.store.models import Iteration, Mark, Run, TrajectoryRow, User
 
@@ -47,7 +50,10 @@ def owned_iteration(session: Session, run_id: int, index: int, owner_id: int,
 
 
 def run_out(run: Run) -> RunOut:
-    return RunOut.model_validate(run)
+    known = {k: v for k, v in (run.params or {}).items() if k in RunParams.model_fields}
+    params = RunParams.model_validate({**{k: getattr(run, k) for k in PARAM_COLUMNS}, **known})
+    return RunOut.model_validate({**{k: getattr(run, k) for k in RunOut.model_fields if k != "params"},
+                                  "params": params})
 
 
 def iteration_out(it: Iteration, n_marks: int | None = None, session: Session | None = None) -> IterationOut:
@@ -107,4 +113,5 @@ def env_out(task: TaskSpec) -> EnvOut:
         simulated_user_description=task.simulated_user_description,
         simulated_users=_simulated_users(task),
         window_size=task.window_size(int(l_default)) if isinstance(l_default, int) else None,
+        params=[ParamOut(**{**p, "default": _jsonable(p["default"])}) for p in describe_params(task)],
     )

@@ -5,7 +5,6 @@ import csv
 import io
 import json
 import logging
-import math
 from typing import Any, Literal
 
 from fastapi import APIRouter, Query, Response
@@ -17,6 +16,8 @@ from iters.api.deps import DbSession, ReadSession, State, UserDep, revoked
 from iters.api.errors import ApiError, invalid, not_found, responses
 from iters.api.routers.common import RunId, iteration_out, mark_counts, owned_run, run_out
 from iters.api.schemas import ExportMark, Page, RunCreate, RunExport, RunOut
+from iters.core.params import ParamError, RunParams
+from iters.core.params import resolve_params as core_resolve
 from iters.core.spec import TaskSpec
 from iters.queue import APPLY_FEEDBACK, DELETE_RUN_FILES, START_RUN, TRAIN_ITERATION
 from iters.store import iterations as it_repo
@@ -26,25 +27,6 @@ from iters.store import runs as runs_repo
 log = logging.getLogger("iters.api")
 router = APIRouter(tags=["runs"])
 
-ITERS_PARAMS = ("k", "n", "m", "l", "p", "lmbda")
-# DQN parameters a run may override: (type, low, high); None = no bound.
-DQN_PARAMS: dict[str, tuple[type, float | None, float | None]] = {
-    "learning_rate": (float, 1e-8, 1.0),
-    "buffer_size": (int, 1, 10_000_000),
-    "learning_starts": (int, 0, 10_000_000),
-    "batch_size": (int, 1, 65_536),
-    "train_freq": (int, 1, 100_000),
-    "gradient_steps": (int, -1, 10_000),
-    "target_update_interval": (int, 1, 10_000_000),
-    "gamma": (float, 0.0, 1.0),
-    "tau": (float, 0.0, 1.0),
-    "exploration_fraction": (float, 0.0, 1.0),
-    "exploration_initial_eps": (float, 0.0, 1.0),
-    "exploration_final_eps": (float, 0.0, 1.0),
-    "max_grad_norm": (float, 0.0, 1e6),
-}
-
-
 def _task_or_422(state: State, name: str) -> TaskSpec:
     task = state.catalog.get_task(name)
     if task is None:
@@ -53,75 +35,17 @@ def _task_or_422(state: State, name: str) -> TaskSpec:
     return task
 
 
-def _check_number(field: str, value: Any, kind: type, low: float | None, high: float | None) -> Any:
-    if kind is list:
-        if (not isinstance(value, list) or not (low or 0) <= len(value) <= (high or 1e9)
-                or not all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 4096 for v in value)):
-            raise invalid(f"{field} must be a list of 1-8 layer sizes between 1 and 4096, e.g. [256, 256]",
-                          field=field)
-        return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise invalid(f"{field} must be a number", field=field)
-    if not math.isfinite(value):  # JSON bodies may carry NaN/Infinity; they would be stored and sent back as null
-        raise invalid(f"{field} must be a finite number, got {value}", field=field)
-    if kind is int and (not isinstance(value, int) and not float(value).is_integer()):
-        raise invalid(f"{field} must be a whole number", field=field)
-    if (low is not None and value < low) or (high is not None and value > high):
-        raise invalid(f"{field} must be between {low:g} and {high:g}, got {value}", field=field)
-    return int(value) if kind is int else float(value)
-
-
-def resolve_params(task: TaskSpec, body: RunCreate) -> dict[str, Any]:
-    """The run's stored parameters: the body's values over the environment's defaults, validated."""
-    defaults = dict(task.defaults)
-    params: dict[str, Any] = {}
-    for key in ITERS_PARAMS:
-        value = getattr(body, key)
-        if value is None:
-            value = defaults.get(key)
-        if value is None:
-            raise invalid(f"{key} is required: environment {task.name!r} has no default for it", field=key)
-        if key == "lmbda":
-            value = _check_number(key, value, float, 0.0, 1e6)
-        else:
-            value = _check_number(key, value, int, 1, None)
-        params[key] = value
-    # env kwargs: only those the environment declares, with the declared value's type.
-    env_kwargs = dict(task.env_kwargs)
-    for key, value in body.env_kwargs.items():
-        if key not in task.env_kwargs:
-            known = ", ".join(sorted(task.env_kwargs)) or "none"
-            raise invalid(f"unknown env_kwargs key {key!r} for {task.name!r}; known keys: {known}",
-                          field=f"env_kwargs.{key}")
-        default = task.env_kwargs[key]
-        if isinstance(default, bool) != isinstance(value, bool) or (
-            isinstance(default, (int, float)) and not isinstance(value, (int, float))
-        ) or (isinstance(default, str) and not isinstance(value, str)):
-            raise invalid(f"env_kwargs.{key} must be of type {type(default).__name__} "
-                          f"(default {default!r})", field=f"env_kwargs.{key}")
-        if isinstance(value, float) and not math.isfinite(value):
-            raise invalid(f"env_kwargs.{key} must be a finite number, got {value}", field=f"env_kwargs.{key}")
-        env_kwargs[key] = value
+def resolve_params(task: TaskSpec, body: RunCreate) -> RunParams:
+    """The run's parameters: the body's values over the environment's defaults, checked by the core's
+    :func:`iters.core.params.resolve_params` (a 422 names the field and what to fix)."""
+    try:
+        params = core_resolve(body.params(), task)
+    except ParamError as exc:
+        raise invalid(exc.message, field=exc.field) from None
     if body.env_kwargs:  # the environment itself decides, as it will in the worker
-        problem = env_kwargs_problem(task, env_kwargs)
+        problem = env_kwargs_problem(task, params.env_kwargs)
         if problem is not None:
             raise invalid(problem, field="env_kwargs")
-    dqn = dict(defaults.get("dqn") or {})
-    for key, value in body.dqn.items():
-        if key in ("net_arch", "policy_kwargs"):
-            arch = value.get("net_arch") if key == "policy_kwargs" and isinstance(value, dict) else value
-            if key == "policy_kwargs" and (not isinstance(value, dict) or set(value) - {"net_arch"}):
-                raise invalid("dqn.policy_kwargs may only set net_arch, e.g. {\"net_arch\": [256, 256]}",
-                              field="dqn.policy_kwargs")
-            arch = _check_number(f"dqn.{key}", arch, list, 1, 8)
-            dqn["policy_kwargs"] = {**(dqn.get("policy_kwargs") or {}), "net_arch": arch}
-            continue
-        if key not in DQN_PARAMS:
-            raise invalid(f"unknown DQN parameter {key!r}; allowed: "
-                          f"{', '.join(sorted([*DQN_PARAMS, 'net_arch', 'policy_kwargs']))}",
-                          field=f"dqn.{key}")
-        kind, low, high = DQN_PARAMS[key]
-        dqn[key] = _check_number(f"dqn.{key}", value, kind, low, high)
     if body.auto and task.simulated_user is None:
         raise invalid(f"environment {task.name!r} has no simulated user; set auto to false", field="auto")
     if body.simulated_user != "default" and not body.auto:
@@ -132,7 +56,7 @@ def resolve_params(task: TaskSpec, body: RunCreate) -> dict[str, Any]:
             task.user(body.simulated_user)
         except ValueError as exc:
             raise invalid(str(exc), field="simulated_user") from None
-    return {"env_kwargs": env_kwargs, "dqn": dqn, **params}
+    return params
 
 
 @router.post("/runs", response_model=RunOut, status_code=201, responses=responses())
@@ -141,9 +65,8 @@ def create_run(body: RunCreate, state: State, session: DbSession, user: UserDep)
     task = _task_or_422(state, body.env)
     params = resolve_params(task, body)
     try:
-        run = runs_repo.create_run(session, user.id, env=task.name, name=body.name, seed=body.seed,
-                                   auto=body.auto, simulated_user=body.simulated_user,
-                                   evaluate_baselines=body.evaluate_baselines, **params)
+        run = runs_repo.create_run(session, user.id, params=params.model_dump(mode="json"), name=body.name,
+                                   auto=body.auto, evaluate_baselines=body.evaluate_baselines)
         session.commit()
     except IntegrityError:  # the owner was deleted after the token was checked
         session.rollback()
@@ -255,9 +178,10 @@ def export_run(
     session: ReadSession,
     user: UserDep,
     format: Literal["json", "csv"] = Query("json", description="json: everything; csv: one table"),
-    table: Literal["marks", "iterations"] = Query("marks", description="which table as CSV"),
+    table: Literal["marks", "iterations", "params"] = Query("marks", description="which table as CSV"),
 ) -> Any:
-    """A run's feedback (marks with explanations) and per-iteration metrics, as JSON or CSV."""
+    """A run's parameters, feedback (marks with explanations) and per-iteration metrics, as JSON or CSV
+    (one table: ``params`` has one row per parameter, objects as JSON)."""
     run = owned_run(session, run_id, user.id)
     counts = mark_counts(session, run.id)
     iterations = [iteration_out(it, counts.get(it.id, 0)) for it in it_repo.list_iterations(session, run.id)]
@@ -281,6 +205,10 @@ def export_run(
             writer.writerow([run.id, mk.iteration, mk.id, mk.trajectory_id, mk.trajectory_rank, mk.start_step,
                              mk.end_step, e.get("kind"), " ".join(e.get("features") or []), e.get("rule", ""),
                              mk.author or "", mk.created_at.isoformat()])
+    elif table == "params":
+        writer.writerow(["run", "param", "value"])
+        for key, value in run_out(run).params.model_dump(mode="json").items():
+            writer.writerow([run.id, key, json.dumps(value) if isinstance(value, (dict, list)) else value])
     else:
         keys = sorted({k for it in iterations for k, v in it.metrics.items() if not isinstance(v, (dict, list))})
         writer.writerow(["run", "iteration", "status", "steps_done", "n_marks", *keys])
