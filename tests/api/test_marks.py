@@ -171,3 +171,15 @@ def test_concurrent_marks_are_all_stored(world: World) -> None:
         t.join()
     assert codes == [201] * 24
     assert world.client.get(f"{API}/runs/{run_id}/iterations/1/marks").json()["total"] == 24
+
+
+def test_a_rule_may_name_the_actions(world: World) -> None:
+    r = world.client.post(f"{API}/rules/validate", json={"env": "gridworld", "rule": "COUNT(action == turn) >= 1"})
+    assert r.status_code == 200 and r.json()["valid"], r.text
+    run_id, trajs = _setup(world)
+    assert trajs[0]["steps"][1]["action_name"] == "turn"  # the summary alternates forward, turn
+    r = _mark(world, run_id, trajs[0]["id"], 1, 1, {"kind": "rule", "rule": "COUNT(action == turn) >= 1"})
+    assert r.status_code == 201, r.text
+    assert r.json()["explanation"]["rule"] == "COUNT(action == turn) >= 1"  # stored as typed
+    r = _mark(world, run_id, trajs[0]["id"], 0, 0, {"kind": "rule", "rule": "COUNT(action == turn) >= 1"})
+    assert r.status_code == 422  # step 0 moves forward: the rule does not hold there

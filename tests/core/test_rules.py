@@ -275,3 +275,34 @@ def test_vectorised_matches_naive(text, seed):
     want = np.array([naive_eval(rule, states[i].astype(np.float64), actions[i], lengths[i]) for i in range(n)])
     assert got.dtype == bool and got.shape == (n,)
     np.testing.assert_array_equal(got, want, err_msg=text)
+
+
+def test_action_names_stand_for_their_numbers():
+    actions = ("forward", "turn")
+    r = parse_rule("COUNT(action == turn) >= 2", ["orient"], actions)
+    assert r.uses_action
+    states = np.zeros((1, 4, 1), dtype=np.float32)
+    acts = np.array([[1, 0, 1, 1]])
+    same = parse_rule("COUNT(action == 1) >= 2", ["orient"])
+    assert bool(r.evaluate(states, acts, np.array([4]))[0]) == bool(same.evaluate(states, acts, np.array([4]))[0]) is True
+    assert not parse_rule("COUNT(action == FORWARD) >= 2", ["orient"], actions).evaluate(states, acts, np.array([4]))[0]
+    # a feature of the same name wins; without the action names the name is unknown, with a hint
+    assert parse_rule("COUNT(turn > 0) >= 1", ["turn"], actions).fields_used == ("turn",)
+    with pytest.raises(RuleError, match="unknown name 'turn'"):
+        parse_rule("COUNT(action == turn) >= 2", ["orient"])
+    with pytest.raises(RuleError, match="did you mean 'turn'"):
+        parse_rule("COUNT(action == trun) >= 2", ["orient"], actions)
+
+
+def test_window_codec_parses_rules_with_the_task_action_names():
+    from iters.core.augment import windows_satisfy
+    from iters.core.encoding import WindowCodec
+    from iters.core.envs.registry import get_task
+
+    task = get_task("gridworld")
+    codec = WindowCodec(task, 3)
+    assert codec.action_names == tuple(task.actions)
+    rule = parse_rule(f"COUNT(action == {task.actions[1]}) >= 2", codec.feature_names, codec.action_names)
+    states = np.zeros((4, len(codec.feature_names)), dtype=np.float32)  # L+1 states for L = 3 actions
+    window = codec.encode_segment(states, np.array([1, 1, 0]), np.random.default_rng(0))
+    assert windows_satisfy(rule, window[None], codec)[0]

@@ -54,7 +54,7 @@ def rule_mark_problem(task: TaskSpec, l: int, trajectory_id: int, steps: list[An
         return f"the rule does not parse: {exc}"
     except MarkRejected as exc:
         reason = exc.reason
-    rule = parse_rule(rule_text, task.feature_names)
+    rule = parse_rule(rule_text, task.feature_names, task.actions)
     where = f"steps {start}–{end}" if end > start else f"step {start}"
     seg_states, seg_actions = traj.states[start:end + 1], traj.actions[start:end + 1]
     holds = bool(rule.evaluate(seg_states[None], seg_actions[None], np.array([end - start + 1]),

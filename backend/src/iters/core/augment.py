@@ -60,7 +60,7 @@ def windows_satisfy(rule: Rule, windows: np.ndarray, codec: WindowCodec, scope: 
 
 
 def _rule_of(explanation: RuleExplanation, codec: WindowCodec) -> Rule:
-    return parse_rule(explanation.rule, codec.feature_names)
+    return parse_rule(explanation.rule, codec.feature_names, codec.action_names)
 
 
 def augment(window: np.ndarray, explanation: object, codec: WindowCodec, p: int,

@@ -109,7 +109,7 @@ class FeedbackBuffer:
             from .augment import windows_satisfy  # local: augment imports this module
             from .rules import parse_rule
 
-            rule = parse_rule(explanation.rule, self.codec.feature_names)
+            rule = parse_rule(explanation.rule, self.codec.feature_names, self.codec.action_names)
             for i in range(0, n, _CHUNK):
                 sub = self._w[i:min(n, i + _CHUNK)]
                 if self.rule_scope == "window":

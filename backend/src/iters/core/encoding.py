@@ -153,6 +153,8 @@ class WindowCodec:
         self.highs = np.asarray(task.highs, dtype=np.float32)
         self.discrete_mask = np.asarray(task.discrete_mask, dtype=bool)
         self.n_actions = int(task.n_actions)
+        # names a rule may use for the actions (their numbers), when the task has them
+        self.action_names: tuple[str, ...] = tuple(getattr(task, "actions", None) or ())
         self.d = len(self.feature_names)
         bad = [f for f, lo, hi in zip(self.feature_names, self.lows, self.highs)
                if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi)]

@@ -40,7 +40,7 @@ def check_explanation(task: TaskSpec | None, explanation: dict[str, Any]) -> Non
         from iters.core.rules import RuleError, parse_rule
 
         try:
-            parse_rule(explanation["rule"], task.feature_names)
+            parse_rule(explanation["rule"], task.feature_names, task.actions)
         except RuleError as exc:
             raise invalid(f"the rule does not parse: {exc}", field="explanation.rule",
                           location={"line": exc.line, "column": exc.column, "pos": exc.pos}) from None

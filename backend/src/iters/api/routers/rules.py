@@ -50,7 +50,7 @@ def validate_rule(body: RuleValidateIn, state: State, session: ReadSession, user
         raise invalid(f"unknown environment {env_name!r}; choose one of: {known}", field="env")
     fields = [*task.feature_names, "action"]
     try:
-        rule = parse_rule(body.rule, task.feature_names)
+        rule = parse_rule(body.rule, task.feature_names, task.actions)
     except RuleError as exc:
         return RuleValidateOut(valid=False, error=exc.message,
                                location=ErrorLocation(line=exc.line, column=exc.column, pos=exc.pos),

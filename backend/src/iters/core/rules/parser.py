@@ -11,7 +11,9 @@ Typing (checked at parse time, errors point at the offending operand):
 - Numbers are rounded to float32, the precision of recorded features (so ``y >= 0.9`` holds for
   a y recorded as 0.9).
 - ``action`` (any case) is the action id; other names must be task features (exact, else a unique
-  case-insensitive match). ``=`` means ``==`` and ``<>`` means ``!=``.
+  case-insensitive match) or, when the task's action names are given, an action name standing for
+  its number (``action == turn`` is ``action == 1`` where the actions are forward, turn). A feature
+  of the same name wins. ``=`` means ``==`` and ``<>`` means ``!=``.
 - A rule nests at most :data:`MAX_RULE_DEPTH` levels deep (operators, unary minus, NOT, prev/delta,
   conditions combined with AND/OR); a deeper one is a :class:`RuleError` saying so.
 """
@@ -126,9 +128,10 @@ def _syntax_error(text: str, e: lark.exceptions.UnexpectedInput) -> RuleError:
 class _Builder:
     """Turns the lark tree into typed AST nodes, resolving names against the task's fields."""
 
-    def __init__(self, text: str, fields: Sequence[str]):
+    def __init__(self, text: str, fields: Sequence[str], actions: Sequence[str] = ()):
         self.text = text
         self.fields = tuple(fields)
+        self.actions = tuple(actions)
         self.used: dict[str, None] = {}
 
     def err(self, msg: str, span: A.Span) -> RuleError:
@@ -216,7 +219,12 @@ class _Builder:
         if len(folded) == 1:
             self.used[folded[0]] = None
             return A.Field(folded[0], sp)
-        candidates = list(self.fields) + ["action"]
+        if name in self.actions:
+            return A.Num(float(self.actions.index(name)), sp)
+        folded_actions = [i for i, a in enumerate(self.actions) if a.lower() == name.lower()]
+        if len(folded_actions) == 1:
+            return A.Num(float(folded_actions[0]), sp)
+        candidates = list(self.fields) + ["action"] + [a for a in self.actions if a.isidentifier()]
         close = difflib.get_close_matches(name, candidates, n=3, cutoff=0.5)
         if not close:
             close = difflib.get_close_matches(name.lower(), [c.lower() for c in candidates], n=3, cutoff=0.5)
@@ -282,9 +290,10 @@ def _names(node: object) -> set[str]:
     return out
 
 
-def parse_rule(text: str, fields: Sequence[str]) -> Rule:
-    """Parse and type-check ``text`` against the task's feature names; raises :class:`RuleError`."""
-    return _parse_cached(text, tuple(fields))
+def parse_rule(text: str, fields: Sequence[str], actions: Sequence[str] = ()) -> Rule:
+    """Parse and type-check ``text`` against the task's feature names (and action names, which stand
+    for their numbers); raises :class:`RuleError`."""
+    return _parse_cached(text, tuple(fields), tuple(actions))
 
 
 def _too_deep(text: str, pos: int, end: int | None = None) -> RuleError:
@@ -308,7 +317,7 @@ def _check_depth(text: str, tree: Tree) -> None:
 
 
 @lru_cache(maxsize=256)
-def _parse_cached(text: str, fields: tuple[str, ...]) -> Rule:
+def _parse_cached(text: str, fields: tuple[str, ...], actions: tuple[str, ...] = ()) -> Rule:
     if not isinstance(text, str) or not text.strip():
         raise RuleError("the rule is empty; e.g. COUNT(action > 0) > 5", text or "", 0)
     try:
@@ -319,7 +328,7 @@ def _parse_cached(text: str, fields: tuple[str, ...]) -> Rule:
         raise _too_deep(text, 0) from None
     _check_depth(text, tree)
     try:
-        b = _Builder(text, fields)
+        b = _Builder(text, fields, actions)
         ast = b.cond(tree)
         return Rule(text=text, fields=fields, ast=ast, fields_used=tuple(b.used))
     except RecursionError:  # a deep stack already (the limit is far below Python's)
