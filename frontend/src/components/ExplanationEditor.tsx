@@ -58,11 +58,13 @@ export interface ExplanationEditorProps {
   onRuleState?: (s: RuleState) => void;
   /** the actions of the selected range, shown for the action explanation */
   selectedActions?: string[];
+  /** the run's l (rule windows) */
+  l?: number;
   disabled?: boolean;
 }
 
 /** Choose why the marked behaviour is unwanted: feature(s), the actions, or a rule. */
-export function ExplanationEditor({ env, draft, onChange, validateRule, onRuleState, selectedActions, disabled }: ExplanationEditorProps) {
+export function ExplanationEditor({ env, draft, onChange, validateRule, onRuleState, selectedActions, l, disabled }: ExplanationEditorProps) {
   const kinds = env.explanation_kinds.length ? env.explanation_kinds : (["feature", "action", "rule"] as ExplanationKind[]);
   const toggleFeature = (name: string) => {
     const has = draft.features.includes(name);
@@ -119,6 +121,8 @@ export function ExplanationEditor({ env, draft, onChange, validateRule, onRuleSt
           validate={validateRule}
           onState={onRuleState}
           fields={env.features.map((f) => f.name)}
+          actions={env.actions}
+          l={l}
           disabled={disabled}
         />
       )}

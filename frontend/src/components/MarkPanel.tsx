@@ -66,6 +66,7 @@ export function MarkPanel(p: MarkPanelProps) {
         validateRule={p.validateRule}
         onRuleState={p.onRuleState}
         selectedActions={p.selectedActions}
+        l={p.l}
         disabled={disabled}
       />
       <ErrorNote error={p.error} onDismiss={p.onDismissError} />

@@ -15,8 +15,61 @@ export interface RuleInputProps {
   validate: (rule: string, signal: AbortSignal) => Promise<RuleValidation>;
   onState?: (s: RuleState) => void;
   fields?: string[];
+  /** the env's action names, in order (a rule may write the name or the number) */
+  actions?: string[];
+  /** the run's l: the length of the windows a rule is checked on */
+  l?: number;
   debounceMs?: number;
   disabled?: boolean;
+}
+
+export const RULE_FUNCTIONS: { name: string; insert: string; help: string }[] = [
+  { name: "COUNT", insert: "COUNT(", help: "COUNT(c) op n — the number of steps of the window where c holds" },
+  { name: "SUM", insert: "SUM(", help: "SUM(x) op n — the sum over the window's steps (a condition counts 1)" },
+  { name: "MEAN", insert: "MEAN(", help: "MEAN(x) op n — the mean over the steps (of a condition: the fraction)" },
+  { name: "MIN", insert: "MIN(", help: "MIN(x) op n — the smallest value in the window" },
+  { name: "MAX", insert: "MAX(", help: "MAX(x) op n — the largest value in the window" },
+  { name: "prev", insert: "prev(", help: "prev(x) — x at the step before (undefined at the window's first step)" },
+  { name: "delta", insert: "delta(", help: "delta(x) — x minus prev(x)" },
+  { name: "AND", insert: " AND ", help: "c AND d — both hold (also between whole conditions)" },
+  { name: "OR", insert: " OR ", help: "c OR d — either holds" },
+  { name: "NOT", insert: "NOT ", help: "NOT c — c does not hold" },
+];
+
+/** What the rule language offers for this env: features, actions (name = number), functions. */
+export function RuleHelp({ fields, actions, l }: { fields: string[]; actions: string[]; l?: number }) {
+  return (
+    <details className="rule-help" data-testid="rule-help">
+      <summary>Rule grammar</summary>
+      <p className="small">
+        A rule is one or more conditions <code>FUNCTION(expression) op number</code> joined by AND, OR, NOT; comparisons
+        are <code>== != &lt; &lt;= &gt; &gt;=</code> (<code>=</code> is <code>==</code>), arithmetic <code>+ - * /</code>. It is
+        checked on the marked steps (and on windows of {l ? `${l}` : "l"} steps when it is matched against a trajectory).
+      </p>
+      <dl className="small">
+        <dt>features</dt>
+        <dd className="mono">{fields.join(", ") || "none"}</dd>
+        <dt>actions</dt>
+        <dd className="mono" data-testid="rule-help-actions">
+          action, {actions.map((a, i) => `${a} = ${i}`).join(", ")}
+        </dd>
+        <dt>functions</dt>
+        <dd>
+          <ul className="rule-fns">
+            {RULE_FUNCTIONS.map((f) => (
+              <li key={f.name} className="mono">
+                {f.help}
+              </li>
+            ))}
+          </ul>
+        </dd>
+        <dt>examples</dt>
+        <dd className="mono">
+          COUNT(action == {actions[1] ?? actions[0] ?? 1}) &gt;= 3{fields[0] ? ` · MAX(${fields[0]}) > 2 AND MIN(${fields[0]}) < 1` : ""}
+        </dd>
+      </dl>
+    </details>
+  );
 }
 
 /** 1-based column of an error (from `column`, else from the 0-based `pos`), or null. */
@@ -29,7 +82,7 @@ export function errorColumn(v: RuleValidation): number | null {
 }
 
 /** Shows the rule with a caret under the error column and the message right under it. */
-export function RuleValidationDisplay({ rule, state }: { rule: string; state: RuleState }) {
+export function RuleValidationDisplay({ rule, state, l }: { rule: string; state: RuleState; l?: number }) {
   if (state.state === "empty")
     return <div className="rule-status muted">Type a rule, e.g. <code>COUNT(action &gt; 0) &gt; 5</code></div>;
   if (state.state === "checking") return <div className="rule-status muted" data-testid="rule-checking">Checking…</div>;
@@ -45,8 +98,8 @@ export function RuleValidationDisplay({ rule, state }: { rule: string; state: Ru
         ✓ Valid rule
         {state.matches
           ? state.matches.length
-            ? ` · matches ${state.matches.length} step${state.matches.length === 1 ? "" : "s"} (highlighted on the timeline)`
-            : " · matches no step of this trajectory"
+            ? ` · holds on ${state.matches.length} step${state.matches.length === 1 ? "" : "s"} of this trajectory (highlighted on the timeline): each lies in a window of ${l ?? "l"} consecutive steps where the rule holds`
+            : ` · holds in no window of ${l ?? "l"} consecutive steps of this trajectory`
           : ""}
       </div>
     );
@@ -71,7 +124,7 @@ export function RuleValidationDisplay({ rule, state }: { rule: string; state: Ru
 }
 
 /** A rule editor that validates as you type (debounced), aborting stale requests. */
-export function RuleInput({ value, onChange, validate, onState, fields = [], debounceMs = 250, disabled }: RuleInputProps) {
+export function RuleInput({ value, onChange, validate, onState, fields = [], actions = [], l, debounceMs = 250, disabled }: RuleInputProps) {
   const [state, setState] = useState<RuleState>({ state: value.trim() ? "checking" : "empty" });
   const inputRef = useRef<HTMLInputElement>(null);
   const onStateRef = useRef(onState);
@@ -129,23 +182,29 @@ export function RuleInput({ value, onChange, validate, onState, fields = [], deb
         className={"input mono" + (state.state === "invalid" ? " invalid" : state.state === "valid" ? " valid" : "")}
         aria-label="Rule"
         aria-invalid={state.state === "invalid"}
-        placeholder="COUNT(action > 0) > 5"
+        placeholder={actions[1] ? `COUNT(action == ${actions[1]}) > 2` : "COUNT(action > 0) > 5"}
         value={value}
         spellCheck={false}
         autoComplete="off"
         disabled={disabled}
         onChange={(e) => onChange(e.target.value)}
       />
-      <RuleValidationDisplay rule={value} state={state} />
+      <RuleValidationDisplay rule={value} state={state} l={l} />
       {fields.length > 0 && (
         <div className="chips" aria-label="Insert a field">
-          {["COUNT(", "SUM(", "MEAN(", "prev(", "delta(", "action", ...fields].map((f) => (
-            <button type="button" key={f} className="chip" onClick={() => insert(f)} disabled={disabled}>
-              {f}
+          {[...RULE_FUNCTIONS.map((f) => f.insert), "action", ...fields].map((f) => (
+            <button type="button" key={f} className="chip" onClick={() => insert(f)} disabled={disabled} title={RULE_FUNCTIONS.find((x) => x.insert === f)?.help}>
+              {f.trim()}
+            </button>
+          ))}
+          {actions.map((a, i) => (
+            <button type="button" key={`a-${a}`} className="chip action-chip" onClick={() => insert(a)} disabled={disabled} title={`action ${a} = ${i}`}>
+              {a} = {i}
             </button>
           ))}
         </div>
       )}
+      <RuleHelp fields={fields} actions={actions} l={l} />
     </div>
   );
 }

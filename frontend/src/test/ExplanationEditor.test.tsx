@@ -76,7 +76,7 @@ describe("ExplanationEditor", () => {
     render(<Harness validate={validate} onRule={(s) => states.push(s)} />);
     await user.click(screen.getByLabelText("A rule"));
     await user.type(screen.getByLabelText("Rule"), "COUNT(action = 1) > 3");
-    await waitFor(() => expect(screen.getByTestId("rule-valid")).toHaveTextContent("matches 3 steps"));
+    await waitFor(() => expect(screen.getByTestId("rule-valid")).toHaveTextContent("holds on 3 steps of this trajectory"));
     // debounced: far fewer calls than keystrokes, and the last one is the full rule
     expect(validate.mock.calls.length).toBeLessThan(5);
     expect(validate.mock.calls.at(-1)![0]).toBe("COUNT(action = 1) > 3");
@@ -137,5 +137,21 @@ describe("rule validation display", () => {
     await waitFor(() => expect(validate).toHaveBeenCalledTimes(2));
     expect(signals[0].aborted).toBe(true);
     expect(signals[1].aborted).toBe(false);
+  });
+});
+
+describe("rule grammar help", () => {
+  it("lists this env's features, actions as name = number, and the functions; an action chip inserts its name", async () => {
+    const user = userEvent.setup({ delay: null });
+    const onChange = vi.fn();
+    render(<RuleInput value="" onChange={onChange} validate={async () => ({ valid: true })} fields={["agent_x", "orient"]} actions={["forward", "turn"]} l={5} />);
+    const help = screen.getByTestId("rule-help");
+    expect(screen.getByTestId("rule-help-actions")).toHaveTextContent("action, forward = 0, turn = 1");
+    for (const f of ["COUNT", "SUM", "MEAN", "MIN", "MAX", "AND", "OR", "NOT", "prev", "delta"]) expect(help).toHaveTextContent(f);
+    expect(help).toHaveTextContent("agent_x, orient");
+    await user.click(screen.getByRole("button", { name: "turn = 1" }));
+    expect(onChange).toHaveBeenCalledWith("turn");
+    await user.click(screen.getByRole("button", { name: "MIN(" }));
+    expect(onChange).toHaveBeenLastCalledWith("MIN(");
   });
 });
