@@ -93,7 +93,7 @@ export interface DownloadedFile {
 }
 
 export type ExportFormat = "json" | "csv";
-export type ExportTable = "marks" | "iterations";
+export type ExportTable = "marks" | "iterations" | "params";
 
 // The domain types are the generated ones (types.ts); these only rename or narrow what the API types loosely.
 const toEnv = (e: S["EnvOut"]): EnvInfo => ({ ...e, defaults: e.defaults as EnvDefaults });

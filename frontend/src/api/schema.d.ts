@@ -148,7 +148,8 @@ export interface paths {
         };
         /**
          * Export Run
-         * @description A run's feedback (marks with explanations) and per-iteration metrics, as JSON or CSV.
+         * @description A run's parameters, feedback (marks with explanations) and per-iteration metrics, as JSON or CSV
+         *     (one table: ``params`` has one row per parameter, objects as JSON).
          */
         get: operations["export_run_api_v1_runs__run_id__export_get"];
         put?: never;
@@ -396,6 +397,11 @@ export interface components {
              * @description (l+1)*|s|+l+1 for the default l
              */
             window_size?: number | null;
+            /**
+             * Params
+             * @description every parameter of POST /runs with its default here
+             */
+            params?: components["schemas"]["ParamOut"][];
         };
         /** ErrorItem */
         ErrorItem: {
@@ -667,6 +673,35 @@ export interface components {
             /** Offset */
             offset: number;
         };
+        /**
+         * ParamOut
+         * @description One run parameter as an environment offers it: what it does, its type and its default there.
+         */
+        ParamOut: {
+            /** Name */
+            name: string;
+            /**
+             * Kind
+             * @enum {string}
+             */
+            kind: "integer" | "number" | "boolean" | "string" | "choice" | "object";
+            /**
+             * Choices
+             * @description the values a choice takes
+             */
+            choices?: string[] | null;
+            /** Minimum */
+            minimum?: number | null;
+            /** Maximum */
+            maximum?: number | null;
+            /** Description */
+            description: string;
+            /**
+             * Default
+             * @description what the run gets when the parameter is omitted
+             */
+            default: unknown;
+        };
         /** RuleExplanationIn */
         RuleExplanationIn: {
             /**
@@ -719,7 +754,8 @@ export interface components {
         };
         /**
          * RunCreate
-         * @description A new run. Omitted ITERS parameters take the environment's defaults (see ``GET /envs``).
+         * @description A new run: every parameter of :class:`RunParams` (omitted ones take the environment's defaults,
+         *     see ``GET /envs``), plus how the run is answered and named.
          */
         RunCreate: {
             /**
@@ -728,11 +764,6 @@ export interface components {
              * @enum {string}
              */
             env: "gridworld" | "inventory" | "highway" | "cartpole";
-            /**
-             * Name
-             * @default
-             */
-            name: string;
             /**
              * Env Kwargs
              * @description environment parameters
@@ -772,9 +803,9 @@ export interface components {
             lmbda?: number | null;
             /**
              * Seed
-             * @default 0
+             * @description random seed
              */
-            seed: number;
+            seed?: number;
             /**
              * Dqn
              * @description DQN parameters overriding the defaults
@@ -783,17 +814,82 @@ export interface components {
                 [key: string]: unknown;
             };
             /**
+             * Simulated User
+             * @description which of the env's simulated users answers an auto run (GET /envs lists them)
+             */
+            simulated_user?: string;
+            /**
+             * B0 Episodes
+             * @description episodes of the B⁽⁰⁾ policy whose windows fill the initial buffer
+             */
+            b0_episodes?: number | null;
+            /**
+             * B0 Policy
+             * @description policy unrolled for B⁽⁰⁾: random actions, or M_env (a DQN trained on R_env for k·n steps)
+             */
+            b0_policy?: ("random" | "m_env") | null;
+            /**
+             * B0 Windows
+             * @description B⁽⁰⁾ windows: 'all' lengths 1..l at every step (R_s sees unmarked windows of every length), or 'full': length l only (R_s then penalises every shorter window; reproduces the published GridWorld curves)
+             */
+            b0_windows?: ("all" | "full") | null;
+            /**
+             * Rule Scope
+             * @description where a rule is evaluated on a window: 'marked' (its first L steps, the marked ones) or 'window' (all l step slots, random padding included: the reference's; R_s then also penalises prefixes of the pattern)
+             */
+            rule_scope?: ("marked" | "window") | null;
+            /**
+             * Noise Std
+             * @description std of the Gaussian noise added to the kept continuous elements of an augmented window
+             */
+            noise_std?: number | null;
+            /**
+             * Rs Fit
+             * @description R_s refit after feedback: 'incremental' (Adam on the rows that changed plus a rehearsal sample, until the validation loss stalls) or 'full' (the reference's RMSprop, 20 epochs over all of B)
+             * @enum {string}
+             */
+            rs_fit?: "incremental" | "full";
+            /**
+             * Rs Scale Inputs
+             * @description R_s sees window elements scaled to [0, 1] by their bounds (default: on with the incremental refit, off with the full one, which feeds raw values)
+             */
+            rs_scale_inputs?: boolean | null;
+            /**
+             * Relabel
+             * @description recompute the shaped rewards stored in the replay buffer whenever R_s changes
+             */
+            relabel?: boolean;
+            /**
+             * Summary Episodes
+             * @description episodes unrolled per iteration; the top m are shown
+             */
+            summary_episodes?: number;
+            /**
+             * Deterministic Summary
+             * @description the summary's episodes take the greedy action (off: the policy samples)
+             */
+            deterministic_summary?: boolean;
+            /**
+             * Eval Episodes
+             * @description fixed-seed episodes of each iteration's evaluation
+             */
+            eval_episodes?: number;
+            /**
+             * N Envs
+             * @description env processes stepping each chunk (transitions differ with it; a run keeps the number its first chunk used)
+             */
+            n_envs?: number | null;
+            /**
+             * Name
+             * @default
+             */
+            name: string;
+            /**
              * Auto
              * @description answer with the built-in simulated user inside the worker
              * @default false
              */
             auto: boolean;
-            /**
-             * Simulated User
-             * @description which of the env's simulated users answers an auto run (GET /envs lists them)
-             * @default default
-             */
-            simulated_user: string;
             /**
              * Evaluate Baselines
              * @description also train/evaluate M_env and M_true
@@ -845,6 +941,8 @@ export interface components {
             simulated_user: string;
             /** Evaluate Baselines */
             evaluate_baselines: boolean;
+            /** @description every parameter the run trains with, resolved */
+            params: components["schemas"]["RunParams"];
             /**
              * Status
              * @enum {string}
@@ -864,6 +962,140 @@ export interface components {
              * Format: date-time
              */
             updated_at: string;
+        };
+        /**
+         * RunParams
+         * @description Everything that decides how one ITERS run trains (not where its files go). ``None``: the
+         *     environment's default (:func:`resolve_params`).
+         */
+        RunParams: {
+            /**
+             * Env
+             * @description environment name
+             */
+            env: string;
+            /**
+             * Env Kwargs
+             * @description environment parameters
+             */
+            env_kwargs?: {
+                [key: string]: unknown;
+            };
+            /**
+             * K
+             * @description training steps per iteration
+             */
+            k?: number | null;
+            /**
+             * N
+             * @description number of iterations
+             */
+            n?: number | null;
+            /**
+             * M
+             * @description summary trajectories per iteration
+             */
+            m?: number | null;
+            /**
+             * L
+             * @description maximum marked steps
+             */
+            l?: number | null;
+            /**
+             * P
+             * @description augmented copies per mark
+             */
+            p?: number | null;
+            /**
+             * Lmbda
+             * @description shaping weight lambda
+             */
+            lmbda?: number | null;
+            /**
+             * Seed
+             * @description random seed
+             * @default 0
+             */
+            seed: number;
+            /**
+             * Dqn
+             * @description DQN parameters overriding the defaults
+             */
+            dqn?: {
+                [key: string]: unknown;
+            };
+            /**
+             * Simulated User
+             * @description which of the env's simulated users answers an auto run (GET /envs lists them)
+             * @default default
+             */
+            simulated_user: string;
+            /**
+             * B0 Episodes
+             * @description episodes of the B⁽⁰⁾ policy whose windows fill the initial buffer
+             */
+            b0_episodes?: number | null;
+            /**
+             * B0 Policy
+             * @description policy unrolled for B⁽⁰⁾: random actions, or M_env (a DQN trained on R_env for k·n steps)
+             */
+            b0_policy?: ("random" | "m_env") | null;
+            /**
+             * B0 Windows
+             * @description B⁽⁰⁾ windows: 'all' lengths 1..l at every step (R_s sees unmarked windows of every length), or 'full': length l only (R_s then penalises every shorter window; reproduces the published GridWorld curves)
+             */
+            b0_windows?: ("all" | "full") | null;
+            /**
+             * Rule Scope
+             * @description where a rule is evaluated on a window: 'marked' (its first L steps, the marked ones) or 'window' (all l step slots, random padding included: the reference's; R_s then also penalises prefixes of the pattern)
+             */
+            rule_scope?: ("marked" | "window") | null;
+            /**
+             * Noise Std
+             * @description std of the Gaussian noise added to the kept continuous elements of an augmented window
+             */
+            noise_std?: number | null;
+            /**
+             * Rs Fit
+             * @description R_s refit after feedback: 'incremental' (Adam on the rows that changed plus a rehearsal sample, until the validation loss stalls) or 'full' (the reference's RMSprop, 20 epochs over all of B)
+             * @default incremental
+             * @enum {string}
+             */
+            rs_fit: "incremental" | "full";
+            /**
+             * Rs Scale Inputs
+             * @description R_s sees window elements scaled to [0, 1] by their bounds (default: on with the incremental refit, off with the full one, which feeds raw values)
+             */
+            rs_scale_inputs?: boolean | null;
+            /**
+             * Relabel
+             * @description recompute the shaped rewards stored in the replay buffer whenever R_s changes
+             * @default true
+             */
+            relabel: boolean;
+            /**
+             * Summary Episodes
+             * @description episodes unrolled per iteration; the top m are shown
+             * @default 50
+             */
+            summary_episodes: number;
+            /**
+             * Deterministic Summary
+             * @description the summary's episodes take the greedy action (off: the policy samples)
+             * @default true
+             */
+            deterministic_summary: boolean;
+            /**
+             * Eval Episodes
+             * @description fixed-seed episodes of each iteration's evaluation
+             * @default 100
+             */
+            eval_episodes: number;
+            /**
+             * N Envs
+             * @description env processes stepping each chunk (transitions differ with it; a run keeps the number its first chunk used)
+             */
+            n_envs?: number | null;
         };
         /**
          * SimulatedUserOut
@@ -1562,7 +1794,7 @@ export interface operations {
                 /** @description json: everything; csv: one table */
                 format?: "json" | "csv";
                 /** @description which table as CSV */
-                table?: "marks" | "iterations";
+                table?: "marks" | "iterations" | "params";
             };
             header?: never;
             path: {

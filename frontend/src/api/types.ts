@@ -41,8 +41,14 @@ export type Run = S["RunOut"] & {
   baselines?: Record<string, Record<string, number>> | null;
 };
 
-/** The new-run form's body: RunCreate, with the name optional (the client sends "" when absent). */
+/** The new-run form's body: RunCreate, with the name optional (the client sends "" when absent); a run
+ * parameter left out takes the environment's default (GET /envs gives it). */
 export type NewRun = Omit<S["RunCreate"], "name"> & { name?: string };
+
+/** One run parameter as GET /envs describes it (what it does, its kind and its default there). */
+export type ParamInfo = S["ParamOut"];
+/** A run's resolved parameters (RunOut.params). */
+export type RunParams = S["RunParams"];
 
 /** An iteration as the API sends it; `marks_count` is the UI's name for `n_marks`. */
 export type Iteration = S["IterationOut"] & { marks_count: number };

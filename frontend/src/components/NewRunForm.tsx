@@ -1,10 +1,18 @@
 import { useEffect, useState } from "react";
-import type { EnvInfo, NewRun, Run } from "../api/types";
+import type { EnvInfo, NewRun, ParamInfo, Run } from "../api/types";
 import { errorText } from "../api/errors";
 import { ErrorNote } from "./StatusBadge";
 
 type Field = "k" | "n" | "m" | "l" | "p" | "lmbda" | "seed";
-type Values = Record<Field, string> & { env: string; name: string; auto: boolean; user: string; baselines: boolean };
+type Values = Record<Field, string> & {
+  env: string;
+  name: string;
+  auto: boolean;
+  user: string;
+  baselines: boolean;
+  /** the Advanced section's entries as typed, by parameter name ("" or absent: the environment's default) */
+  adv: Record<string, string>;
+};
 
 const FIELDS: { key: Field; label: string; help: string; int: boolean; min: number; max?: number }[] = [
   { key: "lmbda", label: "λ (shaping weight)", help: "r = R_env + λ·R_s", int: false, min: 0, max: 1000 },
@@ -15,6 +23,38 @@ const FIELDS: { key: Field; label: string; help: string; int: boolean; min: numb
   { key: "p", label: "p (augmented copies)", help: "similar trajectories per mark", int: true, min: 1, max: 1_000_000 },
   { key: "seed", label: "seed", help: "random seed", int: true, min: 0, max: 2 ** 31 - 1 },
 ];
+
+// Parameters with their own control above; objects (dqn, env_kwargs) have none in the form.
+const OWN_CONTROL = new Set<string>(["k", "n", "m", "l", "p", "lmbda", "seed", "simulated_user"]);
+
+/** The Advanced section: every other parameter GET /envs describes, in the order the API gives them. */
+export function advancedParams(env: EnvInfo | undefined): ParamInfo[] {
+  return (env?.params ?? []).filter((p) => !OWN_CONTROL.has(p.name) && p.kind !== "object" && p.kind !== "string");
+}
+
+export function showValue(v: unknown): string {
+  if (typeof v === "boolean") return v ? "on" : "off";
+  if (v === null || v === undefined) return "—";
+  return typeof v === "object" ? JSON.stringify(v) : String(v);
+}
+
+/** An Advanced entry as sent: undefined when left at the environment's default. */
+function advancedValue(p: ParamInfo, raw: string | undefined): unknown {
+  if (raw === undefined || raw === "") return undefined;
+  if (p.kind === "boolean") return raw === "true";
+  if (p.kind === "integer" || p.kind === "number") return Number(raw);
+  return raw;
+}
+
+function advancedError(p: ParamInfo, raw: string | undefined): string | undefined {
+  if (raw === undefined || raw.trim() === "" || (p.kind !== "integer" && p.kind !== "number")) return undefined;
+  const x = Number(raw.trim());
+  if (!Number.isFinite(x)) return "Enter a number.";
+  if (p.kind === "integer" && !Number.isInteger(x)) return "Enter a whole number.";
+  if (typeof p.minimum === "number" && x < p.minimum) return `At least ${p.minimum}.`;
+  if (typeof p.maximum === "number" && x > p.maximum) return `At most ${p.maximum.toLocaleString("en-US")}.`;
+  return undefined;
+}
 
 export function defaultsFor(env: EnvInfo | undefined, prev?: Values): Values {
   const d = env?.defaults;
@@ -32,11 +72,16 @@ export function defaultsFor(env: EnvInfo | undefined, prev?: Values): Values {
     p: s(d?.p, "10000"),
     lmbda: s(d?.lmbda, "0.1"),
     seed: prev?.seed ?? "0",
+    adv: {}, // another environment's defaults differ: start from this one's
   };
 }
 
-export function validateRun(v: Values): Partial<Record<Field | "env", string>> {
-  const errs: Partial<Record<Field | "env", string>> = {};
+export function validateRun(v: Values, env?: EnvInfo): Partial<Record<string, string>> {
+  const errs: Partial<Record<string, string>> = {};
+  for (const p of advancedParams(env)) {
+    const err = advancedError(p, v.adv[p.name]);
+    if (err) errs[p.name] = err;
+  }
   if (!v.env) errs.env = "Choose an environment.";
   for (const f of FIELDS) {
     const raw = v[f.key].trim();
@@ -53,8 +98,14 @@ export function validateRun(v: Values): Partial<Record<Field | "env", string>> {
   return errs;
 }
 
-export function toNewRun(v: Values): NewRun {
+export function toNewRun(v: Values, env?: EnvInfo): NewRun {
+  const advanced: Record<string, unknown> = {};
+  for (const p of advancedParams(env)) {
+    const x = advancedValue(p, v.adv[p.name]);
+    if (x !== undefined) advanced[p.name] = x;
+  }
   return {
+    ...(advanced as Partial<NewRun>),
     env: v.env as NewRun["env"], // one of GET /envs (the schema's enum names the built-in ones)
     ...(v.name.trim() ? { name: v.name.trim() } : {}),
     k: Number(v.k),
@@ -89,13 +140,15 @@ export function NewRunForm({ envs, onCreate, onCreated, onCancel }: NewRunFormPr
   }, [envs]);
 
   const env = envs.find((e) => e.name === values.env);
-  const errs = validateRun(values);
+  const errs = validateRun(values, env);
+  const advanced = advancedParams(env);
   const ok = Object.keys(errs).length === 0;
   const canAuto = env?.has_simulated_user !== false;
   const users = env?.simulated_users ?? [];
   const lambdas = ((env?.defaults.lambdas ?? env?.defaults.lambdas_tried ?? []) as unknown[]).filter((x): x is number => typeof x === "number");
 
   const set = (k: keyof Values, v: string | boolean) => setValues((s) => ({ ...s, [k]: v }));
+  const setAdv = (name: string, v: string) => setValues((s) => ({ ...s, adv: { ...s.adv, [name]: v } }));
   const pickEnv = (name: string) => setValues((s) => defaultsFor(envs.find((e) => e.name === name), s));
 
   const submit = async (e: React.FormEvent) => {
@@ -105,7 +158,7 @@ export function NewRunForm({ envs, onCreate, onCreated, onCancel }: NewRunFormPr
     setBusy(true);
     setError(null);
     try {
-      const run = await onCreate(toNewRun(values));
+      const run = await onCreate(toNewRun(values, env));
       onCreated(run);
     } catch (err) {
       setError(errorText(err)); // values are kept as typed
@@ -197,6 +250,45 @@ export function NewRunForm({ envs, onCreate, onCreated, onCancel }: NewRunFormPr
           env?.simulated_user_description && <small className="muted">{env.simulated_user_description}</small>
         )}
       </fieldset>
+      {advanced.length > 0 && (
+        <details className="advanced" data-testid="advanced-params" open={advanced.some((p) => !!errs[p.name] && touched)}>
+          <summary>Advanced</summary>
+          <p className="muted small">Left empty, each takes this environment's default (shown beside it).</p>
+          <div className="grid-fields">
+            {advanced.map((p) => {
+              const raw = values.adv[p.name] ?? "";
+              const err = (touched || raw !== "") && errs[p.name];
+              const label = `${p.name} (default: ${showValue(p.default)})`;
+              return (
+                <label key={p.name} className={"field" + (err ? " has-error" : "")}>
+                  <span>{label}</span>
+                  {p.kind === "integer" || p.kind === "number" ? (
+                    <input
+                      className="input mono"
+                      name={p.name}
+                      inputMode={p.kind === "integer" ? "numeric" : "decimal"}
+                      value={raw}
+                      placeholder={showValue(p.default)}
+                      aria-invalid={!!err}
+                      onChange={(e) => setAdv(p.name, e.target.value)}
+                    />
+                  ) : (
+                    <select className="input" name={p.name} value={raw} onChange={(e) => setAdv(p.name, e.target.value)}>
+                      <option value="">default ({showValue(p.default)})</option>
+                      {(p.kind === "boolean" ? ["true", "false"] : p.choices ?? []).map((c) => (
+                        <option key={c} value={c}>
+                          {p.kind === "boolean" ? (c === "true" ? "on" : "off") : c}
+                        </option>
+                      ))}
+                    </select>
+                  )}
+                  {err ? <small className="field-error">{err}</small> : <small className="muted">{p.description}</small>}
+                </label>
+              );
+            })}
+          </div>
+        </details>
+      )}
       <label className="check-line">
         <input type="checkbox" checked={values.baselines} onChange={(e) => set("baselines", e.target.checked)} />
         Also train the M_env and M_true baselines (k·n steps each) for reference lines in the charts

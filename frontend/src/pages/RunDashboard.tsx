@@ -3,6 +3,7 @@ import { api, type ExportFormat, type ExportTable } from "../api/client";
 import { errorText } from "../api/errors";
 import type { EnvInfo, Iteration } from "../api/types";
 import { ConvergenceChart } from "../components/ConvergenceChart";
+import { RunParamsList } from "../components/RunParamsList";
 import { ErrorNote, ProgressBar, StatusBadge } from "../components/StatusBadge";
 import { saveBlob } from "../lib/download";
 import { fmtNum, fmtSteps } from "../lib/format";
@@ -84,6 +85,7 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
     { label: "Export JSON", format: "json" },
     { label: "Marks CSV", format: "csv", table: "marks" },
     { label: "Metrics CSV", format: "csv", table: "iterations" },
+    { label: "Parameters CSV", format: "csv", table: "params" },
   ];
 
   if (!r) {
@@ -121,6 +123,7 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
           <span>seed={r.seed}</span>
           <span>{r.auto ? "simulated user" : "human feedback"}</span>
         </div>
+        <RunParamsList params={r.params} env={env} />
         {r.error && <ErrorNote error={`The run failed: ${r.error}`} />}
         {current && (
           <div className="chunk">

@@ -66,3 +66,52 @@ describe("NewRunForm", () => {
     expect(screen.queryByRole("combobox", { name: /Which simulated user/ })).toBeNull();
   });
 });
+
+describe("NewRunForm's Advanced section", () => {
+  it("is generated from GET /envs: each parameter with its default and what it does; only changed ones are sent", async () => {
+    const user = userEvent.setup({ delay: null });
+    const onCreate = vi.fn().mockResolvedValue({ id: 5 });
+    render(<NewRunForm envs={[gridEnv]} onCreate={onCreate} onCreated={vi.fn()} />);
+    const advanced = screen.getByTestId("advanced-params");
+    // every scalar parameter without its own control, none of k (above) or dqn (an object)
+    const labels = Array.from(advanced.querySelectorAll(".field > span")).map((e) => e.textContent);
+    expect(labels).toEqual([
+      "b0_windows (default: full)",
+      "eval_episodes (default: 100)",
+      "noise_std (default: 0.001)",
+      "relabel (default: on)",
+    ]);
+    expect(screen.getByText("B⁽⁰⁾ windows: every length or length l only")).toBeInTheDocument();
+    expect(screen.getByText("recompute the stored shaped rewards when R_s changes")).toBeInTheDocument();
+
+    await user.click(screen.getByText("Advanced"));
+    const windows = screen.getByRole("combobox", { name: /^b0_windows/ });
+    expect(Array.from((windows as HTMLSelectElement).options).map((o) => o.textContent)).toEqual(["default (full)", "all", "full"]);
+    const evalEpisodes = screen.getByRole("textbox", { name: /^eval_episodes/ });
+    await user.type(evalEpisodes, "0");
+    await user.click(screen.getByRole("button", { name: "Start run" }));
+    expect(screen.getByText("At least 1.")).toBeInTheDocument();
+    expect(onCreate).not.toHaveBeenCalled();
+
+    await user.clear(evalEpisodes);
+    await user.type(evalEpisodes, "5");
+    await user.selectOptions(windows, "all");
+    await user.selectOptions(screen.getByRole("combobox", { name: /^relabel/ }), "false");
+    await user.click(screen.getByRole("button", { name: "Start run" }));
+    await waitFor(() => expect(onCreate).toHaveBeenCalled());
+    const body = onCreate.mock.calls[0][0];
+    expect(body).toMatchObject({ env: "gridworld", b0_windows: "all", eval_episodes: 5, relabel: false });
+    expect(body).not.toHaveProperty("noise_std"); // left at the default: the server's
+  });
+
+  it("starts from the new environment's defaults when the environment changes", async () => {
+    const user = userEvent.setup({ delay: null });
+    const inv = { ...inventory, params: gridEnv.params.map((p) => (p.name === "b0_windows" ? { ...p, default: "all" } : p)) };
+    render(<NewRunForm envs={[gridEnv, inv]} onCreate={vi.fn()} onCreated={vi.fn()} />);
+    await user.click(screen.getByText("Advanced"));
+    await user.selectOptions(screen.getByRole("combobox", { name: /^b0_windows/ }), "all");
+    await user.click(screen.getByLabelText(/Inventory/));
+    const windows = screen.getByRole("combobox", { name: /^b0_windows \(default: all\)/ }) as HTMLSelectElement;
+    expect(windows.value).toBe("");
+  });
+});

@@ -156,3 +156,26 @@ describe("resume", () => {
     expect(screen.queryByText(/disk full/)).not.toBeInTheDocument();
   });
 });
+
+describe("run parameters", () => {
+  it("lists every parameter the run trains with, marking those that differ from the environment's default", async () => {
+    const custom = { ...run, params: { ...run.params, b0_windows: "all" as const, eval_episodes: 5 } };
+    stubFetch(
+      (r) => (r.url.pathname === "/api/v1/runs/7" ? json(custom) : undefined),
+      (r) => (r.url.pathname === "/api/v1/runs/7/iterations" ? json({ items: [iteration], total: 1, limit: 50, offset: 0 }) : undefined),
+      (r) => (r.url.pathname === "/api/v1/runs/7/events" ? sseStream().response : undefined),
+    );
+    await renderDashboard();
+    const list = screen.getByTestId("run-params");
+    const names = Array.from(list.querySelectorAll("dt")).map((e) => e.textContent);
+    expect(names).toContain("rs_fit");
+    expect(names).toContain("summary_episodes");
+    expect(names).not.toContain("env");
+    const row = (name: string) => Array.from(list.querySelectorAll(".param")).find((e) => e.querySelector("dt")?.textContent === name)!;
+    expect(row("b0_windows").textContent).toBe("b0_windowsall (default full)");
+    expect(row("b0_windows").className).toContain("changed");
+    expect(row("eval_episodes").getAttribute("title")).toBe("fixed-seed episodes of each iteration's evaluation");
+    expect(row("relabel").textContent).toBe("relabelon");
+    expect(row("relabel").className).not.toContain("changed");
+  });
+});

@@ -24,6 +24,15 @@ export const gridEnv: EnvInfo = {
   has_simulated_user: true,
   simulated_user_description: "",
   simulated_users: [{ name: "default", description: "" }],
+  // as GET /envs describes them (a few of them; the form shows what it gets)
+  params: [
+    { name: "k", kind: "integer", choices: null, minimum: 1, maximum: 10_000_000, description: "training steps per iteration", default: 20000 },
+    { name: "dqn", kind: "object", choices: null, minimum: null, maximum: null, description: "DQN parameters overriding the defaults", default: {} },
+    { name: "b0_windows", kind: "choice", choices: ["all", "full"], minimum: null, maximum: null, description: "B⁽⁰⁾ windows: every length or length l only", default: "full" },
+    { name: "eval_episodes", kind: "integer", choices: null, minimum: 1, maximum: 100_000, description: "fixed-seed episodes of each iteration's evaluation", default: 100 },
+    { name: "noise_std", kind: "number", choices: null, minimum: 0, maximum: 1000, description: "augmentation noise", default: 0.001 },
+    { name: "relabel", kind: "boolean", choices: null, minimum: null, maximum: null, description: "recompute the stored shaped rewards when R_s changes", default: true },
+  ],
 };
 
 export function makeTrajectory(id: number, rank: number, length: number): Trajectory {
@@ -68,6 +77,12 @@ export const run: Run = {
   env_kwargs: {},
   dqn: {},
   evaluate_baselines: false,
+  params: {
+    env: "gridworld", env_kwargs: {}, k: 200, n: 3, m: 2, l: 5, p: 100, lmbda: 0.1, seed: 0, dqn: {},
+    simulated_user: "default", b0_episodes: 100, b0_policy: "random", b0_windows: "full", rule_scope: "marked",
+    noise_std: 0.001, rs_fit: "incremental", rs_scale_inputs: true, relabel: true, summary_episodes: 50,
+    deterministic_summary: true, eval_episodes: 100, n_envs: 1,
+  },
   error: null,
   created_at: T0,
   updated_at: T0,

@@ -139,11 +139,18 @@ class EnvOut(BaseModel):
 
 
 # ---- runs --------------------------------------------------------------------------------------
+def _defaults_from_envs(schema: dict[str, Any]) -> None:
+    """A run parameter's default is the environment's, which ``GET /envs`` gives: none in the schema (a
+    generated client then treats each as optional, as the server does)."""
+    for name in RunParams.model_fields:
+        schema.get("properties", {}).get(name, {}).pop("default", None)
+
+
 class RunCreate(RunParams):
     """A new run: every parameter of :class:`RunParams` (omitted ones take the environment's defaults,
     see ``GET /envs``), plus how the run is answered and named."""
 
-    model_config = STRICT
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_defaults_from_envs)
 
     env: SafeStr = Field(..., min_length=1, max_length=100, description="environment name")
     name: SafeStr = Field("", max_length=200)
