@@ -1,5 +1,6 @@
 import { Bar, BarChart, CartesianGrid, Legend, Line, LineChart, ReferenceLine, ResponsiveContainer, Tooltip, XAxis, YAxis } from "recharts";
 import type { ConvergenceRow, Reference } from "../lib/metrics";
+import { metricName as readableMetric, metricTitle } from "../lib/metricNames";
 
 const REF_COLORS: Record<string, string> = { M_env: "#64748b", M_true: "#16a34a" };
 
@@ -46,13 +47,13 @@ export function ConvergenceChart({ rows, refs, metricName, hasTrue }: { rows: Co
         </LineChart>
       </Panel>
       {metricName && (
-        <Panel title={`Task metric: ${metricName}`} empty={!anyMetric}>
+        <Panel title={`Task metric: ${metricTitle(metricName)}`} empty={!anyMetric}>
           <LineChart data={rows} margin={margin}>
             <CartesianGrid stroke="var(--line)" vertical={false} />
             <XAxis dataKey="iteration" tick={{ fontSize: 11 }} allowDecimals={false} />
             <YAxis tick={{ fontSize: 11 }} domain={["auto", "auto"]} />
             <Tooltip />
-            <Line dataKey="metric" name={metricName} stroke="var(--warn)" strokeWidth={2} dot={{ r: 3 }} connectNulls isAnimationActive={false} />
+            <Line dataKey="metric" name={readableMetric(metricName).label} stroke="var(--warn)" strokeWidth={2} dot={{ r: 3 }} connectNulls isAnimationActive={false} />
             {refs.map((r) =>
               r.metric !== null ? (
                 <ReferenceLine key={r.label} y={r.metric} stroke={REF_COLORS[r.label] ?? "#888"} strokeDasharray="5 4" label={{ value: r.label, fontSize: 10, position: "insideTopRight" }} />

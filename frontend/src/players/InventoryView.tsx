@@ -4,7 +4,7 @@ import type { Step } from "../api/types";
 type Frame = Record<string, unknown>;
 const num = (v: unknown): number | null => (typeof v === "number" && Number.isFinite(v) ? v : null);
 
-/** Stock, demand and orders over the days of one trajectory, with the current day marked. */
+/** Stock, demand and orders over the days of one trajectory, with the current step marked (day = step, numbered from 0 like the timeline). */
 export function InventoryView({ steps, finalFrame, current, actions }: { steps: Step[]; finalFrame?: Frame | null; current: number; actions: string[] }) {
   // step i's frame is the state before action i; the next frame says what that day's order led to.
   const frames: Frame[] = [...steps.map((s) => (s.frame ?? {}) as Frame), (finalFrame ?? {}) as Frame];
@@ -12,7 +12,7 @@ export function InventoryView({ steps, finalFrame, current, actions }: { steps: 
     const after = frames[i + 1] ?? {};
     const before = frames[i] ?? {};
     return {
-      day: i + 1,
+      step: i,
       stock: num(before.stock) ?? num(s.features.stock),
       bought: num(after.bought) ?? (actions[s.action] ? Number.parseFloat(actions[s.action]) || s.action * 10 : s.action * 10),
       demand: num(after.demand),
@@ -24,7 +24,7 @@ export function InventoryView({ steps, finalFrame, current, actions }: { steps: 
   return (
     <div className="inventory-view" data-testid="inventory-view">
       <div className="inv-cards">
-        <div className="stat"><span>Day</span><b>{cur ? cur.day : "–"}</b></div>
+        <div className="stat"><span>Step (day)</span><b>{cur ? cur.step : "–"}</b></div>
         <div className="stat"><span>Stock</span><b>{cur?.stock ?? "–"}</b><small>/ {maxStock}</small></div>
         <div className="stat"><span>Ordered</span><b>{cur?.bought ?? "–"}</b></div>
         <div className="stat"><span>Demand</span><b>{cur?.demand ?? "–"}</b></div>
@@ -34,14 +34,14 @@ export function InventoryView({ steps, finalFrame, current, actions }: { steps: 
         <ResponsiveContainer>
           <ComposedChart data={rows} margin={{ top: 8, right: 12, bottom: 0, left: -12 }}>
             <CartesianGrid stroke="var(--line)" vertical={false} />
-            <XAxis dataKey="day" tick={{ fontSize: 11 }} />
+            <XAxis dataKey="step" tick={{ fontSize: 11 }} label={{ value: "step", position: "insideBottomRight", offset: -2, fontSize: 10 }} />
             <YAxis tick={{ fontSize: 11 }} domain={[0, Math.max(maxStock, 10)]} />
             <Tooltip />
             <Legend wrapperStyle={{ fontSize: 12 }} />
             <Bar dataKey="bought" name="ordered" fill="var(--accent-soft-strong)" isAnimationActive={false} />
             <Line dataKey="stock" name="stock" stroke="var(--accent)" strokeWidth={2} dot={false} isAnimationActive={false} />
             <Line dataKey="demand" name="demand" stroke="var(--warn)" strokeWidth={2} dot={{ r: 2 }} isAnimationActive={false} />
-            {cur && <ReferenceLine x={cur.day} stroke="var(--text)" strokeDasharray="3 3" />}
+            {cur && <ReferenceLine x={cur.step} stroke="var(--text)" strokeDasharray="3 3" />}
           </ComposedChart>
         </ResponsiveContainer>
       </div>
