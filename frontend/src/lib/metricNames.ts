@@ -24,7 +24,9 @@ const KNOWN: Record<string, MetricName> = {
 };
 
 export function metricName(key: string): MetricName {
-  const k = key.replace(/^mean_/, "").toLowerCase();
+  const full = key.toLowerCase();
+  if (KNOWN[full]) return KNOWN[full];
+  const k = full.replace(/^mean_/, "");
   if (KNOWN[k]) return KNOWN[k];
   const words = k.replace(/[_.]+/g, " ").trim();
   return { label: words ? words[0].toUpperCase() + words.slice(1) : key };
