@@ -100,3 +100,32 @@ describe("Timeline drag selection", () => {
     expect(Array.from(document.querySelectorAll(".tl-cell.match")).map((e) => (e as HTMLElement).dataset.step)).toEqual(["1", "2"]);
   });
 });
+
+describe("Timeline lanes", () => {
+  it("draws the action, reward and event lanes with a legend of action numbers", () => {
+    render(
+      <Timeline
+        length={4}
+        maxLen={3}
+        current={0}
+        selection={null}
+        onSelect={() => {}}
+        onSeek={() => {}}
+        lanes={{
+          actions: [0, 1, 1, 0].map((a) => ({ value: a, name: a ? "turn" : "forward" })),
+          rewards: [-1, 0, 0, 1],
+          events: [null, null, null, "goal"],
+          actionNames: ["forward", "turn"],
+        }}
+      />,
+    );
+    expect(screen.getByTestId("lane-action").children).toHaveLength(4);
+    expect(screen.getByTestId("lane-reward").children).toHaveLength(4);
+    expect(screen.getByTestId("lane-events").querySelector("[data-event=goal]")).not.toBeNull();
+    expect(screen.getByTestId("action-legend")).toHaveTextContent("forward = 0");
+    expect(screen.getByTestId("action-legend")).toHaveTextContent("turn = 1");
+    expect(screen.queryByTestId("shaping-strip")).toBeNull(); // no R_s in this iteration: no lane
+    fireEvent.mouseOver(screen.getByTestId("lane-events").children[3]);
+    expect(screen.getByTestId("tl-hover")).toHaveTextContent("step 3 · action forward (= 0) · R_env 1.000 · goal reached");
+  });
+});
