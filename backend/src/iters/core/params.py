@@ -25,8 +25,8 @@ from annotated_types import Ge, Le
 if TYPE_CHECKING:
     from iters.core.spec import TaskSpec
 
-__all__ = ["RunParams", "ParamError", "GLOBAL_DEFAULTS", "resolve_params", "describe_params", "DQN_PARAMS",
-           "RS_FIT_MODES"]
+__all__ = ["RunParams", "ParamError", "GLOBAL_DEFAULTS", "resolve_params", "param_fields", "describe_params",
+           "DQN_PARAMS", "RS_FIT_MODES"]
 
 RS_FIT_MODES = ("incremental", "full")  # reward_model.FIT_MODES (that module imports torch)
 INT32_MAX = 2_147_483_647
@@ -105,9 +105,13 @@ class RunParams(BaseModel):
         "incremental", description="R_s refit after feedback: 'incremental' (Adam on the rows that changed plus a "
                           "rehearsal sample, until the validation loss stalls) or 'full' (the reference's "
                           "RMSprop, 20 epochs over all of B)")
+    rs_max_epochs: int = Field(20, ge=1, le=1000,
+                               description="most epochs of an incremental R_s refit (it stops sooner once the "
+                                           "validation loss stalls); the full refit always trains 20")
     rs_scale_inputs: bool | None = Field(
-        None, description="R_s sees window elements scaled to [0, 1] by their bounds (default: on with the "
-                          "incremental refit, off with the full one, which feeds raw values)")
+        None, description="R_s sees window elements scaled to [0, 1] by their bounds (default: the "
+                          "environment's, else on with the incremental refit and off with the full one, "
+                          "which feeds raw values as the reference does)")
     relabel: bool = Field(True, description="recompute the shaped rewards stored in the replay buffer "
                                                    "whenever R_s changes")
     # ---- summary and evaluation
@@ -246,15 +250,9 @@ def _kind(annotation: Any) -> tuple[str, list[Any] | None]:
     return {bool: "boolean", int: "integer", float: "number", str: "string"}.get(base, "object"), None
 
 
-def describe_params(task: "TaskSpec") -> list[dict[str, Any]]:
-    """Each parameter (``env`` aside) for ``task``: name, kind (integer | number | boolean | string | choice |
-    object), choices, bounds, description and the environment's default (what ``None`` resolves to)."""
-    try:
-        resolved: Any = resolve_params(RunParams(env=task.name), task)
-    except ParamError:  # an environment without a default for some parameter: that one must be given
-        plain = RunParams(env=task.name)
-        resolved = type("Defaults", (), {name: getattr(plain, name) if getattr(plain, name) is not None
-                                         else _default_for(name, task) for name in RunParams.model_fields})
+def param_fields() -> list[dict[str, Any]]:
+    """Each parameter (``env`` aside): name, kind (integer | number | boolean | string | choice | object),
+    choices, bounds and description, as :class:`RunParams` declares them."""
     out = []
     for name, info in RunParams.model_fields.items():
         if name == "env":
@@ -263,5 +261,16 @@ def describe_params(task: "TaskSpec") -> list[dict[str, Any]]:
         low = next((m.ge for m in info.metadata if isinstance(m, Ge)), None)
         high = next((m.le for m in info.metadata if isinstance(m, Le)), None)
         out.append({"name": name, "kind": kind, "choices": choices, "minimum": low, "maximum": high,
-                    "description": info.description or "", "default": getattr(resolved, name)})
+                    "description": info.description or ""})
     return out
+
+
+def describe_params(task: "TaskSpec") -> list[dict[str, Any]]:
+    """:func:`param_fields` with each one's default for ``task`` (what ``None`` resolves to there)."""
+    try:
+        resolved: Any = resolve_params(RunParams(env=task.name), task)
+    except ParamError:  # an environment without a default for some parameter: that one must be given
+        plain = RunParams(env=task.name)
+        resolved = type("Defaults", (), {name: getattr(plain, name) if getattr(plain, name) is not None
+                                         else _default_for(name, task) for name in RunParams.model_fields})
+    return [{**f, "default": getattr(resolved, f["name"])} for f in param_fields()]

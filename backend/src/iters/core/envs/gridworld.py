@@ -131,6 +131,10 @@ def build_task() -> TaskSpec:
             # B⁽⁰⁾ of length-l windows only: R_s then has no unmarked short windows and penalises them,
             # which reproduces the published curves (docs/ARCHITECTURE.md, "B⁽⁰⁾ windows")
             "b0_windows": "full",
+            # raw R_s inputs, as the reference: on such a B⁽⁰⁾ the raw-input R_s extrapolates to a step cost on
+            # short windows (≈ −0.25 per step of a goal-reaching walk after one mark, −0.07 with [0, 1]-scaled
+            # inputs), which is what takes the published agents to the goal fast (docs/ARCHITECTURE.md)
+            "rs_scale_inputs": False,
         },
         explanation_kinds=("feature", "action", "rule"),
         has_true_reward=True,
