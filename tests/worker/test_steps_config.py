@@ -39,13 +39,13 @@ def _config(monkeypatch: pytest.MonkeyPatch, env: dict[str, str], run: SimpleNam
 def test_two_worker_environments_train_a_run_identically(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     pytest.importorskip("torch")
     run = _run(b0_windows="all", rule_scope="window", rs_fit="full", eval_episodes=9, summary_episodes=8,
-               b0_episodes=6)
+               b0_episodes=6, rs_max_epochs=4)
     a = _config(monkeypatch, ENV_A, run, tmp_path)
     b = _config(monkeypatch, ENV_B, run, tmp_path)
     assert a.resolved().params() == b.resolved().params()  # every parameter, resolved
     assert (a.b0_windows, a.rule_scope, a.rs_fit, a.eval_episodes, a.summary_episodes, a.b0_episodes) == \
         ("all", "window", "full", 9, 8, 6)  # the run's, not either environment's
-    assert (a.k, a.n, a.m, a.seed, a.workdir) == (100, 2, 3, 4, str(tmp_path))
+    assert (a.k, a.n, a.m, a.seed, a.workdir, a.rs_max_epochs) == (100, 2, 3, 4, str(tmp_path), 4)
     assert (a.threads, b.threads) == (1, 2)  # infrastructure stays the worker's
 
 

@@ -850,6 +850,11 @@ export interface components {
              */
             rs_fit?: "incremental" | "full";
             /**
+             * Rs Max Epochs
+             * @description most epochs of an incremental R_s refit (it stops sooner once the validation loss stalls); the full refit always trains 20
+             */
+            rs_max_epochs?: number;
+            /**
              * Rs Scale Inputs
              * @description R_s sees window elements scaled to [0, 1] by their bounds (default: on with the incremental refit, off with the full one, which feeds raw values)
              */
@@ -1062,6 +1067,12 @@ export interface components {
              * @enum {string}
              */
             rs_fit: "incremental" | "full";
+            /**
+             * Rs Max Epochs
+             * @description most epochs of an incremental R_s refit (it stops sooner once the validation loss stalls); the full refit always trains 20
+             * @default 20
+             */
+            rs_max_epochs: number;
             /**
              * Rs Scale Inputs
              * @description R_s sees window elements scaled to [0, 1] by their bounds (default: on with the incremental refit, off with the full one, which feeds raw values)

@@ -106,7 +106,7 @@ describe("NewRunForm's Advanced section", () => {
 
   it("starts from the new environment's defaults when the environment changes", async () => {
     const user = userEvent.setup({ delay: null });
-    const inv = { ...inventory, params: gridEnv.params.map((p) => (p.name === "b0_windows" ? { ...p, default: "all" } : p)) };
+    const inv = { ...inventory, params: (gridEnv.params ?? []).map((p) => (p.name === "b0_windows" ? { ...p, default: "all" } : p)) };
     render(<NewRunForm envs={[gridEnv, inv]} onCreate={vi.fn()} onCreated={vi.fn()} />);
     await user.click(screen.getByText("Advanced"));
     await user.selectOptions(screen.getByRole("combobox", { name: /^b0_windows/ }), "all");

@@ -36,7 +36,7 @@ from iters.core.encoding import WindowCodec
 from iters.core.envs.registry import get_task
 from iters.core.evaluation import evaluate_policy
 from iters.core.params import RunParams, resolve_params
-from iters.core.reward_model import RewardModel, configure_torch_threads, new_reward_model, refit_threads
+from iters.core.reward_model import RefitPlan, RewardModel, configure_torch_threads, new_reward_model, refit_threads
 from iters.core.spec import MarkSpec, TaskSpec, Trajectory
 from iters.core.summary import random_act, policy_act, summarize as summarize_policy, unroll
 from iters.core import training
@@ -250,7 +250,8 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, A
             rs = new_reward_model(codec.size, c.rs_fit, c.seed, codec.bounds() if c.rs_scale_inputs else None)
         res["fit_threads"] = configure_torch_threads(refit_threads(c.fit_threads))
         try:
-            fit = rs.fit(buf, changed=buf.last_changed if c.rs_fit == "incremental" else None)
+            fit = rs.fit(buf, changed=buf.last_changed if c.rs_fit == "incremental" else None,
+                         plan=RefitPlan(max_epochs=c.rs_max_epochs))
         finally:
             configure_torch_threads(c.threads)
         res.update({k: v for k, v in fit.items() if k != "val_history"})

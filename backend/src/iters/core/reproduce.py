@@ -59,6 +59,7 @@ def register(subparsers: Any) -> None:
                    help="which of the task's simulated users marks (e.g. inventory: default | summary)")
     p.add_argument("--n-envs", type=int, default=None,
                    help="env processes per chunk (default: the task's; Highway: the CPUs available, at most 4)")
+    _add_param_options(p)
     p.add_argument("--jobs", type=int, default=1, help="runs in parallel (processes)")
     p.add_argument("--out", default=None, help="results directory (default bench/results/repro-<env>)")
     p.add_argument("--workdir", default=None, help="run directories (default <repo>/runs/reproduce)")
@@ -76,6 +77,37 @@ def _tag(env: str, lmbda: float, seed: int, k: int, n: int, relabel: bool, rs_fi
             f"{'' if rs_fit in ('incremental', None) else '-rs' + rs_fit}{scaled}{extra}")
 
 
+# RunParams fields with a flag of their own above (a flag, if named otherwise: --user, --seeds, --lmbda)
+OWN_FLAGS = ("env", "k", "n", "m", "l", "p", "lmbda", "seed", "simulated_user", "eval_episodes",
+             "summary_episodes", "b0_episodes", "relabel", "rs_fit", "rs_scale_inputs", "b0_windows",
+             "rule_scope", "n_envs")
+
+
+def _param_options() -> list[dict[str, Any]]:
+    """Every other scalar run parameter, described by RunParams (a new knob gets its flag here)."""
+    from iters.core.params import param_fields
+
+    return [p for p in param_fields()
+            if p["name"] not in OWN_FLAGS and p["kind"] in ("integer", "number", "boolean", "choice")]
+
+
+def _add_param_options(p: argparse.ArgumentParser) -> None:
+    kinds: dict[str, Any] = {"integer": int, "number": float}
+    for opt in _param_options():
+        flag, text = "--" + opt["name"].replace("_", "-"), opt["description"] + " (default: the task's)"
+        if opt["kind"] == "boolean":
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=text)
+        elif opt["kind"] == "choice":
+            p.add_argument(flag, choices=opt["choices"], default=None, help=text)
+        else:
+            p.add_argument(flag, type=kinds[opt["kind"]], default=None, help=text)
+
+
+def _given_params(args: argparse.Namespace) -> dict[str, Any]:
+    """The values of those flags that were given."""
+    return {o["name"]: getattr(args, o["name"]) for o in _param_options() if getattr(args, o["name"], None) is not None}
+
+
 def _overrides_tag(args: argparse.Namespace) -> str:
     """The options given on the command line beyond those in the tag, so that a rerun with another
     --p or --summary-episodes gets its own run directory instead of resuming one made with other settings."""
@@ -86,7 +118,8 @@ def _overrides_tag(args: argparse.Namespace) -> str:
     b0 = getattr(args, "b0_windows", None)
     return (tag + (f"-b0{b0}" if b0 else "")
             + (f"-rs{args.rule_scope}" if getattr(args, "rule_scope", None) else "")
-            + ("" if user == "default" else f"-u{user}"))
+            + ("" if user == "default" else f"-u{user}")
+            + "".join(f"-{name}{value}" for name, value in _given_params(args).items()))
 
 
 def _job(spec: dict[str, Any]) -> list[dict[str, Any]]:
@@ -147,6 +180,7 @@ def plan(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]
             rs_fit=getattr(args, "rs_fit", None), rs_scale_inputs=getattr(args, "rs_scale_inputs", None),
             b0_windows=getattr(args, "b0_windows", None), simulated_user=getattr(args, "user", "default"),
             rule_scope=getattr(args, "rule_scope", None), n_envs=getattr(args, "n_envs", None))
+        options.update(_given_params(args))
         given = RunParams(env=args.env, **{key: v for key, v in options.items() if v is not None})
         params = given.resolved(task)
     except ParamError as e:
