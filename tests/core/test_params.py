@@ -20,7 +20,9 @@ def test_none_takes_the_environments_default_then_the_global_one() -> None:
     assert resolve_params(RunParams(env="gridworld"), grid).rule_scope == GLOBAL_DEFAULTS["rule_scope"]
     assert resolve_params(RunParams(env="gridworld", rule_scope="window"), grid).rule_scope == "window"
     r = resolve_params(RunParams(env="gridworld", rs_fit="full"), grid)
-    assert r.rs_scale_inputs is False and resolve_params(RunParams(env="gridworld"), grid).rs_scale_inputs is True
+    assert r.rs_scale_inputs is False  # derived from rs_fit where the environment says nothing
+    assert resolve_params(RunParams(env="inventory"), inv).rs_scale_inputs is True
+    assert resolve_params(RunParams(env="gridworld"), grid).rs_scale_inputs is False  # GridWorld's own default
     assert r.dqn["gamma"] == 0.98 and resolve_params(r, grid) == r  # resolving twice changes nothing
 
 

@@ -856,7 +856,7 @@ export interface components {
             rs_max_epochs?: number;
             /**
              * Rs Scale Inputs
-             * @description R_s sees window elements scaled to [0, 1] by their bounds (default: on with the incremental refit, off with the full one, which feeds raw values)
+             * @description R_s sees window elements scaled to [0, 1] by their bounds (default: the environment's, else on with the incremental refit and off with the full one, which feeds raw values as the reference does)
              */
             rs_scale_inputs?: boolean | null;
             /**
@@ -1075,7 +1075,7 @@ export interface components {
             rs_max_epochs: number;
             /**
              * Rs Scale Inputs
-             * @description R_s sees window elements scaled to [0, 1] by their bounds (default: on with the incremental refit, off with the full one, which feeds raw values)
+             * @description R_s sees window elements scaled to [0, 1] by their bounds (default: the environment's, else on with the incremental refit and off with the full one, which feeds raw values as the reference does)
              */
             rs_scale_inputs?: boolean | null;
             /**
