@@ -112,3 +112,17 @@ def test_inventory_env_rejects_absurd_demand() -> None:
     env = InventoryEnv(demand_mean=1000.0)  # large but fine: every step still works
     env.reset(seed=0)
     env.step(1)
+
+
+def test_a_rule_mark_is_checked_in_the_runs_own_rule_scope(world: World) -> None:
+    """Inventory reads rules over whole windows by default; a run created with rule_scope "marked" reads
+    them on the marked steps, and its marks are checked that way."""
+    rule = "COUNT(action > 0) = 5 AND COUNT(action = 0) = 0"  # steps 8-12: five orders, no idle day
+    answers = {}
+    for scope in (None, "marked"):
+        run = world.create_run(env="inventory", k=100, n=3, m=1, l=7, p=10, **({"rule_scope": scope} if scope else {}))
+        inventory_summary(world, run["id"], [ACTIONS])
+        traj = world.trajectories(run["id"])[0]
+        answers[scope] = _mark(world, run["id"], traj["id"], 8, 12, {"kind": "rule", "rule": rule})
+    assert answers[None].status_code == 422 and "whole windows" in answers[None].json()["detail"], answers[None].text
+    assert answers["marked"].status_code == 201, answers["marked"].text

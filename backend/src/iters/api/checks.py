@@ -26,11 +26,11 @@ def _number(value: float) -> str:
 
 
 def rule_mark_problem(task: TaskSpec, l: int, trajectory_id: int, steps: list[Any], final: dict[str, Any],  # noqa: E741
-                      start: int, end: int, rule_text: str) -> str | None:
+                      start: int, end: int, rule_text: str, rule_scope: str | None = None) -> str | None:
     """Why the worker could not learn from a rule mark on steps start..end of a stored trajectory.
 
     Runs :func:`iters.core.augment.check_mark` on the trajectory rebuilt as the worker rebuilds it
-    (``trajectory_from_api``), in the environment's rule scope.
+    (``trajectory_from_api``), in the run's rule scope (None: the environment's).
     """
     from iters.client.simulate import trajectory_from_api
     from iters.core.augment import MarkRejected, check_mark
@@ -45,7 +45,7 @@ def rule_mark_problem(task: TaskSpec, l: int, trajectory_id: int, steps: list[An
         log.warning("trajectory %s: cannot rebuild it to check a rule mark", trajectory_id, exc_info=True)
         return None
     codec = WindowCodec(task, l)
-    scope = str(task.defaults.get("rule_scope", "marked"))
+    scope = rule_scope or str(task.defaults.get("rule_scope", "marked"))
     try:
         check_mark(traj.states, traj.actions, start, end, RuleExplanation(rule_text), codec,
                    np.random.default_rng(_CHECK_SEED), rule_scope=scope)
@@ -66,7 +66,7 @@ def rule_mark_problem(task: TaskSpec, l: int, trajectory_id: int, steps: list[An
                 "A rule explanation must hold on the marked steps: mark steps where it holds "
                 "(POST /rules/validate with this trajectory_id lists them) or change the rule")
     if scope == "window" and end - start + 1 < l:
-        return (f"the rule `{rule_text}` holds on {where}, but this environment reads rules over whole windows "
+        return (f"the rule `{rule_text}` holds on {where}, but this run reads rules over whole windows "
                 f"of l={l} steps and no window that starts with these steps makes it hold: mark {l} "
                 "consecutive steps where it holds, or change the rule")
     return reason

@@ -105,16 +105,19 @@ def _trajectory(session: Session, it: Iteration | IterRef, trajectory_id: int) -
     return TrajectoryRef(int(row[0]), int(row[1]), int(row[2]))
 
 
-def check_rule_holds(session: Session, task: TaskSpec | None, l: int, trajectory_id: int,  # noqa: E741
+def check_rule_holds(session: Session, task: TaskSpec | None, run_id: int, l: int, trajectory_id: int,  # noqa: E741
                      start: int, end: int, explanation: dict[str, Any]) -> None:
-    """A rule explanation must be one the worker can learn from on these steps (422 saying why not)."""
+    """A rule explanation must be one the worker can learn from on these steps, in the run's rule scope
+    (422 saying why not)."""
     if task is None or explanation.get("kind") != "rule":
         return
+    params = session.scalar(select(Run.params).where(Run.id == run_id)) or {}
     row = session.execute(select(TrajectoryRow.steps, TrajectoryRow.final)
                           .where(TrajectoryRow.id == trajectory_id)).first()
     if row is None:  # pragma: no cover - the trajectory was checked just before
         return
-    problem = rule_mark_problem(task, l, trajectory_id, row[0] or [], row[1] or {}, start, end, explanation["rule"])
+    problem = rule_mark_problem(task, l, trajectory_id, row[0] or [], row[1] or {}, start, end, explanation["rule"],
+                                params.get("rule_scope"))
     if problem is not None:
         raise invalid(problem, field="explanation.rule")
 
@@ -192,7 +195,7 @@ def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, sessio
     explanation = body.explanation.model_dump()
     task = state.catalog.get_task(run.env)
     check_explanation(task, explanation)
-    check_rule_holds(session, task, run.l, traj.id, body.start_step, body.end_step, explanation)
+    check_rule_holds(session, task, run.id, run.l, traj.id, body.start_step, body.end_step, explanation)
     try:
         mark_id, created, updated = conn.execute(_MARK_INSERT, {
             "iteration_id": it.id, "trajectory_id": traj.id, "start_step": body.start_step,
@@ -241,7 +244,7 @@ def edit_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, body: MarkPatch, 
     explanation = mark.explanation if body.explanation is None else body.explanation.model_dump()
     task = state.catalog.get_task(run.env)
     check_explanation(task, explanation)
-    check_rule_holds(session, task, run.l, traj.id, start, end, explanation)
+    check_rule_holds(session, task, run.id, run.l, traj.id, start, end, explanation)
     mark.trajectory_id, mark.start_step, mark.end_step, mark.explanation = traj.id, start, end, explanation
     mark.status, mark.reason = "pending", None  # an edited mark is checked afresh
     session.flush()
