@@ -139,8 +139,10 @@ try {
   // ---- mark 2: drag, resize by an edge, Shift-click, rule with an action name, Enter in the rule box --
   const t2 = trajs.length > 1 ? 1 : 0;
   const steps2 = trajs[t2].steps;
-  let hit = steps2.findIndex((x) => x.action_name === "turn");
-  if (hit < 0) hit = 0;
+  // a step that turns, away from both ends (the range around it is resized and extended below)
+  const inner = (i) => i >= 1 && i + 4 < steps2.length;
+  let hit = steps2.findIndex((x, i) => inner(i) && x.action_name === "turn");
+  if (hit < 0) hit = steps2.findIndex((_, i) => inner(i));
   const actName = steps2[hit].action_name;
   await page.getByTestId(`traj-${t2}`).click();
   await page.getByLabel("A rule").check({ force: true });
@@ -187,18 +189,21 @@ try {
   await page.mouse.up();
   const resized = await page.getByTestId("selection-label").textContent();
   check("a range is resized by dragging its edge", resized.includes(`Range ${hit}–${endTo}`), resized);
-  const from = Math.max(0, hit - 1);
+  // Shift-click one step before the start: the range grows from its end; then after the end: from its start
+  const from = hit - 1;
   await page.keyboard.down("Shift");
   await page.mouse.click(...centre(await box(from)));
+  const extendedBack = await page.getByTestId("selection-label").textContent();
+  await page.mouse.click(...centre(await box(endTo + 1)));
   await page.keyboard.up("Shift");
   const extended = await page.getByTestId("selection-label").textContent();
-  check("Shift-click extends the range", extended.includes(`Range ${from}–${endTo}`), extended);
-  await shot("07-review-resized-range");
+  check("Shift-click extends the range at either end", extendedBack.includes(`Range ${from}–${endTo}`) && extended.includes(`Range ${from}–${endTo + 1}`), `${extendedBack}; ${extended}`);
+  await shot("06b-review-resized-range");
   await rule.focus();
   await page.keyboard.press("Enter");
-  await page.getByTestId("marks").getByText(`steps ${from}–${endTo}`).waitFor({ timeout: 15_000 });
+  await page.getByTestId("marks").getByText(`steps ${from}–${endTo + 1}`).waitFor({ timeout: 15_000 });
   check("Enter in the rule box adds the mark", (await page.getByTestId("marks").locator("li").count()) === 2);
-  await shot("08-review-two-marks");
+  await shot("07-review-two-marks");
 
   // ---- read the marks back through the API -------------------------------------------------------
   let marks = (await api(`/runs/${runId}/iterations/1/marks`)).items.sort((x, y) => x.id - y.id);
@@ -207,15 +212,15 @@ try {
     marks.length === 2 && m1.trajectory_id === trajs[0].id && m1.start_step === 7 && m1.end_step === 9 &&
     m1.explanation.kind === "feature" && JSON.stringify(m1.explanation.features) === '["orient"]', JSON.stringify(m1));
   check("API has the dragged, resized and extended mark with its rule as typed",
-    m2 && m2.trajectory_id === trajs[t2].id && m2.start_step === from && m2.end_step === endTo &&
+    m2 && m2.trajectory_id === trajs[t2].id && m2.start_step === from && m2.end_step === endTo + 1 &&
     m2.explanation.kind === "rule" && m2.explanation.rule === ruleText, JSON.stringify(m2));
 
   // ---- remove, undo, redo; select in the list; move to another trajectory with one PATCH ---------
-  await page.getByRole("button", { name: `Remove mark ${from}–${endTo}` }).click();
+  await page.getByRole("button", { name: `Remove mark ${from}–${endTo + 1}` }).click();
   await page.getByTestId("marks").locator("li").nth(1).waitFor({ state: "detached", timeout: 10_000 });
   await page.locator("body").click({ position: { x: 5, y: 300 } });
   await page.keyboard.press("Control+z");
-  await page.getByTestId("marks").getByText(`steps ${from}–${endTo}`).waitFor({ timeout: 10_000 });
+  await page.getByTestId("marks").getByText(`steps ${from}–${endTo + 1}`).waitFor({ timeout: 10_000 });
   check("Ctrl+Z brings a removed mark back", (await api(`/runs/${runId}/iterations/1/marks`)).total === 2);
   await page.getByTestId("marks").getByText("steps 7–9").click();
   const heading = await page.getByTestId("mark-panel").locator("h3").textContent();
@@ -229,7 +234,7 @@ try {
   await page.keyboard.press("ArrowRight");
   await page.keyboard.press("ArrowRight");
   await page.keyboard.press("]");
-  await shot("09-review-move-mark");
+  await shot("07b-review-move-mark");
   await page.keyboard.press("Enter"); // on the focused trajectory button: updates the mark, does not pick the trajectory again
   await page.getByTestId("marks").getByText(`trajectory #${t3 + 1} · steps 0–2`).waitFor({ timeout: 10_000 });
   marks = (await api(`/runs/${runId}/iterations/1/marks`)).items;
@@ -244,7 +249,7 @@ try {
   const panel = await page.getByTestId("mark-panel").boundingBox();
   const gap = panel.y - (tl.y + tl.height);
   check("at 800 px the mark panel is right under the timeline", gap >= 0 && gap < 160, `gap ${Math.round(gap)} px`);
-  await shot("10-review-800px");
+  await shot("07c-review-800px");
   await page.setViewportSize({ width: 1440, height: 960 });
 
   // ---- submit and see the next iteration begin ---------------------------------------------------
@@ -253,7 +258,7 @@ try {
   await page.locator(".iter-node").nth(1).waitFor({ timeout: TIMEOUT });
   const node2 = await page.locator(".iter-node").nth(1).textContent();
   check("the next iteration begins after submit", node2.trim().startsWith("2"), node2.trim().slice(0, 60));
-  await shot("11-dashboard-next-iteration");
+  await shot("08-dashboard-next-iteration");
   const it1 = await api(`/runs/${runId}/iterations/1`);
   check("iteration 1 left awaiting_feedback after submit", it1.status !== "awaiting_feedback", it1.status);
 
@@ -265,7 +270,7 @@ try {
   const storedShaping = (await api(`/runs/${runId}/iterations/1/trajectories`)).items.some((t) => t.steps.some((x) => typeof x.shaping === "number"));
   check("the reviewed iteration shows the shaping penalty per step once the next iteration exists", strip > 0 && storedShaping,
     `strip ${strip ? "shown" : "missing"}, shaping stored by the worker: ${storedShaping}`);
-  await shot("12-review-iteration-1-after");
+  await shot("09-review-iteration-1-after");
 
   // ---- stop, see it stopped everywhere, resume -----------------------------------------------------
   await page.goto(`${BASE}/#/runs/${runId}`);
@@ -283,13 +288,13 @@ try {
       const nodeStatus = await page.locator(".iter-node").last().locator("[data-status]").getAttribute("data-status");
       check("the dashboard shows the last iteration of the stopped run as stopped", lastIt.status === "done" || nodeStatus === "stopped", `${lastIt.status} shown as ${nodeStatus}`);
       check("the dashboard offers Resume and no review", (await page.getByTestId("resume-run").count()) === 1 && (await page.getByTestId("review-link").count()) === 0);
-      await shot("13-dashboard-stopped");
+      await shot("10-dashboard-stopped");
       await page.goto(`${BASE}/#/runs/${runId}/iterations/${lastIt.index}`);
       await page.getByTestId("review-read-only").waitFor({ timeout: 10_000 });
       const why = await page.getByTestId("review-read-only").textContent();
       const addDisabled = (await page.getByTestId("add-mark").count()) === 0 || (await page.getByTestId("add-mark").isDisabled());
       check("the review of a stopped run is read-only and says why", why.includes("stopped") && addDisabled, why);
-      await shot("14-review-stopped");
+      await shot("10b-review-stopped");
       await page.getByTestId("resume-run").click();
       await page.getByTestId("resume-run").waitFor({ state: "detached", timeout: 20_000 });
       const resumed = await api(`/runs/${runId}`);
@@ -299,14 +304,14 @@ try {
       await page.getByTestId("review-link").first().waitFor({ timeout: TIMEOUT }).catch(() => {});
       const again = await page.getByTestId("review-link").count();
       check("the resumed run reaches a review again", again > 0 || (await api(`/runs/${runId}`)).status === "done");
-      await shot("15-dashboard-resumed");
+      await shot("10c-dashboard-resumed");
     }
   } else {
-    await shot("13-dashboard-stopped");
+    await shot("10-dashboard-stopped");
   }
   await page.goto(`${BASE}/#/runs`);
   await page.getByTestId("runs-table").waitFor();
-  await shot("16-runs-list");
+  await shot("11-runs-list");
   check("no uncaught errors in the page", consoleErrors.filter((e) => !/EventSource|net::ERR/.test(e)).length === 0, consoleErrors.slice(0, 3).join(" | "));
 } catch (e) {
   failed = true;
