@@ -72,7 +72,10 @@ def test_two_iterations_scripted_over_rest(store, tmp_path: Path):
     w = Worker(worker_env(db_url, REDIS, art), "w1", tmp_path)
     try:
         with ItersClient(api.url) as c:
-            run = c.create_run("gridworld", k=200, n=2, m=3, l=5, p=200, lmbda=0.1, seed=1, dqn=SMALL_DQN, **FAST)
+            # scaled R_s inputs: on this tiny B⁽⁰⁾ raw ones (GridWorld's default) leave marked and unmarked
+            # windows within 0.1 of each other
+            run = c.create_run("gridworld", k=200, n=2, m=3, l=5, p=200, lmbda=0.1, seed=1, dqn=SMALL_DQN, **FAST,
+                               rs_scale_inputs=True)
             watcher = StatusWatcher(factory, run["id"])
             t0 = time.monotonic()
             res = simulate_run(c, run["id"], timeout_s=240, poll_s=0.2)
