@@ -134,10 +134,12 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
               <span className="mono small">
                 {itStatus === "training"
                   ? `${Math.round(progress * 100)}%${typeof stepsDone === "number" ? ` · ${fmtSteps(stepsDone)} / ${fmtSteps(r.k)} steps` : ""}`
-                  : ""}
+                  : itStatus === "stopped" && current.status === "training"
+                    ? `stopped at ${Math.round(progress * 100)}%; Resume goes on from the last checkpoint`
+                    : ""}
               </span>
             </div>
-            <ProgressBar value={itStatus === "training" ? progress : 1} label="Current chunk progress" />
+            <ProgressBar value={itStatus === "training" || (itStatus === "stopped" && current.status === "training") ? progress : 1} label="Current chunk progress" />
           </div>
         )}
         <div className="actions-row">

@@ -38,6 +38,7 @@ describe("run state shown as it is", () => {
     const node = await screen.findByTestId("iteration-timeline");
     await within(node).findByText("Stopped");
     expect(within(node).queryByText("Training")).toBeNull();
+    expect(screen.getByText(/stopped at 34%/)).toBeInTheDocument();
     expect(screen.getByTestId("resume-run")).toBeInTheDocument();
     expect(screen.queryByTestId("review-link")).toBeNull();
   });
