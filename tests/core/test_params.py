@@ -76,3 +76,12 @@ def test_rs_max_epochs_is_described_and_is_an_iters_reproduce_flag() -> None:
     capped = reproduce.plan(parser.parse_args([*base, "--rs-max-epochs", "3"]))[0][0]["cfg"]
     assert plain["rs_max_epochs"] == 20 and capped["rs_max_epochs"] == 3
     assert capped["workdir"] == plain["workdir"] + "-rs_max_epochs3"
+
+
+def test_resolving_a_resolved_run_changes_nothing_in_any_environment() -> None:
+    """The worker resolves the stored (already resolved) parameters again: the same values come back."""
+    from iters.core.envs.registry import list_tasks
+
+    for task in list_tasks():
+        once = resolve_params(RunParams(env=task.name), task)
+        assert resolve_params(once, task) == once, task.name

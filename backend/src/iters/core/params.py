@@ -225,6 +225,8 @@ def _check_arch(field: str, value: Any) -> list[int]:
 def _check_dqn(dqn: dict[str, Any], given: dict[str, Any]) -> dict[str, Any]:
     """The environment's DQN kwargs with the overrides in ``given`` (checked) over them."""
     for key, value in given.items():
+        if key in dqn and dqn[key] == value:  # the environment's own value (a resolved run, resolved again)
+            continue
         if key in ("net_arch", "policy_kwargs"):
             if key == "policy_kwargs" and (not isinstance(value, dict) or set(value) - {"net_arch"}):
                 raise ParamError("dqn.policy_kwargs",
