@@ -85,7 +85,7 @@ class TaskSpec:
     primary_metric: str | None = None
     simulated_user: SimulatedUser | None = None
     simulated_user_description: str = ""
-    # other scripted users the task offers, by name (RunConfig.user, `iters reproduce --user NAME`)
+    # other scripted users the task offers, by name (RunParams.simulated_user, `iters reproduce --user NAME`)
     user_variants: dict[str, SimulatedUser] = field(default_factory=dict)
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     renderer: str = "table"  # which UI player draws it: gridworld | highway | inventory | table
