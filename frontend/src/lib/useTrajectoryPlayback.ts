@@ -8,7 +8,8 @@ export interface Playback {
   playing: boolean;
   speed: number;
   setSpeed: (s: number) => void;
-  seek: (step: number) => void;
+  /** go to a step (of a trajectory `within` steps long, when it is not the current one yet) */
+  seek: (step: number, within?: number) => void;
   /** move by delta steps from wherever playback is (functional: fast key repeat) */
   step: (delta: number) => void;
   toggle: () => void;
@@ -42,9 +43,10 @@ export function useTrajectoryPlayback(length: number, intervalMs = 350): Playbac
     setCurrent((c) => (length ? clampStep(c, length) : 0));
   }, [length]);
 
-  const seek = useCallback((s: number) => {
+  const seek = useCallback((s: number, within?: number) => {
     setPlaying(false);
-    setCurrent(length ? clampStep(s, length) : 0);
+    const n = within ?? length;
+    setCurrent(n ? clampStep(s, n) : 0);
   }, [length]);
   const step = useCallback((delta: number) => {
     setPlaying(false);

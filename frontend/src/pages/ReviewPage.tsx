@@ -116,7 +116,7 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
       play.reset();
     }
     md.edit(m);
-    play.seek(m.start_step);
+    play.seek(m.start_step, i >= 0 ? list[i].steps.length : undefined);
   };
 
   const saveMark = async () => {

@@ -295,6 +295,16 @@ describe("ReviewPage state and editing", () => {
     expect(screen.getByTestId("tl-hover")).toHaveTextContent("step 1 · action turn (= 1) · R_env 0.000");
   });
 
+  it("selecting a mark of a longer trajectory from a shorter one goes to the mark's first step", async () => {
+    const user = userEvent.setup({ delay: null });
+    state.marks = [makeMark(8, { trajectory_id: 101, start_step: 15, end_step: 17, explanation: { kind: "action" } })];
+    await renderPage();
+    await user.click(screen.getByTestId("traj-1")); // 12 steps
+    await user.click(await screen.findByText(/Mark 1 · trajectory #1 · steps 15–17/));
+    expect(screen.getByTestId("step-counter")).toHaveTextContent("step 15 / 19");
+    expect(selected()).toEqual([15, 16, 17]);
+  });
+
   it("moves the selected mark to another trajectory with one PATCH", async () => {
     const user = userEvent.setup({ delay: null });
     state.marks = [makeMark(9, { trajectory_id: 101, start_step: 2, end_step: 4, explanation: { kind: "action" } })];
