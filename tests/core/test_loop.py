@@ -242,13 +242,15 @@ def test_b0_from_m_env_keeps_the_buffer_and_the_baseline(tmp_path: Path) -> None
 
 
 def test_default_rs_fit_is_incremental_and_full_is_the_reference(tmp_path: Path) -> None:
-    """The default refit trains on the new/recounted rows plus rehearsal (from the first fit on) with a
-    scaled Adam R_s and stops early; rs_fit="full" is the reference: RMSprop on raw inputs, 20 epochs
-    over all of B."""
+    """The default refit trains on the new/recounted rows plus rehearsal (from the first fit on) with an
+    Adam R_s and stops early (inputs raw on GridWorld, its environment default; scaled where asked);
+    rs_fit="full" is the reference: RMSprop on raw inputs, 20 epochs over all of B."""
     from iters.core.reward_model import RewardModel
 
-    cfg = tiny_cfg(tmp_path / "run")
-    assert cfg.rs_fit == "incremental" and cfg.resolved().rs_scale_inputs is True
+    assert tiny_cfg(tmp_path / "run").resolved().rs_scale_inputs is False  # GridWorld's default
+    assert loop.RunConfig(env="inventory", workdir=str(tmp_path)).resolved().rs_scale_inputs is True
+    cfg = tiny_cfg(tmp_path / "run").replace(rs_scale_inputs=True)
+    assert cfg.rs_fit == "incremental"
     rows = loop.run_iters(cfg, always_mark, progress=False)
     fb1 = json.loads((tmp_path / "run/feedback/iter_1/result.json").read_text())
     fb2 = json.loads((tmp_path / "run/feedback/iter_2/result.json").read_text())
