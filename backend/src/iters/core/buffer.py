@@ -31,6 +31,7 @@ if TYPE_CHECKING:
 
 DEFAULT_RTOL = 0.005
 _CHUNK = 1 << 16
+LOAD_HEADROOM = 1 << 16  # rows: six marks at p = 10,000
 
 
 @dataclass
@@ -178,6 +179,7 @@ class FeedbackBuffer:
                 raise ValueError(f"buffer {path} was saved for l={l}, d={d}; codec has l={codec.l}, d={codec.d}")
             w, m = z["windows"], z["counts"]
             scope = str(z["rule_scope"]) if "rule_scope" in z.files else "marked"  # files before the option
-            buf = cls(codec, rtol=float(z["rtol"]), capacity=max(1024, w.shape[0]), rule_scope=scope)
+            # room for an iteration's marks, so that appending them does not reallocate (and copy) all of B
+            buf = cls(codec, rtol=float(z["rtol"]), capacity=w.shape[0] + LOAD_HEADROOM, rule_scope=scope)
             buf._append(w, m)
         return buf
