@@ -11,9 +11,9 @@ waits for ``awaiting_feedback``, fetches the trajectories, posts the user's mark
 * **whole iteration**: from that submit until iteration i+1 awaits feedback (feedback + chunk +
   summary + evaluation + store), and each phase's share, from the iteration's recorded timings.
 
-After the app is stopped, the same bench process times a plain ``DQN.learn(k)`` of each environment
-(same DQN settings, no shaping, no ITERS) so that the whole iteration / plain chunk ratio is measured
-side by side in one run on the same machine.
+While an iteration awaits feedback (the worker idle), the bench process times one chunk of a plain
+``DQN.learn(k)`` of the same environment (same DQN settings, no shaping, no ITERS; one model continued
+chunk after chunk), so each whole iteration has a plain chunk beside it, run under the same load.
 
     python bench/turnaround.py                                  # GridWorld + Inventory at their defaults
     python bench/turnaround.py --envs highway --k 1000 --n 4    # Highway, k and n lowered (labelled)
@@ -23,7 +23,6 @@ from __future__ import annotations
 import os
 import signal
 import socket
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -109,7 +108,8 @@ def wait_iteration(client: Any, run_id: int, i: int, until: str, timeout_s: floa
 
 
 def drive(client: Any, env: str, params: dict[str, Any], timeout_s: float) -> dict[str, Any]:
-    """One run played by the env's simulated user over REST; per-submit timings."""
+    """One run played by the env's simulated user over REST; per-submit timings, each with a plain chunk
+    timed just before the submit."""
     from iters.client.simulate import trajectory_from_api
     from iters.core.envs.registry import get_task
     from iters.core.explanations import explanation_to_dict
@@ -119,6 +119,7 @@ def drive(client: Any, env: str, params: dict[str, Any], timeout_s: float) -> di
     names = [f["name"] for f in client.env(env)["features"]]
     user = get_task(env).user("default")
     rows = []
+    plain = PlainChunks(env, int(run["k"]))
     t_start = time.monotonic()
     it = wait_iteration(client, run_id, 1, "awaiting_feedback", timeout_s)
     first_review_s = time.monotonic() - t_start
@@ -129,10 +130,12 @@ def drive(client: Any, env: str, params: dict[str, Any], timeout_s: float) -> di
         for mk in marks:
             client.add_mark(run_id, i, int(trajs_json[mk.trajectory]["id"]), int(mk.start), int(mk.end),
                             explanation_to_dict(mk.explanation))
+        if i == n:
+            client.submit(run_id, i)
+            break
+        plain_s = plain.next()  # the worker is idle while the iteration awaits feedback
         t0 = time.monotonic()
         client.submit(run_id, i)
-        if i == n:
-            break
         nxt = wait_iteration(client, run_id, i + 1, "steps", timeout_s)
         t_training = time.monotonic() - t0
         nxt = wait_iteration(client, run_id, i + 1, "awaiting_feedback", timeout_s)
@@ -142,7 +145,7 @@ def drive(client: Any, env: str, params: dict[str, Any], timeout_s: float) -> di
         tr_t = (nxt.get("timings") or {}).get("train", {})
         fb_m = (done.get("metrics") or {}).get("feedback", {})
         rows.append({"iteration": i, "marks": len(marks), "submit_to_training_s": t_training,
-                     "iteration_s": t_iteration, "feedback_s": fb_t.get("feedback_s"),
+                     "iteration_s": t_iteration, "plain_chunk_s": plain_s, "ratio": t_iteration / plain_s, "feedback_s": fb_t.get("feedback_s"),
                      "fit_s": fb_m.get("fit_seconds"), "fit_epochs": fb_m.get("epochs"),
                      "fit_threads": fb_m.get("fit_threads"), "buffer": fb_m.get("buffer_size"),
                      "train_s": tr_t.get("train_s"), "unroll_s": tr_t.get("unroll_s"),
@@ -153,21 +156,25 @@ def drive(client: Any, env: str, params: dict[str, Any], timeout_s: float) -> di
             "first_review_s": first_review_s, "rows": rows}
 
 
-def plain_chunk_s(env: str, k: int, repeats: int) -> list[float]:
-    """Seconds of a plain ``DQN.learn(k)`` (the env's DQN settings, no shaping), after one warm-up."""
-    from iters.core import training
-    from iters.core.envs.registry import get_task
-    from stable_baselines3.common.monitor import Monitor
+class PlainChunks:
+    """A plain SB3 DQN on the env (its DQN settings, SB3's replay buffer, no shaping) trained chunk after
+    chunk with the same per-chunk ε schedule; ``next()`` trains one chunk of k and returns its seconds."""
 
-    task = get_task(env)
-    out = []
-    for rep in range(repeats):
-        e = Monitor(task.make_env(**(task.env_kwargs or {})))
-        model = training.build_model(task, e, seed=rep, relabelling=False)
+    def __init__(self, env: str, k: int) -> None:
+        from iters.core import training
+        from iters.core.envs.registry import get_task
+        from stable_baselines3.common.monitor import Monitor
+
+        task = get_task(env)
+        self.training, self.k, self.i = training, k, 0
+        self.model = training.build_model(task, Monitor(task.make_env(**(task.env_kwargs or {}))), seed=0,
+                                          relabelling=False)
+
+    def next(self) -> float:
+        self.i += 1
         t0 = time.perf_counter()
-        training.train_chunk(model, k, 1)
-        out.append(time.perf_counter() - t0)
-    return out
+        self.training.train_chunk(self.model, self.k, self.i)
+        return time.perf_counter() - t0
 
 
 def pct(values: list[float], q: float) -> float:
@@ -197,9 +204,6 @@ def main() -> None:
                 if a.k:
                     params["k"] = a.k
                 results[env] = drive(client, env, params, a.timeout)
-    for env in a.envs:
-        k = int(results[env]["params"]["k"])
-        results[env]["plain_chunk_s"] = plain_chunk_s(env, k, 2)
 
     tables, targets = [], []
     for env, res in results.items():
@@ -210,16 +214,16 @@ def main() -> None:
         marked = [r for r in rows if r["marks"]]
         tt = [r["submit_to_training_s"] for r in rows]
         tt_marked = [r["submit_to_training_s"] for r in marked]
-        plain = statistics.median(res["plain_chunk_s"])
-        ratio = [r["iteration_s"] / plain for r in marked] or [r["iteration_s"] / plain for r in rows]
+        ratio = [r["ratio"] for r in marked] or [r["ratio"] for r in rows]
+        ratio_all = [r["ratio"] for r in rows]
         tables.append({
-            "title": f"{env}: {label}; first review {res['first_review_s']:.0f} s after POST /runs; "
-                     f"plain DQN.learn(k) {plain:.1f} s",
-            "columns": ["iteration", "marks", "submit → training s", "whole iteration s", "/ plain chunk",
+            "title": f"{env}: {label}; first review {res['first_review_s']:.0f} s after POST /runs",
+            "columns": ["iteration", "marks", "submit → training s", "whole iteration s", "plain chunk s",
+                        "whole / plain",
                         "feedback s", "R_s fit s", "fit epochs", "fit threads", "|B|", "train s", "unroll s",
                         "evaluate s", "R_s(marked)", "R_s(unmarked)"],
             "rows": [[r["iteration"], r["marks"], r["submit_to_training_s"], r["iteration_s"],
-                      r["iteration_s"] / plain, r["feedback_s"], r["fit_s"], r["fit_epochs"], r["fit_threads"],
+                      r["plain_chunk_s"], r["ratio"], r["feedback_s"], r["fit_s"], r["fit_epochs"], r["fit_threads"],
                       r["buffer"], r["train_s"], r["unroll_s"], r["evaluate_s"], r["rs_marked"],
                       r["rs_unmarked"]] for r in rows]})
         total = {ph: sum(float(r.get(key) or 0) for r in rows) for ph, key in PHASES}
@@ -235,7 +239,8 @@ def main() -> None:
         targets.append({"item": f"{env}: whole iteration with marks / plain DQN.learn(k) ({label})",
                         "target": "≤ 1.15", "measured": round(pct(ratio, 50), 3),
                         "met": bool(ratio) and pct(ratio, 50) <= 1.15,
-                        "note": f"median over {len(ratio)} iterations; range {min(ratio):.3f}–{max(ratio):.3f}"})
+                        "note": f"median over {len(ratio)} iterations (range {min(ratio):.3f}–{max(ratio):.3f}); "
+                                f"all {len(ratio_all)} iterations {pct(ratio_all, 50):.3f}"})
     write_result(NAME, {
         "title": "Feedback turnaround through the REST API of a running app (make run's configuration)",
         "budget": a.budget, "seconds": time.perf_counter() - t_all, "machine": start_machine,
@@ -245,8 +250,8 @@ def main() -> None:
         "envs": results, "tables": tables, "targets": targets,
         "notes": ["Marks come from each environment's default simulated user, posted over REST; an iteration "
                   "without marks skips the R_s refit.",
-                  "The plain chunk is SB3 DQN.learn(k) with the env's DQN settings in the bench process after "
-                  "the app stopped (median of 2)."],
+                  "Each plain chunk is SB3 DQN.learn(k) with the env's DQN settings, in the bench process while the "
+                  "iteration before it awaited feedback (the worker idle), so both arms see the same load."],
     }, a.out)
 
 

@@ -1,4 +1,4 @@
-"""Smoke tests of the benchmark suite (issue 7): each bench's smallest configuration runs and writes
+"""Smoke tests of the benchmark suite: each bench's smallest configuration runs and writes
 strict JSON with the fields the README generator reads; the generator keeps hand-written text."""
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ def _check(d: dict, name: str) -> None:
     assert d["name"] == name
     assert d["budget"] == "smoke"
     assert d["machine"]["nproc"] and d["machine"]["date"]
-    assert d["seconds"] >= 0
+    assert d["seconds"] > 0
     for t in d["tables"]:
         assert t["rows"], t["title"]
         assert all(len(r) == len(t["columns"]) for r in t["rows"]), t["title"]
@@ -50,6 +50,21 @@ def test_bench_smoke_writes_json(name: str, tmp_path: Path) -> None:
         assert d["ratio_2proc"]["median"] > 0
     if name == "human_effort":
         assert d["envs"]["gridworld"]["iterations_run"] >= 1
+
+
+def test_turnaround_bench_drives_a_real_app(tmp_path: Path) -> None:
+    """bench/turnaround.py against a real API + worker (run_local.py --temp): a submit with a mark is timed
+    until the next iteration trains, beside a plain chunk."""
+    import subprocess
+
+    subprocess.run([sys.executable, str(BENCH / "turnaround.py"), "--budget", "smoke", "--envs", "inventory",
+                    "--k", "300", "--out", str(tmp_path)], check=True, timeout=600)
+    d = _strict(tmp_path / "turnaround.json")
+    _check(d, "turnaround")
+    row = d["envs"]["inventory"]["rows"][0]
+    assert row["marks"] >= 1 and row["fit_epochs"] >= 1
+    assert 0 < row["submit_to_training_s"] < row["iteration_s"] and row["plain_chunk_s"] > 0
+    assert "k = 300 (default 10,000)" in d["targets"][0]["item"]
 
 
 def test_report_keeps_hand_written_sections(tmp_path: Path) -> None:
