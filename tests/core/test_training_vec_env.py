@@ -112,7 +112,7 @@ def test_progress_and_epsilon_count_transitions() -> None:
         lambda d, t: calls.append((d, t)), k, every=100)])
     env.close()
     assert model.num_timesteps == k == 302
-    assert calls == [(100, 302), (200, 302), (300, 302), (302, 302)]
+    assert calls == [(2, 302), (100, 302), (200, 302), (300, 302), (302, 302)]  # first: after one vec-step
     steps = [s for s, _ in log.rows]
     assert steps == list(range(2, 303, 2))  # one callback per vec-step, num_timesteps grows by 2
     sch = training.ChunkEpsilon(0, k, training.exploration_fraction(1), 1.0, 0.05)
@@ -152,7 +152,7 @@ def test_two_env_checkpoint_load_continue_and_relabel(tmp_path: Path) -> None:
     calls: list[int] = []
     training.train_chunk(model, 200, 2, training.ProgressCallback(lambda d, t: calls.append(d), 200, every=50))
     env.close()
-    assert model.num_timesteps == 400 and buf.pos == 200 and calls == [50, 100, 150, 200, 200]
+    assert model.num_timesteps == 400 and buf.pos == 200 and calls == [2, 50, 100, 150, 200, 200]
 
 
 def _loop_cfg(wd: Path, n_envs: int | None = 2, k: int = 301, n: int = 2) -> loop.RunConfig:

@@ -114,8 +114,9 @@ class ChunkEpsilon:
 
 
 class ProgressCallback(BaseCallback):
-    """Calls ``fn(done, total)`` each time ``done`` passes a multiple of ``every`` and at the end; ``fn``
-    returning False stops. ``done`` counts transitions of this learn call (n per vec-step with n envs)."""
+    """Calls ``fn(done, total)`` after the first step (a resumed run shows at once that it trains), each
+    time ``done`` passes a multiple of ``every``, and at the end; ``fn`` returning False stops. ``done``
+    counts transitions of this learn call (n per vec-step with n envs)."""
 
     def __init__(self, fn: ProgressFn, total: int, every: int = 500) -> None:
         super().__init__()
@@ -130,7 +131,7 @@ class ProgressCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         done = self._done()
-        if done // self.every > self._reported // self.every:
+        if (self._reported == 0 and done > 0) or done // self.every > self._reported // self.every:
             self._reported = done
             return self.fn(min(done, self.total), self.total) is not False
         return True
