@@ -2,10 +2,10 @@
 
 Each arm is ``loop.train_chunk(cfg, 2)`` at the task's defaults (its DQN settings, λ, l; the ITERS stack:
 ShapedReward with an R_s in every env, ShapingReplayBuffer, relabel, checkpoint load and save, env
-processes started and closed), after a chunk 1 trained once per arm (untimed). Each repeat deletes
-checkpoint 2 and trains that chunk again from checkpoint 1, as a next or resumed chunk does. The arms
-alternate (1, 2 then 2, 1 ...) and the ratio is taken per repeat. GridWorld is the contrast: an env whose
-step is cheaper than the pipe round trip.
+processes started and closed), after a chunk 1 of 500 transitions trained once per arm (untimed). Each
+repeat deletes checkpoint 2 and trains that chunk again from checkpoint 1, as a next or resumed chunk does.
+The arms alternate (1, 2 then 2, 1 ...) and the ratio is taken per repeat. GridWorld is the contrast: an
+env whose step is cheaper than the pipe round trip.
 
 Breakdown, measured inside the timed chunks (the chunk's VecEnv is wrapped in a clock, and ``DQN.train``
 is clocked: the same transitions, a few µs per step): the main process's wait for the env step (incl. IPC
@@ -13,7 +13,10 @@ and lock-step with 2), its gradient steps, starting and stopping the env process
 per-step Python: action selection, buffer writes; checkpoint load, relabel, save); plus main-process CPU
 (``process_time``). Separately, with random actions and interleaved: the env stack stepped in this process,
 in one env process (minus in-process = IPC: pickling, pipes, waking processes) and in two (minus one =
-lock-step: waiting for the slower env and sharing the cores).
+lock-step: waiting for the slower env and sharing the cores). How it would grow with more cores is a model
+from CPU times, which a busy machine does not change: n processes on n free cores cost per transition the
+slowest of n env steps (resampled from the 1-env chunk's steps) / n + the main process's CPU per
+transition with 2 envs.
 
     python bench/vec_env_chunk.py --budget reduced          # k = 2,000, 3 repeats, Highway + GridWorld
     python bench/vec_env_chunk.py --k 1500 --repeats 3 --envs highway
@@ -52,6 +55,7 @@ class _Clock:
     def __init__(self) -> None:
         self.env = self.grad = self.procs = 0.0
         self.vec_steps = 0
+        self.step_cpu: list[float] = []  # main-process CPU per vec-step (1 env: the env step itself)
 
 
 CLOCK = _Clock()
@@ -64,12 +68,13 @@ class _TimedVec(VecEnvWrapper):
         return self.venv.reset()
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._t = time.perf_counter()
+        self._t, self._c = time.perf_counter(), time.process_time()
         self.venv.step_async(actions)
 
     def step_wait(self) -> Any:
         out = self.venv.step_wait()
         CLOCK.env += time.perf_counter() - self._t
+        CLOCK.step_cpu.append(time.process_time() - self._c)
         CLOCK.vec_steps += 1
         return out
 
@@ -105,10 +110,14 @@ def _cfg(env: str, wd: Path, k: int, n_envs: int) -> loop.RunConfig:
     return loop.RunConfig(env=env, workdir=str(wd), k=k, n=2, seed=0, n_envs=n_envs)
 
 
+SETUP_K = 500  # chunk 1: past learning_starts (200), a replay buffer to load and relabel; shorter than k to save time
+
+
 def _setup(env: str, wd: Path, k: int, n_envs: int) -> loop.RunConfig:
-    """Chunk 1 (unshaped, as in a run) and an R_s for chunk 2 (random weights: a fit's forward costs the same)."""
+    """Chunk 1 (unshaped, as in a run; SETUP_K transitions) and an R_s for chunk 2 (random weights: a fit's
+    forward costs the same)."""
     cfg = _cfg(env, wd, k, n_envs)
-    loop.train_chunk(cfg, 1)
+    loop.train_chunk(_cfg(env, wd, min(k, SETUP_K), n_envs), 1)
     c = cfg.resolved()
     RewardModel(WindowCodec(get_task(env), c.l).size, seed=0).save(wd / "feedback" / "iter_1" / "rs.pt")
     return cfg
@@ -124,7 +133,11 @@ def _timed_chunk(cfg: loop.RunConfig) -> dict[str, float]:
         meta = loop.train_chunk(cfg, 2)
         wall, cpu = time.perf_counter() - t, time.process_time() - c
     steps = int(meta["num_timesteps"]) - int(meta["start_steps"])
-    return {"wall_s": wall, "main_cpu_s": cpu, "train_s": float(meta["train_seconds"]), "transitions": steps,
+    cpu_steps = np.asarray(CLOCK.step_cpu)
+    draws = np.random.default_rng(0).choice(cpu_steps, size=(20000, 8))
+    # the slowest of n env steps over the mean one: what lock-step costs with n envs on n free cores
+    straggler = {n: float(draws[:, :n].max(axis=1).mean() / cpu_steps.mean()) for n in (2, 4, 8)}
+    return {"step_cpu_mean_s": float(cpu_steps.mean()), "straggler": straggler, "wall_s": wall, "main_cpu_s": cpu, "train_s": float(meta["train_seconds"]), "transitions": steps,
             "steps_per_s": steps / wall, "load1": load, "env_wait_s": CLOCK.env, "gradient_s": CLOCK.grad,
             "procs_s": CLOCK.procs, "vec_steps": CLOCK.vec_steps,
             "other_s": wall - CLOCK.env - CLOCK.grad - CLOCK.procs}
@@ -252,7 +265,7 @@ def bench_env(env: str, k: int, repeats: int, root: Path, burn_s: float, step_co
 
 
 def _breakdown(e: dict[str, Any]) -> dict[str, Any]:
-    """Per-transition seconds of each part (medians over repeats), and the projection to more processes."""
+    """Per-transition seconds of each part (medians over repeats), and the free-core model."""
     def per(n: int, key: str) -> float:
         return float(np.median([r[key] / r["transitions"] for r in e["runs"][n]]))
 
@@ -260,15 +273,18 @@ def _breakdown(e: dict[str, Any]) -> dict[str, Any]:
                                               "main_cpu_s")} for n in ARMS}
     st = e["stepping"]
     local, sub1, sub2 = st["local"]["median"], st["sub1"]["median"], st["sub2"]["median"]
-    t1, t2 = parts[1]["wall_s"], parts[2]["wall_s"]
-    wait2 = parts[2]["env_wait_s"]  # per transition: half a vec-step's wait
-    serial = t2 - wait2  # what the main process does itself (or waits for other than the env step)
-    # n processes on n free cores: the wait per vec-step stays that of 2 (optimistic: the slowest of n envs
-    # sets the pace, so it grows with n) and is shared by n transitions; the serial part stays
-    proj = {n: t1 / (wait2 * 2 / n + serial) for n in (2, 4, 8)}
+    # free-core model from CPU times (they do not depend on how busy the machine is): with 1 env the chunk
+    # is its main process's CPU; with n env processes on n free cores a vec-step costs the slowest of n env
+    # steps (resampled from the 1-env chunk's own steps), shared by n transitions, plus the main process's
+    # own CPU per transition in the 2-env chunk (gradient steps, action selection, its side of the IPC), plus
+    # the pipe round trip per vec-step as measured in this run (pessimistic on idle cores)
+    env_cpu = float(np.median([r["step_cpu_mean_s"] for r in e["runs"][1]]))
+    straggler = {n: float(np.median([r["straggler"][n] for r in e["runs"][1]])) for n in (2, 4, 8)}
+    t1, serial, ipc = parts[1]["main_cpu_s"], parts[2]["main_cpu_s"], max(0.0, sub1 - local)
+    model = {n: t1 / ((env_cpu * straggler[n] + ipc) / n + serial) for n in (2, 4, 8)}
     return {"parts": parts, "env_step_s": local, "ipc_s": sub1 - local, "lockstep_s": sub2 - sub1,
-            "vec_step_2_s": sub2, "in_chunk_env_1_s": parts[1]["env_wait_s"], "in_chunk_vec_step_2_s": wait2 * 2,
-            "serial_2_s": serial, "projection": proj, "limit": t1 / serial}
+            "vec_step_2_s": sub2, "env_step_cpu_s": env_cpu, "straggler": straggler, "serial_cpu_s": serial,
+            "one_env_cpu_s": t1, "model": model, "limit": t1 / serial}
 
 
 def main() -> None:
@@ -295,9 +311,9 @@ def main() -> None:
             p = b["parts"][n]
             parts.append([env, n, ms(p["wall_s"]), ms(p["env_wait_s"]), ms(p["gradient_s"]), ms(p["procs_s"]),
                           ms(p["other_s"]), ms(p["main_cpu_s"])])
-        growth.append([env, ms(b["env_step_s"]), ms(b["ipc_s"]), ms(b["lockstep_s"]), ms(b["in_chunk_env_1_s"]),
-                       ms(b["in_chunk_vec_step_2_s"]), e["stepping"]["process_start_s"], e["gradient_step_s"],
-                       *[b["projection"][n] for n in (2, 4, 8)], b["limit"]])
+        growth.append([env, ms(b["env_step_cpu_s"]), ms(b["serial_cpu_s"]), b["straggler"][2], b["straggler"][4],
+                       *[b["model"][n] for n in (2, 4, 8)], b["limit"], ms(b["env_step_s"]), ms(b["ipc_s"]),
+                       ms(b["lockstep_s"]), e["stepping"]["process_start_s"], e["gradient_step_s"]])
         if env == "highway":
             targets.append({"item": "Highway chunk, 2 env processes / 1 (steps/s)", "target": "≥ 1.6",
                             "measured": e["ratio"], "met": bool(e["ratio"]["median"] >= 1.6),
@@ -314,23 +330,25 @@ def main() -> None:
         "In-chunk parts per transition: waiting for the env step = step_async → step_wait of the chunk's VecEnv "
         "(1 env: the DummyVecEnv SB3 would build; 2 envs: incl. IPC and lock-step); gradient = DQN.train; rest = "
         "wall − those: SB3's per-step Python (action selection, buffer writes) and checkpoint load, relabel, save.",
-        "Projection to n env processes on n free cores: s/transition ≈ (in-chunk env wait per vec-step with 2) / n "
-        "+ (the 2-env chunk's time outside the env wait). Optimistic: the wait per vec-step grows with n (the "
-        "slowest of n envs sets the pace, and the main process needs a core of its own); the limit is the 1-env "
-        "chunk over that serial part.",
+        "Model for n env processes on n free cores (from CPU times, which do not depend on the machine's load): "
+        "s/transition ≈ (env step CPU × (slowest of n steps / mean step) + IPC) / n + main-process CPU per "
+        "transition of the 2-env chunk; 1 env = the 1-env chunk's main-process CPU per transition. The "
+        "slowest-of-n factor is resampled from the 1-env chunk's own step times (resets make some steps longer); "
+        "IPC is this run's (pipe wake-ups cost more on a loaded machine); each env process is assumed to have a "
+        "core.",
     ]
     hw = envs.get("highway", {}).get("breakdown")
     if hw:
         p1, p2 = hw["parts"][1], hw["parts"][2]
+        burn = envs["highway"]["burn_ratio"]
         notes.append(
-            f"Highway: with 1 env the chunk spends {ms(p1['env_wait_s']):.1f} of {ms(p1['wall_s']):.1f} ms per "
-            f"transition waiting for the env step (random actions, in-process: {ms(hw['env_step_s']):.1f} ms); with 2 "
-            f"processes a vec-step waits {ms(hw['in_chunk_vec_step_2_s']):.1f} ms for 2 transitions (random "
-            f"actions: IPC {ms(hw['ipc_s']):.2f} ms, lock-step {ms(hw['lockstep_s']):.2f} ms), and the serial "
-            f"main-process part is {ms(hw['serial_2_s']):.1f} ms per transition (gradient {ms(p2['gradient_s']):.1f}, "
-            f"process start/stop {ms(p2['procs_s']):.1f}, rest {ms(p2['other_s']):.1f}). More cores shrink only the "
-            f"env wait: projected {hw['projection'][4]:.2f}× with 4 and {hw['projection'][8]:.2f}× with 8 env "
-            f"processes (at most {hw['limit']:.1f}×), hence the default's cap at 4.")
+            f"Highway: with 1 env, {ms(p1['env_wait_s']):.1f} of {ms(p1['wall_s']):.1f} ms per transition is the "
+            f"env step; with 2 processes the main process itself needs {ms(hw['serial_cpu_s']):.1f} ms CPU per "
+            f"transition (gradient {ms(p2['gradient_s']):.1f} ms of it) and waits for the rest. On free cores the "
+            f"model gives {hw['model'][2]:.2f}× with 2, {hw['model'][4]:.2f}× with 4 and {hw['model'][8]:.2f}× "
+            f"with 8 env processes (at most {hw['limit']:.1f}×: the main process's serial work, mostly gradient "
+            f"steps, remains; each doubling adds less). Measured here: {envs['highway']['ratio']['median']:.2f}× "
+            f"while the busy-loop control gave 2 processes {burn['median'] if burn else float('nan'):.2f}× of one.")
     if "gridworld" in envs:
         gb = envs["gridworld"]["breakdown"]
         notes.append(f"GridWorld: the env step ({ms(gb['env_step_s']) * 1e3:.0f} µs) is smaller than the pipe round "
@@ -349,11 +367,13 @@ def main() -> None:
             {"title": "Where a transition's time goes inside the timed chunks (ms per transition, medians)",
              "columns": ["env", "n_envs", "chunk", "waiting for env step", "gradient steps",
                          "env processes start/stop", "rest (main process)", "main-process CPU"], "rows": parts},
-            {"title": "What limits it, and how it would grow with more cores (projection from the parts above)",
-             "columns": ["env", "env step ms (random actions, in-process)", "IPC ms / step",
-                         "lock-step ms / vec-step", "in chunk: env ms / step, 1 env", "in chunk: env ms / vec-step, 2",
-                         "env processes start+stop s", "gradient step s (timed alone)", "projected ×, 2 procs",
-                         "projected ×, 4", "projected ×, 8", "limit ×"], "rows": growth},
+            {"title": "What limits it, and how it would grow with n env processes on n free cores (model from "
+                      "the measured CPU times; then this run's wall-clock IPC and lock-step)",
+             "columns": ["env", "env step CPU ms (in chunk, 1 env)", "main-process CPU ms / transition (2 envs)",
+                         "slowest of 2 / mean step", "slowest of 4 / mean", "model ×, 2 procs", "model ×, 4",
+                         "model ×, 8", "limit × (n → ∞)", "env step ms (random actions)", "IPC ms / step",
+                         "lock-step ms / vec-step", "env processes start+stop s", "gradient step s (alone)"],
+             "rows": growth},
         ],
         "targets": targets,
         "notes": notes,
