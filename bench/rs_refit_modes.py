@@ -84,7 +84,9 @@ def run_env(name: str, iterations: int, p: int, seed: int) -> dict:
     if name == "gridworld":  # its simulated user marks the same kind of spin again
         chosen = [chosen[0]] * iterations
     rng = np.random.default_rng(seed)
-    models = {mode: new_reward_model(codec.size, mode, seed, codec.bounds() if mode == "incremental" else None)
+    # each arm as a run with that rs_fit would build it (input scaling: the env's default for the mode)
+    scaled = {mode: cfg.replace(rs_fit=mode).resolved().rs_scale_inputs for mode in ("full", "incremental")}
+    models = {mode: new_reward_model(codec.size, mode, seed, codec.bounds() if scaled[mode] else None)
               for mode in ("full", "incremental")}
     key_list: list[np.ndarray] = []
     aug_rows: list[int] = []
@@ -116,7 +118,7 @@ def run_env(name: str, iterations: int, p: int, seed: int) -> dict:
         print(name, row, flush=True)
         rows.append(row)
     return {"b0_windows": b0, "b0_episodes": c.b0_episodes, "b0_layout": c.b0_windows,
-            "rule_scope": c.rule_scope, "rows": rows}
+            "rule_scope": c.rule_scope, "scaled_inputs": scaled, "rows": rows}
 
 
 def within_tolerance(r: dict) -> tuple[bool, str]:
@@ -151,7 +153,8 @@ def main() -> None:
     for name, res in out.items():
         tables.append({
             "title": f"{name}: B⁽⁰⁾ {res['b0_windows']:,} windows ({res['b0_episodes']} random episodes, "
-                     f"'{res['b0_layout']}' windows, rule scope '{res['rule_scope']}'), p = {a.p:,}",
+                     f"'{res['b0_layout']}' windows, rule scope '{res['rule_scope']}'), p = {a.p:,}; R_s inputs "
+                     f"{'scaled' if res['scaled_inputs']['incremental'] else 'raw'} (incremental), raw (full)",
             "columns": ["iteration", "|B|", "changed rows", "full s", "incremental s", "speedup",
                         "epochs full / incr.", "rows trained full / incr.", "threads", "val loss full / incr.",
                         "MSE(B) full / incr.", "R_s(marked) full / incr.", "R_s(augmented) full / incr.",
@@ -179,7 +182,7 @@ def main() -> None:
         "budget": a.budget, "seconds": time.perf_counter() - t0, "machine": start_machine,
         "config": {"p": a.p, "iterations": iterations, "batch": 512,
                    "full": "RMSprop lr 1e-3, raw inputs, 20 epochs over all of B",
-                   "incremental": "Adam lr 3e-3, inputs scaled to [0, 1], RefitPlan() defaults",
+                   "incremental": "Adam lr 3e-3, RefitPlan() defaults, inputs as the env's default",
                    "threads": "reward_model.refit_threads() for both"},
         "envs": out, "tables": tables, "targets": targets,
         "notes": ["Both models see the same buffer; each is built and refitted as loop.apply_feedback does for its "
