@@ -9,6 +9,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from iters.core import reward_model as rm  # noqa: E402
 from iters.core.reward_model import RefitPlan, RewardModel, new_reward_model, refit_threads  # noqa: E402
 
 
@@ -141,6 +142,18 @@ def test_new_reward_model_by_refit_mode_and_refit_threads() -> None:
         new_reward_model(8, "sometimes")
     assert refit_threads(3) == 3 and refit_threads(0) == 1
     assert 1 <= refit_threads() <= len(os.sched_getaffinity(0))
+    idle = rm._idle_cpus(0.05)
+    assert idle is None or 0.0 <= idle <= (os.cpu_count() or 1) + 1e-6
+
+
+def test_refit_threads_follow_the_cpus_idle_right_before_the_fit(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1, 2, 3})
+    for idle, want in ((4.0, 4), (1.95, 2), (1.5, 1), (0.2, 1)):
+        monkeypatch.setattr(rm, "_idle_cpus", lambda *_a, v=idle: v)
+        assert refit_threads() == want, idle
+    monkeypatch.setattr(rm, "_idle_cpus", lambda *_a: None)  # no /proc/stat: the load average decides
+    monkeypatch.setattr(os, "getloadavg", lambda: (3.0, 3.0, 3.0))
+    assert refit_threads() == 1
 
 
 def test_input_scaling_fast_forward_and_save_load(tmp_path) -> None:

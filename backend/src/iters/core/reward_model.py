@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -57,19 +58,41 @@ def configure_torch_threads(n: int | None = None) -> int:
     return n
 
 
+IDLE_SAMPLE_S = 0.1
+
+
+def _idle_cpus(sample_s: float = IDLE_SAMPLE_S) -> float | None:
+    """CPUs idle over the last ``sample_s`` seconds (Linux /proc/stat), or None where that cannot be read."""
+    def read() -> tuple[int, int]:
+        fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+        return fields[3] + (fields[4] if len(fields) > 4 else 0), sum(fields)  # idle + iowait, total
+
+    try:
+        idle0, total0 = read()
+        time.sleep(sample_s)
+        idle1, total1 = read()
+    except (OSError, ValueError, IndexError):
+        return None
+    cpus = os.cpu_count() or 1
+    return cpus * (idle1 - idle0) / max(1, total1 - total0)
+
+
 def refit_threads(requested: int | None = None) -> int:
-    """Torch threads for an R_s refit: ``requested``, or every CPU this process may use while the
-    1-minute load average leaves them idle (else 1).
+    """Torch threads for an R_s refit: ``requested``, or as many CPUs as this process may use and that
+    were idle just before the fit (sampled for 0.1 s; at least 1).
 
     The fit's result does not depend on the thread count (tests/core/test_reward_model.py), only its
-    speed: two threads on an idle second core are ≈ 1.4× faster, but spin against a busy one and can be
-    slower than one, hence the load check.
+    speed: two threads on an idle second core are ≈ 1.4× faster, but spin against a busy one and were
+    up to 17× slower than one, hence the check right before the fit (a 1-minute load average lags
+    too much).
     """
     if requested is not None:
         return max(1, int(requested))
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    others = max(0.0, os.getloadavg()[0] - 1.0)  # one unit of the load is this process's own past work
-    return max(1, min(cpus, round(cpus - others)))
+    idle = _idle_cpus()
+    if idle is None:
+        idle = cpus - os.getloadavg()[0]
+    return max(1, min(cpus, int(idle + 0.1)))  # a core counts when ≥ 90 % of it is idle
 
 
 def new_reward_model(input_size: int, mode: str, seed: int = 0,
