@@ -260,6 +260,7 @@ def bench_env(env: str, k: int, repeats: int, root: Path, burn_s: float, step_co
     grad = _gradient_step_s(cfgs[1], 300 if env == "highway" else 1000)
     return {"k": k, "transitions": {n: runs[n][0]["transitions"] for n in ARMS}, "runs": runs,
             "ratio": report.spread(ratios), "burn_ratio": report.spread(burns) if burns else None,
+            "ratio_over_burn": report.spread([r / b for r, b in zip(ratios, burns)]) if burns else None,
             "stepping": stepping, "gradient_step_s": grad,
             "n_envs_default": get_task(env).defaults.get("n_envs", 1)}
 
@@ -306,7 +307,7 @@ def main() -> None:
         sps = {n: report.spread([r["steps_per_s"] for r in e["runs"][n]]) for n in ARMS}
         wall = {n: report.spread([r["wall_s"] for r in e["runs"][n]]) for n in ARMS}
         rows.append([env, e["k"], e["transitions"][2], wall[1], wall[2], sps[1], sps[2], e["ratio"], e["burn_ratio"],
-                     e["n_envs_default"]])
+                     e["ratio_over_burn"], e["n_envs_default"]])
         for n in ARMS:
             p = b["parts"][n]
             parts.append([env, n, ms(p["wall_s"]), ms(p["env_wait_s"]), ms(p["gradient_s"]), ms(p["procs_s"]),
@@ -318,7 +319,9 @@ def main() -> None:
             targets.append({"item": "Highway chunk, 2 env processes / 1 (steps/s)", "target": "≥ 1.6",
                             "measured": e["ratio"], "met": bool(e["ratio"]["median"] >= 1.6),
                             "note": f"loop.train_chunk at the task's defaults, k = {e['k']} "
-                                    f"({e['transitions'][2]} with 2 envs), {repeats} interleaved repeats"})
+                                    f"({e['transitions'][2]} with 2 envs), {repeats} interleaved repeats; busy-loop "
+                                    f"control 2/1 {report._cell(e['burn_ratio'])}; free-core model "
+                                    f"{b['model'][2]:.2f}×"})
     notes = [
         "Each arm is the product's chunk (loop.train_chunk, chunk 2 of a run: load checkpoint 1, relabel the buffer "
         "with R_s, train k transitions with R_s in every env, save checkpoint 2), including the start and stop of "
@@ -326,7 +329,8 @@ def main() -> None:
         "steps/s = transitions / wall s of the whole call; ratio = steps/s(2) / steps/s(1) per repeat (arms "
         "alternate 1,2 / 2,1), then its median [min–max].",
         "busy-loop 2/1: two pure-Python busy loops against one, right after each pair: what the shared machine "
-        "gave 2 processes at that moment (2.0 = two free cores); the chunk ratio cannot exceed it by much.",
+        "gave 2 processes at that moment (2.0 = two free cores); the chunk ratio cannot exceed it by much. "
+        "ratio / busy-loop ratio (per repeat) says how much of what the machine offered the chunk used.",
         "In-chunk parts per transition: waiting for the env step = step_async → step_wait of the chunk's VecEnv "
         "(1 env: the DummyVecEnv SB3 would build; 2 envs: incl. IPC and lock-step); gradient = DQN.train; rest = "
         "wall − those: SB3's per-step Python (action selection, buffer writes) and checkpoint load, relabel, save.",
@@ -350,9 +354,10 @@ def main() -> None:
             f"steps, remains; each doubling adds less). Measured here: {envs['highway']['ratio']['median']:.2f}× "
             f"while the busy-loop control gave 2 processes {burn['median'] if burn else float('nan'):.2f}× of one.")
     if "gridworld" in envs:
-        gb = envs["gridworld"]["breakdown"]
-        notes.append(f"GridWorld: the env step ({ms(gb['env_step_s']) * 1e3:.0f} µs) is smaller than the pipe round "
-                     f"trip ({ms(gb['ipc_s']) * 1e3:.0f} µs), so processes only add cost: its default stays 1 env.")
+        gb, ge = envs["gridworld"]["breakdown"], envs["gridworld"]
+        notes.append(f"GridWorld (default 1 env): env step {ms(gb['env_step_s']) * 1e3:.0f} µs against a pipe round "
+                     f"trip of {ms(gb['ipc_s']) * 1e3:.0f} µs; its 2-process chunk ran at {ge['ratio']['median']:.2f}× "
+                     "the 1-env one.")
     res = {
         "title": "Env processes per chunk: the product's chunk with n_envs = 1 vs 2 (side by side)",
         "budget": a.budget, "machine": machine, "seconds": time.perf_counter() - t_start,
@@ -363,7 +368,8 @@ def main() -> None:
         "tables": [
             {"title": "Chunk (loop.train_chunk, chunk 2) with 1 and 2 env processes",
              "columns": ["env", "k", "k with 2 envs", "1 env s", "2 envs s", "1 env steps/s", "2 envs steps/s",
-                         "ratio 2/1", "busy-loop 2/1 (machine)", "task default n_envs"], "rows": rows},
+                         "ratio 2/1", "busy-loop 2/1 (machine)", "ratio / busy-loop ratio", "task default n_envs"],
+             "rows": rows},
             {"title": "Where a transition's time goes inside the timed chunks (ms per transition, medians)",
              "columns": ["env", "n_envs", "chunk", "waiting for env step", "gradient steps",
                          "env processes start/stop", "rest (main process)", "main-process CPU"], "rows": parts},
