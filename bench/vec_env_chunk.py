@@ -137,7 +137,8 @@ def _timed_chunk(cfg: loop.RunConfig) -> dict[str, float]:
     draws = np.random.default_rng(0).choice(cpu_steps, size=(20000, 8))
     # the slowest of n env steps over the mean one: what lock-step costs with n envs on n free cores
     straggler = {n: float(draws[:, :n].max(axis=1).mean() / cpu_steps.mean()) for n in (2, 4, 8)}
-    return {"step_cpu_mean_s": float(cpu_steps.mean()), "straggler": straggler, "wall_s": wall, "main_cpu_s": cpu, "train_s": float(meta["train_seconds"]), "transitions": steps,
+    return {"step_cpu_mean_s": float(cpu_steps.mean()), "straggler": straggler, "wall_s": wall, "main_cpu_s": cpu,
+            "train_s": float(meta["train_seconds"]), "transitions": steps,
             "steps_per_s": steps / wall, "load1": load, "env_wait_s": CLOCK.env, "gradient_s": CLOCK.grad,
             "procs_s": CLOCK.procs, "vec_steps": CLOCK.vec_steps,
             "other_s": wall - CLOCK.env - CLOCK.grad - CLOCK.procs}
@@ -348,9 +349,9 @@ def main() -> None:
         notes.append(
             f"Highway: with 1 env, {ms(p1['env_wait_s']):.1f} of {ms(p1['wall_s']):.1f} ms per transition is the "
             f"env step; with 2 processes the main process itself needs {ms(hw['serial_cpu_s']):.1f} ms CPU per "
-            f"transition (gradient {ms(p2['gradient_s']):.1f} ms of it) and waits for the rest. On free cores the "
-            f"model gives {hw['model'][2]:.2f}× with 2, {hw['model'][4]:.2f}× with 4 and {hw['model'][8]:.2f}× "
-            f"with 8 env processes (at most {hw['limit']:.1f}×: the main process's serial work, mostly gradient "
+            f"transition (its gradient steps: {ms(p2['gradient_s']):.1f} ms wall) and waits for the rest. On free "
+            f"cores the model gives {hw['model'][2]:.2f}× with 2, {hw['model'][4]:.2f}× with 4 and "
+            f"{hw['model'][8]:.2f}× with 8 env processes (at most {hw['limit']:.1f}×: the main process's serial work, mostly gradient "
             f"steps, remains; each doubling adds less). Measured here: {envs['highway']['ratio']['median']:.2f}× "
             f"while the busy-loop control gave 2 processes {burn['median'] if burn else float('nan'):.2f}× of one.")
     if "gridworld" in envs:
