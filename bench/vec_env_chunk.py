@@ -352,7 +352,8 @@ def main() -> None:
             f"transition (its gradient steps: {ms(p2['gradient_s']):.1f} ms wall) and waits for the rest. On free "
             f"cores the model gives {hw['model'][2]:.2f}× with 2, {hw['model'][4]:.2f}× with 4 and "
             f"{hw['model'][8]:.2f}× with 8 env processes (at most {hw['limit']:.1f}×: the main process's serial "
-            f"work, mostly gradient steps, remains; each doubling adds less). Measured here: {envs['highway']['ratio']['median']:.2f}× "
+            f"work, mostly gradient steps, remains; each doubling adds less). Measured here: "
+            f"{envs['highway']['ratio']['median']:.2f}× "
             f"while the busy-loop control gave 2 processes {burn['median'] if burn else float('nan'):.2f}× of one.")
     if "gridworld" in envs:
         gb, ge = envs["gridworld"]["breakdown"], envs["gridworld"]
