@@ -147,7 +147,7 @@ def build_task() -> TaskSpec:
             "lambdas": [0.01, 0.1, 0.2, 0.5], "gamma": 0.8, "noise_std": 0.001,
             "b0_episodes": 2000, "b0_policy": "random", "dqn": dqn_defaults(0.8),
             # rules read every slot of a window, as the reference's rule check does: R_s then also
-            # penalises weeks on their way to too many orders (bench/README.md, session 5)
+            # penalises weeks on their way to too many orders (bench/results/rs_rule_scope.json)
             "rule_scope": "window",
             "env_kwargs": {"demand_mean": DEMAND_MEAN},
         },
