@@ -32,6 +32,7 @@ RUN_TERMINAL = ("stopped", "done", "failed")
 ITERATION_STATUSES = ("training", "awaiting_feedback", "shaping", "done", "failed")
 MARK_STATUSES = ("pending", "applied", "rejected")
 BASELINE_KINDS = ("m_env", "m_true")
+BRANCH_KINDS = ("fork", "revert")
 # Runs can be deleted: SQLite would hand a deleted row's id (max + 1) to the next row, and with it a
 # deleted run's artifact directory or an iteration's cache key. AUTOINCREMENT (migration 0002) never
 # reuses one, like PostgreSQL's sequences.
@@ -104,6 +105,13 @@ class Run(Base):
     # every parameter the run trains with, resolved (iters.core.params.RunParams); the worker reads them
     # from here alone. The columns above repeat some of them for queries and older readers.
     params: Mapped[dict[str, Any]] = mapped_column(default=lambda: {})
+    # a branch: a fork of the parent at ``forked_from_iteration`` (its history up to there copied) or,
+    # with branch_kind "revert", the parent's later iterations kept when the parent went back there
+    parent_run_id: Mapped[int | None] = mapped_column(
+        ForeignKey("runs.id", ondelete="SET NULL", name="fk_runs_parent_run_id_runs"), nullable=True,
+        index=True)
+    forked_from_iteration: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    branch_kind: Mapped[str | None] = mapped_column(String(16), nullable=True)
     status: Mapped[str] = mapped_column(String(32), default="queued")
     current_iteration: Mapped[int] = mapped_column(Integer, default=0)
     error: Mapped[str | None] = mapped_column(Text, nullable=True)
