@@ -24,11 +24,14 @@ import numpy as np
 from .buffer import AugmentedMark
 from .encoding import WindowCodec
 from .explanations import ActionExplanation, FeatureExplanation, RuleExplanation
-from .rules import Rule, RuleError, parse_rule
+from .rule_windows import RULE_SCOPES, rule_of, windows_satisfy
+from .rules import Rule, RuleError
+
+__all__ = ["RULE_SCOPES", "MarkRejected", "augment", "augment_mark", "augment_marks", "check_mark",
+           "constructive_samples", "draw_element", "windows_satisfy"]
 
 REJECTION_BATCH = 4096
 MAX_REJECTION_BATCHES = 8
-RULE_SCOPES = ("marked", "window")
 MIN_ACCEPTANCE = 0.01  # below this acceptance in a batch, go straight to the constructive fallback
 CONSTRUCTIVE_PASSES = 2
 CONSTRUCTIVE_TRIES = 8  # redraws per element and pass for rows where the rule rejected the change
@@ -48,21 +51,6 @@ class MarkRejected(ValueError):
         self.others: list[MarkRejected] = []
 
 
-def windows_satisfy(rule: Rule, windows: np.ndarray, codec: WindowCodec, scope: str = "marked") -> np.ndarray:
-    """Whether the rule holds on each encoded window, bool (N,): over its first L steps (``"marked"``)
-    or over all l step slots, padding included (``"window"``)."""
-    if scope not in RULE_SCOPES:
-        raise ValueError(f"rule scope must be one of {', '.join(RULE_SCOPES)}, not {scope!r}")
-    states, actions, lengths = codec.decode(windows)
-    if scope == "window":
-        lengths = np.full_like(lengths, codec.l)
-    return rule.evaluate(states, actions, lengths, codec.feature_index)
-
-
-def _rule_of(explanation: RuleExplanation, codec: WindowCodec) -> Rule:
-    return parse_rule(explanation.rule, codec.feature_names, codec.action_names)
-
-
 def augment(window: np.ndarray, explanation: object, codec: WindowCodec, p: int,
             rng: np.random.Generator, noise_std: float = 0.001, rule_scope: str = "marked") -> np.ndarray:
     """p augmented copies (p, size) float32 of an encoded marked window, per its explanation.
@@ -78,7 +66,7 @@ def augment(window: np.ndarray, explanation: object, codec: WindowCodec, p: int,
     if not 1 <= L <= codec.l:
         raise ValueError(f"window length element {window[-1]} is not in 1..{codec.l}")
     if isinstance(explanation, RuleExplanation):
-        return _augment_rule(window, _rule_of(explanation, codec), codec, L, p, rng, rule_scope)
+        return _augment_rule(window, rule_of(explanation, codec), codec, L, p, rng, rule_scope)
     if not isinstance(explanation, (FeatureExplanation, ActionExplanation)):
         raise TypeError(f"not an explanation: {explanation!r}")
     if isinstance(explanation, FeatureExplanation):

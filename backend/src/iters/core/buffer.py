@@ -20,14 +20,13 @@ import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Sequence
+from typing import Sequence
 
 import numpy as np
 
+from .encoding import WindowCodec
 from .explanations import ActionExplanation, FeatureExplanation, RuleExplanation
-
-if TYPE_CHECKING:
-    from .encoding import WindowCodec
+from .rule_windows import check_scope, rule_of, windows_satisfy
 
 DEFAULT_RTOL = 0.005
 _CHUNK = 1 << 16
@@ -46,12 +45,9 @@ class AugmentedMark:
 class FeedbackBuffer:
     """B (``windows`` (N, size) float32) and M (``counts`` (N,) float32), with amortised growth."""
 
-    def __init__(self, codec: "WindowCodec", rtol: float = DEFAULT_RTOL, capacity: int = 1024,
+    def __init__(self, codec: WindowCodec, rtol: float = DEFAULT_RTOL, capacity: int = 1024,
                  rule_scope: str = "marked"):
-        from .augment import RULE_SCOPES  # local: augment imports this module
-
-        if rule_scope not in RULE_SCOPES:
-            raise ValueError(f"rule_scope must be one of {', '.join(RULE_SCOPES)}, not {rule_scope!r}")
+        check_scope(rule_scope, "rule_scope")
         self.codec = codec
         self.rtol = float(rtol)
         self.rule_scope = rule_scope
@@ -107,10 +103,7 @@ class FeedbackBuffer:
         L = int(round(float(key[-1])))
         out = np.zeros(n, dtype=bool)
         if isinstance(explanation, RuleExplanation):
-            from .augment import windows_satisfy  # local: augment imports this module
-            from .rules import parse_rule
-
-            rule = parse_rule(explanation.rule, self.codec.feature_names, self.codec.action_names)
+            rule = rule_of(explanation, self.codec)
             for i in range(0, n, _CHUNK):
                 sub = self._w[i:min(n, i + _CHUNK)]
                 if self.rule_scope == "window":
@@ -171,7 +164,7 @@ class FeedbackBuffer:
             raise
 
     @classmethod
-    def load(cls, path: str | os.PathLike, codec: "WindowCodec") -> "FeedbackBuffer":
+    def load(cls, path: str | os.PathLike, codec: WindowCodec) -> "FeedbackBuffer":
         """Read a buffer written by :meth:`save`; checks that it fits ``codec``'s layout."""
         with np.load(path) as z:
             l, d = int(z["l"]), int(z["d"])

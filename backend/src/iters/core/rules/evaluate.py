@@ -13,14 +13,20 @@ Semantics:
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Mapping
+from typing import Mapping, Protocol
 
 import numpy as np
 
 from . import ast as A
 
-if TYPE_CHECKING:
-    from .parser import Rule
+
+class ParsedRule(Protocol):
+    """What evaluation reads of a parsed rule (:class:`.parser.Rule`)."""
+
+    text: str
+    ast: A.Cond
+
+    def default_feature_index(self) -> dict[str, int]: ...
 
 _CMP = {
     "<": np.less, "<=": np.less_equal, ">": np.greater, ">=": np.greater_equal,
@@ -136,7 +142,7 @@ def _cond(node: A.Cond, ctx: _Ctx, valid: np.ndarray) -> np.ndarray:
     raise TypeError(f"not a condition node: {node!r}")  # pragma: no cover
 
 
-def evaluate_rule(rule: "Rule", states: np.ndarray, actions: np.ndarray, lengths: np.ndarray,
+def evaluate_rule(rule: ParsedRule, states: np.ndarray, actions: np.ndarray, lengths: np.ndarray,
                   feature_index: Mapping[str, int] | None = None) -> np.ndarray:
     """Evaluate ``rule`` on N windows: states (N, Ls, d) with Ls >= L, actions (N, L), lengths (N,).
 
@@ -160,7 +166,7 @@ def evaluate_rule(rule: "Rule", states: np.ndarray, actions: np.ndarray, lengths
     return np.asarray(out, dtype=bool).reshape(n)
 
 
-def matching_steps(rule: "Rule", states: np.ndarray, actions: np.ndarray, window: int,
+def matching_steps(rule: ParsedRule, states: np.ndarray, actions: np.ndarray, window: int,
                    feature_index: Mapping[str, int] | None = None) -> np.ndarray:
     """For the UI: bool (T,) marking steps covered by at least one satisfying window.
 
@@ -187,7 +193,7 @@ def matching_steps(rule: "Rule", states: np.ndarray, actions: np.ndarray, window
     return np.cumsum(diff)[:t] > 0
 
 
-def condition_values(rule: "Rule", states: np.ndarray, actions: np.ndarray,
+def condition_values(rule: ParsedRule, states: np.ndarray, actions: np.ndarray,
                      feature_index: Mapping[str, int] | None = None) -> list[tuple[str, float]]:
     """The value of each ``AGG(expr)`` of the rule over one window's steps, for messages such as
     "COUNT(action > 0) = 3": (``"COUNT(expr)"`` as written, value; NaN = undefined), in rule order.

@@ -30,6 +30,7 @@ import numpy as np
 from lark import Token, Tree
 
 from . import ast as A
+from .evaluate import evaluate_rule, matching_steps
 
 _GRAMMAR = (Path(__file__).parent / "grammar.lark").read_text()
 _PARSER = lark.Lark(_GRAMMAR, parser="lalr", propagate_positions=True, maybe_placeholders=False)
@@ -262,15 +263,11 @@ class Rule:
     def evaluate(self, states: np.ndarray, actions: np.ndarray, lengths: np.ndarray,
                  feature_index: Mapping[str, int] | None = None) -> np.ndarray:
         """Whether the rule holds on each of N windows; see :func:`.evaluate.evaluate_rule`."""
-        from .evaluate import evaluate_rule
-
         return evaluate_rule(self, states, actions, lengths, feature_index)
 
     def matching_steps(self, states: np.ndarray, actions: np.ndarray, window: int,
                        feature_index: Mapping[str, int] | None = None) -> np.ndarray:
         """Steps of a trajectory covered by a satisfying window; see :func:`.evaluate.matching_steps`."""
-        from .evaluate import matching_steps
-
         return matching_steps(self, states, actions, window, feature_index)
 
     def __str__(self) -> str:
