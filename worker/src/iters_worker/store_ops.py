@@ -65,6 +65,16 @@ def claim(
     if run is None or run.status in RUN_TERMINAL:
         session.rollback()
         return ClaimRefused("stopped", f"run {run_id} is {run.status if run else 'missing'}")
+    # a task sent before the run was reverted to an earlier iteration finds nothing to do
+    if phase == "train" and index > 1:
+        prev = its.get_iteration(session, run_id, index - 1)
+        if prev is None or prev.status != "done":
+            session.rollback()
+            return ClaimRefused("done", f"iteration {index - 1} of run {run_id} is "
+                                        f"{prev.status if prev else 'missing'}: no chunk {index} to train")
+    if phase == "feedback" and its.get_iteration(session, run_id, index) is None:
+        session.rollback()
+        return ClaimRefused("done", f"run {run_id} has no iteration {index}")
     try:
         it = its.ensure_iteration(session, run_id, index)
     except LookupError:  # deleted since the check above

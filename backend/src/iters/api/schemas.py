@@ -185,8 +185,25 @@ class RunOut(BaseModel):
     status: Literal["queued", "running", "awaiting_feedback", "stopped", "done", "failed"]
     current_iteration: int
     error: str | None
+    parent_run_id: int | None = Field(None, description="the run this one branched from (null: not a branch)")
+    forked_from_iteration: int | None = Field(None, description="the parent's iteration the branch starts at")
+    branch_kind: Literal["fork", "revert"] | None = Field(
+        None, description="fork: a new branch of the parent's feedback; revert: the parent's later iterations, "
+                          "kept when the parent went back to forked_from_iteration")
     created_at: datetime
     updated_at: datetime
+
+
+class BranchIn(BaseModel):
+    """Where a branch starts: an iteration whose agent is trained (awaiting feedback or done)."""
+
+    model_config = STRICT
+    iteration: int = Field(..., ge=1, le=INT32_MAX, description="iteration index (1-based)")
+
+
+class RevertOut(BaseModel):
+    run: RunOut = Field(..., description="the run, back at the iteration and awaiting new feedback there")
+    kept: RunOut = Field(..., description="a branch holding the run's iterations as they were before")
 
 
 # ---- iterations and trajectories -----------------------------------------------------------------
@@ -207,6 +224,18 @@ class IterationOut(BaseModel):
     submitted_at: datetime | None
     created_at: datetime
     updated_at: datetime
+
+
+class BranchRun(BaseModel):
+    run: RunOut
+    iterations: list[IterationOut]
+
+
+class BranchFamily(BaseModel):
+    """A run with every run it is connected to by fork or revert, the root first."""
+
+    root_id: int
+    runs: list[BranchRun]
 
 
 class StepOut(BaseModel):
