@@ -30,6 +30,8 @@ import time
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
+from iters.core.atomic import atomic_write
+
 BENCH_DIR = Path(__file__).resolve().parent
 RESULTS_DIR = BENCH_DIR / "results"
 README = BENCH_DIR / "README.md"
@@ -151,9 +153,7 @@ def write_result(name: str, payload: dict[str, Any], out: str | Path | None = No
     payload = {"name": name, **payload}
     payload.setdefault("machine", machine_info())
     path = out / f"{name}.json"
-    tmp = path.with_suffix(f".json.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(_finite(json.loads(json.dumps(payload, default=_default))), indent=1, allow_nan=False))
-    os.replace(tmp, path)
+    atomic_write(path, json.dumps(_finite(json.loads(json.dumps(payload, default=_default))), indent=1, allow_nan=False))
     return path
 
 
@@ -413,9 +413,7 @@ def update_readme(results_dir: str | Path = RESULTS_DIR, readme: str | Path = RE
         text = text[:a] + block + rest
     else:
         text = text.rstrip("\n") + "\n\n" + block
-    tmp = readme.with_suffix(f".md.tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, readme)
+    atomic_write(readme, text)
     return readme
 
 

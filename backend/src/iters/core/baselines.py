@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from pathlib import Path
 from typing import Any, Callable, Literal, SupportsFloat
 
 import gymnasium as gym
 from stable_baselines3.common.monitor import Monitor
 
+from iters.core.atomic import atomic_write
 from iters.core.evaluation import evaluate_policy
 from iters.core.spec import TaskSpec
 from iters.core.training import (ProgressCallback, build_model, checkpoint_complete, dqn_kwargs_for,
@@ -51,9 +51,7 @@ def baseline_dir(artifacts: str | Path, kind: BaselineKind, task: TaskSpec, env_
 
 
 def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_suffix(path.suffix + f".tmp{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=1, default=float))
-    os.replace(tmp, path)
+    atomic_write(path, json.dumps(obj, indent=1, default=float))
 
 
 def train_baseline(task: TaskSpec, kind: BaselineKind, env_kwargs: dict[str, Any] | None, seed: int, k: int, n: int,

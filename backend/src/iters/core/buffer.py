@@ -17,13 +17,12 @@ iteration's marks gets +1 once; then each mark's augmented windows are appended 
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
+from .atomic import atomic_path
 from .encoding import WindowCodec
 from .explanations import ActionExplanation, FeatureExplanation, RuleExplanation
 from .rule_windows import check_scope, rule_of, windows_satisfy
@@ -149,19 +148,10 @@ class FeedbackBuffer:
 
     # --- persistence ---
     def save(self, path: str | os.PathLike) -> None:
-        """Write ``windows``, ``counts`` and the layout to an .npz atomically (tmp file + os.replace)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, windows=self.windows, counts=self.counts, l=self.codec.l, d=self.codec.d,
-                         rtol=self.rtol, rule_scope=self.rule_scope)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        """Write ``windows``, ``counts`` and the layout to an .npz atomically."""
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:  # a file object: np.savez adds no suffix
+            np.savez(f, windows=self.windows, counts=self.counts, l=self.codec.l, d=self.codec.d,
+                     rtol=self.rtol, rule_scope=self.rule_scope)
 
     @classmethod
     def load(cls, path: str | os.PathLike, codec: WindowCodec) -> "FeedbackBuffer":

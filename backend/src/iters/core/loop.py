@@ -1,7 +1,8 @@
 """The ITERS loop as idempotent steps over a work directory, plus the headless ``run_iters``.
 
 Each step reads what earlier steps wrote and writes its own artifacts atomically, returning the
-stored result if it already ran, so the worker can call them one by one (and again after a crash):
+stored result if it already ran, so the worker can call them one by one (and again after a crash).
+The work directory's layout is :class:`iters.core.run_dir.RunDir`:
 
     workdir/config.json
     workdir/feedback/iter_0/buffer.npz        B⁽⁰⁾ (init_run)
@@ -21,15 +22,14 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import json
-import os
 import pickle
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
+from iters.core.atomic import atomic_write
 from iters.core.augment import augment_marks
 from iters.core.buffer import FeedbackBuffer
 from iters.core.encoding import WindowCodec
@@ -37,6 +37,7 @@ from iters.core.envs.registry import get_task
 from iters.core.evaluation import evaluate_policy
 from iters.core.params import RunParams, resolve_params
 from iters.core.reward_model import RefitPlan, RewardModel, configure_torch_threads, new_reward_model, refit_threads
+from iters.core.run_dir import RunDir
 from iters.core.spec import MarkSpec, TaskSpec, Trajectory
 from iters.core.summary import random_act, policy_act, summarize as summarize_policy, unroll
 from iters.core import training
@@ -73,20 +74,8 @@ def _cfg(cfg: RunConfig) -> tuple[RunConfig, TaskSpec, WindowCodec, Path]:
     return c, task, WindowCodec(task, c.l), Path(c.workdir)
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def _write_json(path: Path, obj: Any) -> None:
-    _atomic_write(path, json.dumps(obj, indent=1, default=_json_default).encode())
+    atomic_write(path, json.dumps(obj, indent=1, default=_json_default))
 
 
 def _json_default(o: Any) -> Any:
@@ -98,11 +87,11 @@ def _json_default(o: Any) -> Any:
 
 
 def _ckpt(wd: Path, i: int) -> Path:
-    return wd / "ckpt" / f"iter_{i}"
+    return RunDir(wd).checkpoint(i)
 
 
 def _fb(wd: Path, i: int) -> Path:
-    return wd / "feedback" / f"iter_{i}"
+    return RunDir(wd).feedback(i)
 
 
 def _reward_model_before(wd: Path, i: int) -> RewardModel | None:
@@ -127,7 +116,7 @@ def init_run(cfg: RunConfig) -> dict[str, Any]:
         return json.loads((_fb(wd, 0) / "result.json").read_text())
     t0 = time.perf_counter()
     wd.mkdir(parents=True, exist_ok=True)
-    _write_json(wd / "config.json", cfg.model_dump())
+    _write_json(RunDir(wd).config, cfg.model_dump())
     if c.b0_policy == "m_env":
         from iters.core.baselines import baseline_model_path, train_baseline
         from stable_baselines3 import DQN
@@ -202,20 +191,20 @@ def _load_model(c: RunConfig, wd: Path, i: int) -> Any:
 def summarize(cfg: RunConfig, i: int) -> list[Trajectory]:
     """Top-m of ``summary_episodes`` episodes of policy i by training return (cached)."""
     c, task, codec, wd = _cfg(cfg)
-    path = wd / "summary" / f"iter_{i}.pkl"
+    path = RunDir(wd).summary(i)
     if path.exists():
         return pickle.loads(path.read_bytes())
     model = _load_model(c, wd, i)
     trajs = summarize_policy(task, c.env_kwargs, model, c.m, c.summary_episodes, _seed(c, i, 5), codec,
                              _reward_model_before(wd, i), c.lmbda, deterministic=c.deterministic_summary)
-    _atomic_write(path, pickle.dumps(trajs))
+    atomic_write(path, pickle.dumps(trajs))
     return trajs
 
 
 def evaluate(cfg: RunConfig, i: int) -> dict[str, Any]:
     """Mean R_env, R_true and task metrics of policy i over ``eval_episodes`` fixed-seed episodes."""
     c, task, codec, wd = _cfg(cfg)
-    path = wd / "eval" / f"iter_{i}.json"
+    path = RunDir(wd).evaluation(i)
     if path.exists():
         return json.loads(path.read_text())
     t0 = time.perf_counter()

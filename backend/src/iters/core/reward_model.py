@@ -8,7 +8,6 @@ the rows that changed, over those plus a rehearsal sample of the rest (``fit_inc
 from __future__ import annotations
 
 import os
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +16,8 @@ from typing import Any, Callable
 import numpy as np
 import torch
 from torch import nn
+
+from .atomic import atomic_path
 
 __all__ = ["RewardModel", "RefitPlan", "FIT_MODES", "configure_torch_threads", "refit_threads", "new_reward_model",
            "buffer_arrays"]
@@ -376,17 +377,9 @@ class RewardModel:
                 "scaled": self.scaled}
 
     def save(self, path: str | Path) -> None:
-        """Atomic save (tmp file + os.replace)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        os.close(fd)
-        try:
+        """Atomic save (:func:`~iters.core.atomic.atomic_path`)."""
+        with atomic_path(path) as tmp:
             torch.save(self.state(), tmp)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
 
     @classmethod
     def load(cls, path: str | Path) -> "RewardModel":

@@ -20,6 +20,8 @@ import tarfile
 from pathlib import Path
 from typing import Any
 
+from iters.core.atomic import atomic_path
+
 __all__ = ["latest_checkpoint", "pack_run", "unpack_run", "register"]
 
 _CKPT = re.compile(r"^ckpt/iter_(\d+)/(model\.zip|replay_buffer\.pkl)$")
@@ -58,12 +60,9 @@ def pack_run(workdir: str | Path, archive: str | Path) -> dict[str, Any]:
         keep = latest_checkpoint(wd)
         files = _members(wd, keep)
         archive = Path(archive)
-        archive.parent.mkdir(parents=True, exist_ok=True)
-        tmp = archive.with_name(f".{archive.name}.tmp")
-        with tarfile.open(tmp, "w:xz") as tar:
+        with atomic_path(archive) as tmp, tarfile.open(tmp, "w:xz") as tar:
             for p in files:
                 tar.add(p, arcname=p.relative_to(wd).as_posix(), recursive=False)
-        tmp.replace(archive)
     return {"checkpoint": keep, "files": len(files), "bytes_in": sum(p.stat().st_size for p in files),
             "bytes_out": archive.stat().st_size}
 
