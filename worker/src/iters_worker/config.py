@@ -9,6 +9,7 @@ import os
 import socket
 from functools import lru_cache
 from pathlib import Path
+from iters.core.run_dir import RunDir
 from iters.settings import Settings
 
 
@@ -48,5 +49,5 @@ def worker_id() -> str:
 
 
 def run_dir(settings: Settings, run_id: int) -> Path:
-    """Artifacts of one run: checkpoints, replay buffer, B/M, R_s (``artifacts_dir/run_<id>``)."""
-    return Path(settings.artifacts_dir) / f"run_{run_id}"
+    """Artifacts of one run: checkpoints, replay buffer, B/M, R_s (:class:`iters.core.run_dir.RunDir`)."""
+    return RunDir.of(settings.artifacts_dir, run_id).root

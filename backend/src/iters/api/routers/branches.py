@@ -20,6 +20,7 @@ from iters.api.errors import ApiError, not_found, responses
 from iters.api.routers.common import RunId, iteration_out, mark_counts, owned_run, run_out
 from iters.api.schemas import BranchFamily, BranchIn, BranchRun, RevertOut, RunOut
 from iters.core.run_branch import BranchUnavailable, branch_problem, copy_run_dir
+from iters.core.run_dir import RunDir
 from iters.settings import Settings
 from iters.store import branches
 from iters.store import iterations as it_repo
@@ -31,7 +32,7 @@ router = APIRouter(tags=["branches"])
 
 def run_dir(settings: Settings, run_id: int) -> Path:
     """A run's artifact directory, as the worker names it."""
-    return Path(settings.artifacts_dir) / f"run_{run_id}"
+    return RunDir.of(settings.artifacts_dir, run_id).root
 
 
 def _refused(exc: Exception) -> ApiError:
