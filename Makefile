@@ -22,7 +22,7 @@ UI_STAMP := frontend/dist/index.html
 UI_SOURCES := $(shell find frontend/src frontend/public -type f 2>/dev/null | grep -v -E '\.(test|spec)\.' ) \
               $(wildcard frontend/index.html frontend/vite.config.* frontend/tsconfig*.json)
 
-.PHONY: install ui run dev test test-py test-ui test-e2e reproduce bench migrate clean help
+.PHONY: install ui run dev test test-py test-ui test-e2e reproduce bench docs report migrate clean help
 
 help:
 	@echo "make run        install (first time), build the UI, migrate, start API + worker on http://$(HOST):$(PORT)/"
@@ -30,6 +30,8 @@ help:
 	@echo "make dev        API with --reload + a worker (+ Vite dev server when the UI exists)"
 	@echo "make reproduce ENV=gridworld   headless ITERS with the simulated user (iters reproduce)"
 	@echo "make bench      the benchmark suite with a reduced budget ($(BENCH_FLAGS))"
+	@echo "make docs       the documentation site (MkDocs) into site/, warnings as errors"
+	@echo "make report     regenerate the benchmark results page and the reproduction report in docs/"
 
 # ---- Python -----------------------------------------------------------------------------------------
 $(STAMP): backend/pyproject.toml worker/pyproject.toml requirements/constraints.txt
@@ -77,6 +79,14 @@ reproduce: $(STAMP)
 bench: $(STAMP)
 	BENCH_FLAGS="$(BENCH_FLAGS)" bash scripts/bench.sh
 
+# ---- Docs -------------------------------------------------------------------------------------------
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+
+report: $(STAMP)
+	$(BIN)/python bench/report.py
+	$(BIN)/iters reproduce-report
+
 # ---- Test -------------------------------------------------------------------------------------------
 # Stages run in order; each runs only when its part exists; any failing stage fails `make test`.
 test: $(STAMP) $(if $(FRONTEND),$(NPM_STAMP))
@@ -92,4 +102,4 @@ test-e2e: $(STAMP) $(if $(FRONTEND),$(NPM_STAMP))
 	bash scripts/test.sh e2e
 
 clean:
-	rm -rf $(VENV) var frontend/node_modules frontend/dist
+	rm -rf $(VENV) var site frontend/node_modules frontend/dist

@@ -1,6 +1,6 @@
-"""Worker settings: the shared :class:`iters.settings.Settings` plus claim/heartbeat/retry knobs.
+"""Worker settings: the shared :class:`iters.settings.Settings` plus the worker's own, and its timings.
 
-Only infrastructure lives here (where things are, threads, timings, the steps class). How a run trains
+Only infrastructure lives here (attempts, threads, timings, the steps class). How a run trains
 is the run's own: its stored parameters (``runs.params``, :class:`iters.core.params.RunParams`), so two
 workers with different environments train a run the same way."""
 from __future__ import annotations
@@ -13,27 +13,40 @@ from iters.core.run_dir import RunDir
 from iters.settings import Settings
 
 
-class WorkerSettings(Settings):
-    """``ITERS_*`` variables; the extra ones only matter to the worker."""
+# The worker's internal timings. Deployers have no reason to change them; the tests shorten them with
+# the ITERS_* overrides below (test hooks, tests/README.md).
+HEARTBEAT_S = 5.0  # claim heartbeat; a claim goes stale after ITERS_STALE_AFTER_S (six missed beats)
+RECOVERY_INTERVAL_S = 10.0  # the worker's sweep for abandoned work (0 disables the periodic sweep)
+# Unclaimed work that did not move for this long is re-enqueued (at most once per period and claim); a
+# duplicate is a no-op, so this only bounds the extra messages of a long queue.
+REQUEUE_AFTER_S = 60.0
+PROGRESS_EVERY = 200  # the core reports progress every this many steps ...
+PROGRESS_INTERVAL_S = 1.0  # ... and the store is written at most once per interval
+RETRY_COUNTDOWN_S = 2.0  # seconds before a retry of a failed task
 
-    heartbeat_s: float = 5.0
-    # Unclaimed work that did not move for this long is re-enqueued (at most once per period and
-    # claim); a duplicate is a no-op, so this only bounds the extra messages of a long queue.
-    requeue_after_s: float = 60.0
+# Fields that are test hooks, not deployment settings (tests/README.md documents them).
+TEST_HOOKS = frozenset({"heartbeat_s", "recovery_interval_s", "requeue_after_s", "progress_every",
+                        "progress_interval_s", "retry_countdown_s", "steps"})
+
+
+class WorkerSettings(Settings):
+    """``ITERS_*`` variables; the extra ones only matter to the worker (docs/configuration.md).
+    The fields in :data:`TEST_HOOKS` default to the constants above and are overridden by tests only."""
+
     # Claims per (iteration, phase) before the iteration (and the run) is marked failed.
     max_attempts: int = 3
-    # The core reports progress every progress_every steps; at most one store write per interval.
-    progress_interval_s: float = 1.0
-    progress_every: int = 200
-    # The worker's own sweep for abandoned work (0 disables the periodic sweep; startup sweep stays).
-    recovery_interval_s: float = 10.0
     # How long a follow-up task is retried (with backoff) while the broker is unreachable; after
     # that it is noted in the store and the sweep sends it once the broker is back.
     enqueue_retry_s: float = 20.0
-    # Seconds before a retry of a failed task.
-    retry_countdown_s: float = 2.0
     # torch threads of training, summary and evaluation (how fast, never what a run learns).
     torch_threads: int = 1
+    # ---- test hooks
+    heartbeat_s: float = HEARTBEAT_S
+    requeue_after_s: float = REQUEUE_AFTER_S
+    progress_interval_s: float = PROGRESS_INTERVAL_S
+    progress_every: int = PROGRESS_EVERY
+    recovery_interval_s: float = RECOVERY_INTERVAL_S
+    retry_countdown_s: float = RETRY_COUNTDOWN_S
     # "module:Class" of the core steps (tests substitute a fake to exercise the queue machinery).
     steps: str = "iters_worker.steps:LoopSteps"
 

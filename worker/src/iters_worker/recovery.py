@@ -1,5 +1,5 @@
 """The recovery sweep of a worker's main process: on start the worker sweeps the store for abandoned
-work (a killed worker's claim) and re-enqueues it, then repeats that every ``ITERS_RECOVERY_INTERVAL_S``
+work (a killed worker's claim) and re-enqueues it, then repeats that every ``config.RECOVERY_INTERVAL_S``
 seconds. Loaded by the Celery app through ``include``; no torch.
 """
 from __future__ import annotations
