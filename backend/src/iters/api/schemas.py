@@ -313,6 +313,42 @@ class MarkIn(BaseModel):
     explanation: ExplanationIn
 
 
+class PreviewStep(BaseModel):
+    features: dict[str, float]
+    action: int
+    action_name: str
+
+
+class PreviewWindow(BaseModel):
+    """One augmented window decoded: its L steps and the final state."""
+
+    length: int
+    steps: list[PreviewStep]
+    final: dict[str, float]
+
+
+class BufferPreview(BaseModel):
+    """Algorithm 1 for this mark against the feedback buffer the submit will update."""
+
+    buffer_size: int = Field(..., description="windows stored in B now")
+    matched: int = Field(..., description="stored windows similar to the mark: each gets M + 1")
+    matched_marked: int = Field(..., description="of those, windows from earlier marks (M > 0)")
+    m_a: float = Field(..., description="the count M_A the mark's own augmented windows get")
+
+
+class MarkPreviewOut(BaseModel):
+    """What a drafted mark will add when the feedback is submitted (the worker's augmentation code)."""
+
+    p: int = Field(..., description="augmented windows the mark adds")
+    length: int = Field(..., description="the mark's L (steps)")
+    kept: list[str] = Field(..., description="what every augmented window keeps from the mark: feature names, "
+                                             "'action', or 'rule' (windows that satisfy it); the rest is random")
+    sample: list[PreviewWindow] = Field(..., description="a few of the augmented windows, decoded")
+    buffer: BufferPreview | None = Field(None, description="null when the stored buffer cannot be read")
+    buffer_note: str | None = Field(None, description="why buffer is null")
+    lmbda: float = Field(..., description="λ: the shaping adds λ·R_s per window")
+
+
 class MarkPatch(BaseModel):
     """Change a mark's trajectory, range and/or explanation (omitted fields stay)."""
 

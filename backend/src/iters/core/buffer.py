@@ -127,16 +127,20 @@ class FeedbackBuffer:
         """Apply one iteration of Algorithm 1 for this iteration's marks; returns stats.
 
         ``matched``: existing entries whose M was incremented; ``new``: windows appended;
-        ``mark_counts``: M_A given to each mark's windows. ``last_changed`` then holds the indices of
-        the rows this call appended or re-counted (what an incremental R_s refit trains on).
+        ``mark_counts``: M_A given to each mark's windows; ``matched_per_mark``: the existing entries similar
+        to each mark (one similar to several marks is in each count, and re-counted once). ``last_changed``
+        then holds the indices of the rows this call appended or re-counted (what an incremental R_s refit
+        trains on).
         """
         n_old = self._n
         old_m = self._m[:n_old]
         hit = np.zeros(n_old, dtype=bool)
         m_as: list[float] = []
+        per_mark: list[int] = []
         for mark in marks:  # a handful of marks; each is one vectorised pass over B
             sim = self.similar(mark.key_window, mark.explanation, upto=n_old)
             m_as.append(1.0 + (float(old_m[sim].max()) if sim.any() else 0.0))
+            per_mark.append(int(sim.sum()))
             hit |= sim
         self._m[:n_old][hit] += 1.0
         new = 0
@@ -144,7 +148,8 @@ class FeedbackBuffer:
             self._append(mark.windows, m_a)
             new += int(np.asarray(mark.windows).shape[0])
         self.last_changed = np.concatenate([np.flatnonzero(hit), np.arange(n_old, self._n)])
-        return {"matched": int(hit.sum()), "new": new, "mark_counts": m_as, "size": self._n}
+        return {"matched": int(hit.sum()), "new": new, "mark_counts": m_as, "matched_per_mark": per_mark,
+                "size": self._n}
 
     # --- persistence ---
     def save(self, path: str | os.PathLike) -> None:

@@ -229,7 +229,8 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, A
     rng = np.random.default_rng(_seed(c, i, 6))
     aug = augment_marks(marks, codec, c.p, rng, c.noise_std, c.rule_scope)  # MarkRejected: a mark's index
     t_aug = time.perf_counter()
-    stats = buf.add_iteration(aug) if aug else {"matched": 0, "new": 0, "mark_counts": [], "size": len(buf)}
+    stats = buf.add_iteration(aug) if aug else {"matched": 0, "new": 0, "mark_counts": [], "matched_per_mark": [],
+                                                 "size": len(buf)}
     t_buf = time.perf_counter()
     res: dict[str, Any] = {"iteration": i, "marks": len(marks), "buffer_size": len(buf), **{
         k: v for k, v in stats.items() if k != "size"}}
@@ -247,7 +248,9 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, A
         res["rs_fit"] = c.rs_fit
         keys = np.stack([a.key_window for a in aug])
         res["rs_marked_mean"] = float(rs.predict(keys).mean())
-        res["rs_augmented_mean"] = float(np.mean([rs.predict(a.windows[:256]).mean() for a in aug]))
+        # R_s over each mark's augmented windows (their first 256) after the refit, in the marks' order
+        res["rs_augmented_per_mark"] = [float(rs.predict(a.windows[:256]).mean()) for a in aug]
+        res["rs_augmented_mean"] = float(np.mean(res["rs_augmented_per_mark"]))
         unmarked = np.flatnonzero(buf.counts == 0)[:2048]  # indices: no copy of B's unmarked rows
         if len(unmarked):
             res["rs_unmarked_mean"] = float(rs.predict(buf.windows[unmarked]).mean())
