@@ -103,6 +103,28 @@ def test_two_iterations_scripted_over_rest(store, tmp_path: Path):
             pen = [st["shaping"] for st in trajs1[m0["trajectory_id"]]["steps"]]
             assert all(p is not None for p in pen) and min(pen) < 0
             assert min(pen[m0["start_step"]:m0["end_step"] + 1]) <= min(pen[:m0["start_step"]] or [0.0])
+            # iteration 1 trained with no R_s; iteration 2 shows the R_s it trained with (iteration 1's) per step
+            assert all(st["shaping_before"] is None for t in trajs1.values() for st in t["steps"])
+            before2 = [st["shaping_before"] for t in c.trajectories(run["id"], 2) for st in t["steps"]]
+            assert all(isinstance(v, float) for v in before2) and min(before2) < 0
+            # the change on each marked range, stored per mark: from no R_s (0) to the refit's penalty
+            effects = {e["mark_id"]: e for e in fb1["mark_effects"]}
+            assert set(effects) == {m["id"] for m in c.marks(run["id"], 1)}
+            e0 = effects[m0["id"]]
+            assert e0["before"] == 0.0 and e0["after"] == pytest.approx(sum(pen[m0["start_step"]:m0["end_step"] + 1]))
+            assert e0["change"] < 0
+            # per marked / unmarked step of the summary: the means of the stored per-step λ·R_s
+            ranks = {t["id"]: t["rank"] for t in trajs1.values()}
+            marked = {(ranks[m["trajectory_id"]], s) for m in c.marks(run["id"], 1)
+                      for s in range(m["start_step"], m["end_step"] + 1)}
+            split: dict[bool, list[float]] = {True: [], False: []}
+            for t in trajs1.values():
+                for j, st in enumerate(t["steps"]):
+                    split[(t["rank"], j) in marked].append(st["shaping"])
+            eff = fb1["effect"]
+            assert eff["marked_before"] == 0.0 and eff["marked_steps"] == len(split[True])
+            assert eff["marked_after"] == pytest.approx(sum(split[True]) / len(split[True]))
+            assert eff["unmarked_after"] == pytest.approx(sum(split[False]) / len(split[False]))
             # status changes, in order, for each iteration. A 50 ms poll can miss a short state (shaping, and
             # awaiting_feedback when the scripted client answers at once), so that the feedback was submitted
             # while awaiting it is checked on the stored submitted_at instead of on the sample.

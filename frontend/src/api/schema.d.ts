@@ -1150,9 +1150,14 @@ export interface components {
             train_reward: number | null;
             /**
              * Shaping
-             * @description R_s penalty at this step, once R_s exists
+             * @description λ·R_s at this step under the R_s refitted from this iteration's feedback (null until then)
              */
             shaping?: number | null;
+            /**
+             * Shaping Before
+             * @description λ·R_s at this step under the R_s this iteration trained with (null before any feedback was learned)
+             */
+            shaping_before?: number | null;
             /** Frame */
             frame: {
                 [key: string]: unknown;

@@ -4,7 +4,7 @@ import { metricName as readableMetric, metricTitle } from "../lib/metricNames";
 
 const REF_COLORS: Record<string, string> = { M_env: "#64748b", M_true: "#16a34a" };
 
-function Panel({ title, children, empty }: { title: string; children: React.ReactElement; empty?: boolean }) {
+export function Panel({ title, children, empty }: { title: string; children: React.ReactElement; empty?: boolean }) {
   return (
     <div className="chart-panel">
       <h4>{title}</h4>

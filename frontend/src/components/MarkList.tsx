@@ -1,4 +1,5 @@
 import type { Mark, Trajectory } from "../api/types";
+import { fmtShaping, signed, type MarkEffect } from "../lib/feedbackEffect";
 import { describeExplanation } from "./ExplanationEditor";
 import { ErrorNote } from "./StatusBadge";
 
@@ -6,6 +7,8 @@ export interface MarkListProps {
   marks: Mark[];
   trajectories: Trajectory[];
   selectedId: number | null;
+  /** after the refit: λ·R_s on each mark's steps before and after, by mark id */
+  effects?: Map<number, MarkEffect>;
   editable: boolean;
   error?: string | null;
   onDismissError?: () => void;
@@ -15,7 +18,7 @@ export interface MarkListProps {
 }
 
 /** The iteration's marks, numbered; a click selects one (it is edited in the mark panel, never copied). */
-export function MarkList({ marks, trajectories, selectedId, editable, error, onDismissError, onSelect, onRemove }: MarkListProps) {
+export function MarkList({ marks, trajectories, selectedId, effects, editable, error, onDismissError, onSelect, onRemove }: MarkListProps) {
   return (
     <section className="card marks-list" aria-label="Marks">
       <h3>Marks ({marks.length})</h3>
@@ -25,6 +28,7 @@ export function MarkList({ marks, trajectories, selectedId, editable, error, onD
         {marks.map((m, i) => {
           const t = trajectories.find((x) => x.id === m.trajectory_id);
           const active = selectedId === m.id;
+          const eff = effects?.get(m.id);
           return (
             <li key={m.id} className={"mark-item" + (active ? " active" : "")} data-mark-id={m.id}>
               <button type="button" className="mark-body" onClick={() => onSelect(m)} aria-pressed={active} data-review-keys="true">
@@ -32,6 +36,11 @@ export function MarkList({ marks, trajectories, selectedId, editable, error, onD
                   Mark {i + 1} · trajectory #{t ? t.rank + 1 : "?"} · steps {m.start_step}–{m.end_step}
                 </span>
                 <span className="small">{describeExplanation(m.explanation)}</span>
+                {eff && (
+                  <span className="small mono mark-effect" data-testid="mark-effect" title="Σ λ·R_s over the marked steps: under the R_s the iteration trained with → under the one refitted from the marks">
+                    λ·R_s on these {eff.steps} steps: {fmtShaping(eff.before)} → {fmtShaping(eff.after)} ({signed(eff.after - eff.before, 3)})
+                  </span>
+                )}
                 {m.status === "rejected" && (
                   <span className="small danger-text" role="note" data-testid="mark-rejected">
                     Not used: {m.reason}. Edit or remove this mark, then submit again.

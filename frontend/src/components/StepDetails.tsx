@@ -29,9 +29,15 @@ export function StepDetails({ env, step, prev, index, event }: { env: EnvInfo; s
             <b className="mono">{fmt(step.train_reward)}</b>
           </>
         )}
+        {typeof step.shaping_before === "number" && (
+          <>
+            <span title="Under the R_s this iteration trained with">λ·R_s in force</span>
+            <b className="mono danger-text" data-testid="shaping-before-value">{fmt(step.shaping_before)}</b>
+          </>
+        )}
         {typeof step.shaping === "number" && (
           <>
-            <span>shaping λ·R_s</span>
+            <span title="Under the R_s refitted from this iteration's marks">λ·R_s after the refit</span>
             <b className="mono danger-text" data-testid="shaping-value">{fmt(step.shaping)}</b>
           </>
         )}

@@ -33,7 +33,10 @@ export interface TimelineProps {
   selectedMarkId?: number | null;
   onMarkClick?: (id: number) => void;
   highlights?: number[];
+  /** λ·R_s per step under the R_s refitted from this iteration's feedback (after a submit) */
   shaping?: (number | null | undefined)[];
+  /** λ·R_s per step under the R_s the iteration trained with (the one in force while marking) */
+  shapingBefore?: (number | null | undefined)[];
   lanes?: TimelineLanes;
   /** a message about the l limit from the keyboard, shown as the mouse's own */
   limitNote?: string | null;
@@ -57,11 +60,12 @@ type Drag = { anchor: number; kind: "new" | "resize" };
  * The step timeline of one trajectory, edited like a video labeller: click to seek, drag to select
  * a range of at most `maxLen` steps, Shift-click to extend the range, drag its edges to resize it
  * (the l limit is applied the same way as for the keys, with the same message). Lanes show the
- * action, R_env, λ·R_s (when the iteration has it) and task events of every step; hovering a step
+ * action, R_env, λ·R_s (under the R_s in force, and after a submit under the refitted one, on one colour
+ * scale) and task events of every step; hovering a step
  * tells its details. Marks are drawn below; a click selects one.
  */
 export function Timeline(props: TimelineProps) {
-  const { length, maxLen, current, selection, onSelect, onSeek, marks = [], highlights = [], shaping, lanes = {} } = props;
+  const { length, maxLen, current, selection, onSelect, onSeek, marks = [], highlights = [], shaping, shapingBefore, lanes = {} } = props;
   const drag = useRef<Drag | null>(null);
   const [dragging, setDragging] = useState(false);
   const [clamped, setClamped] = useState(false);
@@ -120,8 +124,10 @@ export function Timeline(props: TimelineProps) {
   };
 
   const cols = { gridTemplateColumns: `repeat(${length}, minmax(0, 1fr))` };
-  const maxShaping = shaping ? Math.max(1e-9, ...shaping.map((v) => (typeof v === "number" ? Math.abs(v) : 0))) : 1;
+  // one scale for both lanes, so the change of a step's colour is the change of its penalty
+  const maxShaping = Math.max(1e-9, ...[...(shaping ?? []), ...(shapingBefore ?? [])].map((v) => (typeof v === "number" ? Math.abs(v) : 0)));
   const hasShaping = !!shaping && shaping.some((v) => typeof v === "number");
+  const hasBefore = !!shapingBefore && shapingBefore.some((v) => typeof v === "number");
   const maxReward = lanes.rewards ? Math.max(1e-9, ...lanes.rewards.map((v) => (typeof v === "number" ? Math.abs(v) : 0))) : 1;
   const hasEvents = !!lanes.events && lanes.events.some((e) => e);
   const cells = Array.from({ length }, (_, i) => i);
@@ -134,8 +140,11 @@ export function Timeline(props: TimelineProps) {
     if (a) parts.push(`action ${a.name} (= ${a.value})`);
     const r = lanes.rewards?.[i];
     if (typeof r === "number") parts.push(`R_env ${r.toFixed(3)}`);
+    const b = shapingBefore?.[i];
     const s = shaping?.[i];
-    if (typeof s === "number") parts.push(`λ·R_s ${s.toFixed(3)}`);
+    if (typeof b === "number" && typeof s === "number") parts.push(`λ·R_s ${b.toFixed(3)} → ${s.toFixed(3)} after the refit`);
+    else if (typeof s === "number") parts.push(`λ·R_s ${s.toFixed(3)} after the refit`);
+    else if (typeof b === "number") parts.push(`λ·R_s ${b.toFixed(3)}`);
     const ev = lanes.events?.[i];
     if (ev) parts.push(EVENT_LABEL[ev]);
     if (hl.has(i)) parts.push("rule matches");
@@ -198,16 +207,29 @@ export function Timeline(props: TimelineProps) {
             <div key={i} className="tl-lane-cell" style={{ background: rewardColor(lanes.rewards![i], maxReward) }} onMouseOver={() => over(i)} onMouseDown={(e) => down(i, e)} />
           )),
         )}
+      {hasBefore &&
+        lane(
+          hasShaping ? "λ·R_s before" : "λ·R_s",
+          "Shaping penalty λ·R_s per step under the R_s this iteration trained with (darker = stronger penalty)",
+          "shaping-before-strip",
+          cells.map((i) => {
+            const v = shapingBefore![i];
+            const a = typeof v === "number" ? Math.min(1, Math.abs(v) / maxShaping) : 0;
+            return (
+              <div key={i} className="tl-shape" data-value={typeof v === "number" ? v : undefined} style={{ background: `rgba(220, 38, 38, ${0.08 + 0.8 * a})` }} onMouseOver={() => over(i)} onMouseDown={(e) => down(i, e)} />
+            );
+          }),
+        )}
       {hasShaping &&
         lane(
-          "λ·R_s",
-          "Shaping penalty λ·R_s per step (darker = stronger penalty)",
+          hasBefore ? "λ·R_s after" : "λ·R_s",
+          "Shaping penalty λ·R_s per step under the R_s refitted from this iteration's marks (darker = stronger penalty)",
           "shaping-strip",
           cells.map((i) => {
             const v = shaping![i];
             const a = typeof v === "number" ? Math.min(1, Math.abs(v) / maxShaping) : 0;
             return (
-              <div key={i} className="tl-shape" style={{ background: `rgba(220, 38, 38, ${0.08 + 0.8 * a})` }} onMouseOver={() => over(i)} onMouseDown={(e) => down(i, e)} />
+              <div key={i} className="tl-shape" data-value={typeof v === "number" ? v : undefined} style={{ background: `rgba(220, 38, 38, ${0.08 + 0.8 * a})` }} onMouseOver={() => over(i)} onMouseDown={(e) => down(i, e)} />
             );
           }),
         )}
@@ -272,7 +294,7 @@ export function Timeline(props: TimelineProps) {
             Range {selection.start}–{selection.end} · {rangeLength(selection)} of at most {maxLen} steps
           </span>
         ) : props.disabled ? (
-          <span className="muted">Click to jump to a step.{hasShaping ? " Red lane: shaping penalty λ·R_s per step (darker = stronger)." : ""}</span>
+          <span className="muted">Click to jump to a step.{hasShaping || hasBefore ? " Red lane: shaping penalty λ·R_s per step (darker = stronger)." : ""}</span>
         ) : (
           <span className="muted">Drag on the timeline or press [ and ] to select up to {maxLen} steps; Shift-click extends, the edges resize.</span>
         )}

@@ -3,16 +3,20 @@ import { api } from "../api/client";
 import { errorText } from "../api/errors";
 import type { EnvInfo, Mark, Trajectory } from "../api/types";
 import { describeExplanation, draftProblem, toExplanation } from "../components/ExplanationEditor";
+import { FeedbackOutcome } from "../components/FeedbackOutcome";
 import { MarkList } from "../components/MarkList";
 import { MarkPanel } from "../components/MarkPanel";
+import { RefitPenalties } from "../components/AugmentationPreview";
 import { Player } from "../components/Player";
 import type { RuleState } from "../components/RuleInput";
 import { ErrorNote, ProgressBar, StatusBadge } from "../components/StatusBadge";
+import { ShapingSummary } from "../components/ShapingSummary";
 import { actionLabel, StepDetails } from "../components/StepDetails";
 import { limitMessage, Timeline } from "../components/Timeline";
 import { TrajectoryList } from "../components/TrajectoryList";
+import { markEffects } from "../lib/feedbackEffect";
 import { withEndL, withStartL, type Limited, type Range } from "../lib/range";
-import { href, navigate } from "../lib/router";
+import { href } from "../lib/router";
 import { canResume, readOnlyReason, shownIterationStatus } from "../lib/runState";
 import { stepEvents } from "../lib/stepEvents";
 import { useAsync } from "../lib/useAsync";
@@ -178,7 +182,11 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
     try {
       await api.submit(runId, iteration);
       marks.clearHistory();
-      navigate(href.run(runId));
+      // stay here: the page follows the refit and shows what it changed on the marked steps
+      md.stopEdit();
+      setNotice("Submitted: R_s is being refitted from your marks.");
+      void it.reload();
+      void run.reload();
     } catch (e) {
       setSubmitError(errorText(e));
     } finally {
@@ -246,7 +254,10 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
   const r = run.data;
   const step = traj?.steps[play.current];
   const shaping = traj?.steps.map((s) => s.shaping);
+  const shapingBefore = traj?.steps.map((s) => s.shaping_before);
   const hasShaping = !!shaping?.some((v) => typeof v === "number");
+  const effects = markEffects(it.data);
+  const submitted = it.data.status === "shaping" || (it.data.status === "done" && !!it.data.submitted_at);
   const events = traj ? stepEvents(traj) : [];
   const selectedActions = selection && traj ? traj.steps.slice(selection.start, selection.end + 1).map((s) => actionLabel(env, s.action, s.action_name)) : [];
   const trajMarks = marks.marks.filter((m) => traj && m.trajectory_id === traj.id);
@@ -300,7 +311,7 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
       {readOnly && (
         <p className={"read-only-note small" + (r.status === "stopped" || r.status === "failed" ? " warn" : " muted")} data-testid="review-read-only" role="note">
           {readOnly}
-          {hasShaping && " The red λ·R_s lane under the timeline shows the shaping penalty R_s learned from the feedback."}
+          {hasShaping && " The red λ·R_s lanes under the timeline show the shaping penalty before and after R_s was refitted from the feedback."}
         </p>
       )}
       {it.data.status === "training" && r.status !== "stopped" && (
@@ -310,6 +321,7 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
         </div>
       )}
       <ErrorNote error={loadError} />
+      {submitted && <FeedbackOutcome runId={runId} iteration={it.data} last={isLast} nextReady={r.status === "awaiting_feedback" && r.current_iteration > iteration} />}
       {it.data.status === "failed" && <ErrorNote error={`This iteration failed${it.data.last_error ? `: ${it.data.last_error}` : "."}`} />}
       {list.length > 0 && traj && (
         <div className="review-grid">
@@ -346,6 +358,7 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
               }}
               highlights={highlights}
               shaping={shaping}
+              shapingBefore={shapingBefore}
               lanes={{
                 actions: traj.steps.map((s) => ({ value: s.action, name: actionLabel(env, s.action, s.action_name) })),
                 rewards: traj.steps.map((s) => s.env_reward),
@@ -355,6 +368,7 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
               limitNote={limitNote}
               disabled={!editable}
             />
+            <ShapingSummary trajectory={traj} lmbda={r.lmbda} />
             <p className="keys muted small">
               <kbd>space</kbd> play/pause · <kbd>←</kbd>
               <kbd>→</kbd> step · <kbd>Home</kbd> <kbd>End</kbd> first/last
@@ -386,6 +400,11 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
               onDismissError={() => setMarkError(null)}
               notice={notice}
               onSave={() => void saveMark()}
+              preview={{
+                runId,
+                iteration,
+                mark: !problem && selection ? { trajectory_id: traj.id, start_step: selection.start, end_step: selection.end, explanation: toExplanation(d) } : null,
+              }}
               onCancelEdit={() => {
                 md.stopEdit();
                 setSel(null);
@@ -400,12 +419,14 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
               marks={marks.marks}
               trajectories={list}
               selectedId={md.editingId}
+              effects={effects}
               editable={editable}
               error={listError || marks.error}
               onDismissError={() => setListError(null)}
               onSelect={selectMark}
               onRemove={(m) => void removeMark(m)}
             />
+            <RefitPenalties iteration={it.data} marks={marks.marks} lmbda={r.lmbda} />
           </aside>
           {step && (
             <section className="card step-card">

@@ -141,11 +141,62 @@ describe("ReviewPage marking", () => {
 
   it("submits with zero marks", async () => {
     await renderPage();
+    const reads = vi.mocked(api.getIteration).mock.calls.length;
     await act(async () => {
       fireEvent.click(screen.getByTestId("submit"));
     });
     expect(api.submit).toHaveBeenCalledWith(7, 1);
-    expect(window.location.hash).toBe("#/runs/7");
+    // the page stays to show the refit; it reads the iteration again
+    expect(window.location.hash).not.toBe("#/runs/7");
+    expect(vi.mocked(api.getIteration).mock.calls.length).toBeGreaterThan(reads);
+    expect(screen.getByText("Submitted: R_s is being refitted from your marks.")).toBeInTheDocument();
+  });
+
+  it("the current iteration shows λ·R_s in force per step and the shaped return", async () => {
+    const t = makeTrajectory(101, 0, 6);
+    t.steps.forEach((st, i) => (st.shaping_before = i === 2 ? -0.5 : -0.1));
+    vi.mocked(api.listTrajectories).mockResolvedValue([t]);
+    try {
+      await renderPage();
+      expect(screen.getByTestId("shaping-before-strip").children).toHaveLength(6);
+      expect(screen.queryByTestId("shaping-strip")).toBeNull();
+      // R_env −3 (every other step −1), λ·Σ R_s −1.0
+      expect(screen.getByTestId("shaped-return")).toHaveTextContent("R_env −3.00 · λ·Σ R_s −1.000 · shaped return −4.000");
+      key("ArrowRight");
+      key("ArrowRight");
+      expect(screen.getByTestId("shaping-before-value")).toHaveTextContent("-0.500");
+      expect(screen.getByTestId("submit")).toBeEnabled();
+    } finally {
+      vi.mocked(api.listTrajectories).mockResolvedValue([makeTrajectory(101, 0, 20), makeTrajectory(102, 1, 12)]);
+    }
+  });
+
+  it("after the refit: both λ·R_s lanes, the change per mark and what the feedback did", async () => {
+    const t = makeTrajectory(101, 0, 6);
+    t.steps.forEach((st, i) => {
+      st.shaping_before = -0.1;
+      st.shaping = i >= 2 && i <= 3 ? -0.9 : -0.1;
+    });
+    state.marks = [makeMark(5, { trajectory_id: 101, start_step: 2, end_step: 3, explanation: { kind: "action" } })];
+    const feedback = {
+      mark_effects: [{ mark_id: 5, rank: 0, start: 2, end: 3, steps: 2, before: -0.2, after: -1.8, change: -1.6 }],
+      effect: { marked_steps: 2, unmarked_steps: 4, marked_before: -0.1, marked_after: -0.9, unmarked_before: -0.1, unmarked_after: -0.1, shaped_return_before: -3.6, shaped_return_after: -5.2 },
+    };
+    vi.mocked(api.getIteration).mockResolvedValue({ ...iteration, status: "done", submitted_at: iteration.created_at, metrics: { feedback } });
+    vi.mocked(api.listTrajectories).mockResolvedValue([t]);
+    try {
+      await renderPage();
+      expect(screen.getByTestId("shaping-before-strip").children).toHaveLength(6);
+      expect(screen.getByTestId("shaping-strip").children).toHaveLength(6);
+      expect(screen.getByTestId("mark-effect")).toHaveTextContent("λ·R_s on these 2 steps: −0.200 → −1.800 (−1.600)");
+      expect(screen.getByTestId("effect-marked")).toHaveTextContent("marked steps (2): −0.100 → −0.900 (−0.800)");
+      expect(screen.getByTestId("effect-unmarked")).toHaveTextContent("unmarked steps: −0.100 → −0.100 (±0.000)");
+      expect(screen.getByTestId("shaped-return-after")).toHaveTextContent("λ·Σ R_s −2.200");
+    } finally {
+      state.marks = [];
+      vi.mocked(api.getIteration).mockResolvedValue(iteration);
+      vi.mocked(api.listTrajectories).mockResolvedValue([makeTrajectory(101, 0, 20), makeTrajectory(102, 1, 12)]);
+    }
   });
 
   it("a submitted iteration is read-only and shows the shaping penalty per step", async () => {

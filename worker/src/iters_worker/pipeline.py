@@ -36,6 +36,7 @@ from iters.store.models import RUN_TERMINAL, Run
 from iters_worker import store_ops as ops
 from iters.settings import Settings
 from iters_worker.config import WorkerSettings, run_dir
+from iters_worker.feedback_effect import MarkedRange, iteration_effect, mark_effects
 
 log = logging.getLogger("iters_worker")
 
@@ -286,12 +287,18 @@ def train_iteration(ctx: Context, run_id: int, i: int) -> list[NextTask]:
         t_eval = time.perf_counter() - t0
         task = ctx.steps.task(run.env)
         t0 = time.perf_counter()
+        in_force = _shaping_in_force(ctx, cfg, i, trajs)
+        t_in_force = time.perf_counter() - t0
+        t0 = time.perf_counter()
         with _session(ctx) as s:
             ops.ensure_held(s, claim)  # a worker that lost its claim must not replace the summary
             its.save_summary(s, run_id, i, trajs, task.feature_names, task.actions,
-                             metrics=[task.metrics(t) for t in trajs])
+                             metrics=[task.metrics(t) for t in trajs], commit=False)
+            for rank, pen in enumerate(in_force or []):
+                its.set_trajectory_shaping(s, run_id, i, rank, pen, field="shaping_before", commit=False)
+            s.commit()
         timings = {"train_s": t_train - store_s[0], "train_cpu_s": c_train, "progress_writes_s": store_s[0],
-                   "unroll_s": t_unroll, "evaluate_s": t_eval,
+                   "unroll_s": t_unroll, "evaluate_s": t_eval, "shaping_in_force_s": t_in_force,
                    "store_summary_s": time.perf_counter() - t0}
         auto_marks: list[dict[str, Any]] | None = None
         if run.auto:
@@ -343,6 +350,10 @@ def apply_feedback(ctx: Context, run_id: int, i: int) -> list[NextTask]:
         t0 = time.perf_counter()
         shaping_fn = getattr(ctx.steps, "shaping", None)
         penalties = shaping_fn(cfg, i, trajs) if shaping_fn is not None else None
+        before = _shaping_in_force(ctx, cfg, i, trajs)
+        ranges = [MarkedRange(mid, sp.trajectory, sp.start, sp.end) for mid, sp in zip(mark_ids, specs)]
+        effect = {"mark_effects": mark_effects(ranges, before, penalties),
+                  "effect": iteration_effect([t.env_rewards for t in trajs], ranges, before, penalties)}
         t_shaping = time.perf_counter() - t0
         _check_active(ctx, claim, hb)
         finished = i >= run.n
@@ -352,7 +363,8 @@ def apply_feedback(ctx: Context, run_id: int, i: int) -> list[NextTask]:
                 its.set_trajectory_shaping(s, run_id, i, rank, pen, commit=False)
             its.set_mark_status(s, mark_ids, "applied", commit=False)
             ops.record(s, claim, status="done",
-                       metrics={"feedback": {**_jsonable(stats), "marks": len(specs), "author_ids": authors}},
+                       metrics={"feedback": {**_jsonable(stats), **_jsonable(effect), "marks": len(specs),
+                                              "author_ids": authors}},
                        timings={"feedback_s": t_fb, "feedback_cpu_s": c_fb, "shaping_preview_s": t_shaping, "store_read_s": t_read},
                        phase_done=True)
             if finished:
@@ -434,6 +446,12 @@ def remove_run_files(settings: Settings, run_id: int, session_factory: sessionma
 
 
 # ---- helpers -------------------------------------------------------------------------------
+def _shaping_in_force(ctx: Context, cfg: Any, i: int, trajs: Sequence[Trajectory]) -> list[list[float]] | None:
+    """λ·R_s per step under the R_s iteration i trained with, when the steps can tell (None: no R_s yet)."""
+    fn = getattr(ctx.steps, "shaping_in_force", None)
+    return fn(cfg, i, trajs) if fn is not None else None
+
+
 def row_to_trajectory(row: Any, feature_names: Sequence[str]) -> Trajectory:
     """A stored TrajectoryRow back to spec.Trajectory (what the user saw is what is learned from)."""
     from iters.client.simulate import trajectory_from_api

@@ -78,20 +78,22 @@ class LoopSteps:
         return self.loop.apply_feedback(cfg, i, marks)
 
     def shaping(self, cfg: Any, i: int, trajs: Sequence[Trajectory]) -> list[list[float]] | None:
-        """λ·Σ_L R_s per step of ``trajs`` under the R_s fitted by iteration i's feedback (None if
+        """λ·Σ_L R_s per step of ``trajs`` under the R_s in force after iteration i's feedback (None if
         no R_s exists yet): what R_s learned, shown on the trajectories the user reviewed."""
-        from iters.core.reward_model import RewardModel
+        return self._shaping_under(cfg, self.loop.reward_model_in_force(cfg, i + 1), trajs)
+
+    def shaping_in_force(self, cfg: Any, i: int, trajs: Sequence[Trajectory]) -> list[list[float]] | None:
+        """λ·Σ_L R_s per step of ``trajs`` under the R_s chunk i trained with (None before any feedback
+        was learned): the penalty the user sees while marking iteration i."""
+        return self._shaping_under(cfg, self.loop.reward_model_in_force(cfg, i), trajs)
+
+    def _shaping_under(self, cfg: Any, rs: Any, trajs: Sequence[Trajectory]) -> list[list[float]] | None:
+        # the same padding draws (seed) for every R_s, so two R_s compare on the same windows
         from iters.core.shaping import trajectory_shaping
 
-        c = cfg.resolved()
-        path = Path(c.workdir) / "feedback" / f"iter_{i}" / "rs.pt"
-        if not path.exists():
+        if rs is None:
             return None
-        rs = RewardModel.load(path)
+        c = cfg.resolved()
         task = self.task(c.env)
-        out = []
-        for t in trajs:
-            vals = trajectory_shaping(task, c.l, rs, c.lmbda, t.states, t.actions, seed=c.seed)
-            out.append([float(v) for v in vals])
-        return out
-
+        return [[float(v) for v in trajectory_shaping(task, c.l, rs, c.lmbda, t.states, t.actions, seed=c.seed)]
+                for t in trajs]

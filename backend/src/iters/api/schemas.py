@@ -248,7 +248,10 @@ class StepOut(BaseModel):
     env_reward: float | None = Field(..., description="null if NaN")
     true_reward: float | None
     train_reward: float | None = Field(..., description="null if NaN (e.g. a diverged R_s)")
-    shaping: float | None = Field(None, description="R_s penalty at this step, once R_s exists")
+    shaping: float | None = Field(None, description="λ·R_s at this step under the R_s refitted from this "
+                                                    "iteration's feedback (null until then)")
+    shaping_before: float | None = Field(None, description="λ·R_s at this step under the R_s this iteration "
+                                                           "trained with (null before any feedback was learned)")
     frame: dict[str, Any] | None
 
 

@@ -103,6 +103,12 @@ def _reward_model_before(wd: Path, i: int) -> RewardModel | None:
     return None
 
 
+def reward_model_in_force(cfg: RunConfig, i: int) -> RewardModel | None:
+    """R_s that chunk i trains with (the latest one fitted by the feedback of an iteration < i); None
+    before any feedback was learned. ``i + 1`` gives the R_s after iteration i's feedback."""
+    return _reward_model_before(Path(cfg.resolved().workdir), i)
+
+
 def _seed(c: RunConfig, i: int, salt: int) -> int:
     return int(c.seed) * 1_000_003 + i * 1009 + salt
 

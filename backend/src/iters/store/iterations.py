@@ -282,6 +282,7 @@ def trajectory_record(
             "true_reward": true_r[t],
             "train_reward": _num(train_r[t]),
             "shaping": _num(shaping[t]) if shaping is not None and t < len(shaping) else None,
+            "shaping_before": None,
             "frame": _jsonable(frames[t]) if t < len(frames) else None,
         })
     final = {
@@ -354,10 +355,17 @@ def save_summary(
     return rows
 
 
+SHAPING_FIELDS = ("shaping", "shaping_before")
+
+
 def set_trajectory_shaping(
-    session: Session, run_id: int, index: int, rank: int, shaping: Sequence[float], commit: bool = True
+    session: Session, run_id: int, index: int, rank: int, shaping: Sequence[float], commit: bool = True,
+    field: str = "shaping",
 ) -> bool:
-    """Store R_s's per-step shaping penalty on one summary trajectory (once R_s exists)."""
+    """Store λ·R_s per step on one summary trajectory (once R_s exists): ``shaping`` under the R_s
+    refitted from the iteration's feedback, ``shaping_before`` under the one the iteration trained with."""
+    if field not in SHAPING_FIELDS:
+        raise ValueError(f"unknown shaping field {field!r}")
     it = get_iteration(session, run_id, index)
     if it is None:
         return False
@@ -368,7 +376,7 @@ def set_trajectory_shaping(
         return False
     steps = [dict(s) for s in row.steps]
     for t, s in enumerate(steps):
-        s["shaping"] = _num(shaping[t]) if t < len(shaping) else None
+        s[field] = _num(shaping[t]) if t < len(shaping) else None
     row.steps = steps
     it.summary_version = (it.summary_version or 0) + 1
     session.flush()
