@@ -8,6 +8,7 @@ import sys
 # module -> it defines ``register(subparsers)``; imported lazily so ``iters --help`` stays fast.
 SUBCOMMAND_MODULES = (
     "iters.core.reproduce",  # iters reproduce ...   (headless ITERS with simulated users, plots)
+    "iters.core.reproduce_report",  # iters reproduce-report (docs/reproduction.md from the results files)
     "iters.core.run_archive",  # iters run-archive pack|unpack (carry a stopped run to another machine)
     "iters.client.simulate",  # iters simulate --run ID (scripted feedback over REST)
     "iters.serve",  # iters serve / iters migrate
