@@ -16,7 +16,6 @@ BENCH_FLAGS ?= --quick
 
 T0 := $(shell date +%s)
 SINCE = [make +$$(( $$(date +%s) - $(T0) ))s]
-FRONTEND := $(wildcard frontend/package.json)
 NPM_STAMP := frontend/node_modules/.iters-npm-installed
 UI_STAMP := frontend/dist/index.html
 UI_SOURCES := $(shell find frontend/src frontend/public -type f 2>/dev/null | grep -v -E '\.(test|spec)\.' ) \
@@ -27,7 +26,7 @@ UI_SOURCES := $(shell find frontend/src frontend/public -type f 2>/dev/null | gr
 help:
 	@echo "make run        install (first time), build the UI, migrate, start API + worker on http://$(HOST):$(PORT)/"
 	@echo "make test       every test: Python (SQLite, PostgreSQL, Redis), UI component tests, browser e2e"
-	@echo "make dev        API with --reload + a worker (+ Vite dev server when the UI exists)"
+	@echo "make dev        API with --reload + a worker (+ Vite dev server)"
 	@echo "make reproduce ENV=gridworld   headless ITERS with the simulated user (iters reproduce)"
 	@echo "make bench      the benchmark suite with a reduced budget ($(BENCH_FLAGS))"
 	@echo "make docs       the documentation site (MkDocs) into site/, warnings as errors"
@@ -45,10 +44,9 @@ $(STAMP): backend/pyproject.toml worker/pyproject.toml requirements/constraints.
 install: $(STAMP)
 
 # ---- UI ---------------------------------------------------------------------------------------------
-ifneq ($(FRONTEND),)
-$(NPM_STAMP): frontend/package.json $(wildcard frontend/package-lock.json)
+$(NPM_STAMP): frontend/package.json frontend/package-lock.json
 	@echo "$(SINCE) installing npm packages"
-	cd frontend && if [ -f package-lock.json ]; then npm ci --no-audit --no-fund; else npm install --no-audit --no-fund; fi
+	cd frontend && npm ci --no-audit --no-fund
 	@touch $(NPM_STAMP)
 
 $(UI_STAMP): $(NPM_STAMP) $(UI_SOURCES)
@@ -58,10 +56,6 @@ $(UI_STAMP): $(NPM_STAMP) $(UI_SOURCES)
 	@echo "$(SINCE) UI built"
 
 ui: $(UI_STAMP)
-else
-ui:
-	@echo "frontend/package.json is not there yet: skipping the UI build (the API is served alone)"
-endif
 
 # ---- Run --------------------------------------------------------------------------------------------
 migrate: $(STAMP)
@@ -71,7 +65,7 @@ run: $(STAMP) ui
 	ITERS_RUN_T0=$(T0) $(BIN)/python scripts/run_local.py --host $(HOST) --port $(PORT)
 
 dev: $(STAMP)
-	$(BIN)/python scripts/run_local.py --host $(HOST) --port $(PORT) --reload $(if $(FRONTEND),--vite)
+	$(BIN)/python scripts/run_local.py --host $(HOST) --port $(PORT) --reload --vite
 
 reproduce: $(STAMP)
 	$(BIN)/iters reproduce --env $(ENV) $(REPRO_ARGS)
@@ -88,17 +82,17 @@ report: $(STAMP)
 	$(BIN)/iters reproduce-report
 
 # ---- Test -------------------------------------------------------------------------------------------
-# Stages run in order; each runs only when its part exists; any failing stage fails `make test`.
-test: $(STAMP) $(if $(FRONTEND),$(NPM_STAMP))
+# Stages run in order; any failing stage fails `make test`.
+test: $(STAMP) $(NPM_STAMP)
 	bash scripts/test.sh all
 
 test-py: $(STAMP)
 	bash scripts/test.sh py
 
-test-ui: $(STAMP) $(if $(FRONTEND),$(NPM_STAMP))
+test-ui: $(STAMP) $(NPM_STAMP)
 	bash scripts/test.sh ui
 
-test-e2e: $(STAMP) $(if $(FRONTEND),$(NPM_STAMP))
+test-e2e: $(STAMP) $(NPM_STAMP)
 	bash scripts/test.sh e2e
 
 clean:

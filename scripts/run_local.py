@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import ctypes
-import importlib.util
 import json
 import os
 import shutil
@@ -208,15 +207,12 @@ def main(argv: list[str] | None = None) -> int:
     serve = iters + ["serve"] + (["--reload"] if args.reload else [])
     sup.start("api", serve, env)
     if not args.no_worker:
-        if importlib.util.find_spec("iters_worker.app") is None:
-            log("worker: iters_worker.app is not there yet; running the API alone")
-        else:
-            for i in range(args.workers):
-                name = f"worker{i + 1}" if args.workers > 1 else "worker"
-                sup.start(name, [sys.executable, "-m", "celery", "-A", "iters_worker.app", "worker",
-                                 "--loglevel=INFO", f"--concurrency={args.concurrency}",
-                                 f"--hostname={name}@%h", "-Q", "training"], env, restart=True)
-    if args.vite and (ROOT / "frontend" / "package.json").is_file():
+        for i in range(args.workers):
+            name = f"worker{i + 1}" if args.workers > 1 else "worker"
+            sup.start(name, [sys.executable, "-m", "celery", "-A", "iters_worker.app", "worker",
+                             "--loglevel=INFO", f"--concurrency={args.concurrency}",
+                             f"--hostname={name}@%h", "-Q", "training"], env, restart=True)
+    if args.vite:
         sup.start("vite", ["npm", "run", "dev", "--", "--host", "127.0.0.1", "--port", "5173", "--strictPort"],
                   dict(env, ITERS_API_URL=f"http://{args.host}:{args.port}"), cwd=ROOT / "frontend")
 

@@ -1,8 +1,7 @@
 #!/usr/bin/env bash
 # The stages of `make test`. Usage: scripts/test.sh [all|py|ui|e2e]
 # (a subset of pytest: PYTEST_PATHS=tests/deploy PYTEST_ARGS="-k compose")
-# Each stage runs only when its part exists (and says so otherwise). Every stage runs even when an
-# earlier one failed; the exit code is non-zero when any stage failed.
+# Every stage runs even when an earlier one failed; the exit code is non-zero when any stage failed.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 WHAT="${1:-all}"
@@ -22,11 +21,6 @@ stage() {  # stage NAME CMD... : run, time and record
   local dt=$(( $(date +%s) - t0 ))
   if [ $rc -eq 0 ]; then RESULTS+=("PASS  $name (${dt}s)"); else RESULTS+=("FAIL  $name (exit $rc, ${dt}s)"); FAILED=1; fi
 }
-skip() { echo; echo "---- skipping $1: $2"; RESULTS+=("SKIP  $1: $2"); }
-
-has_npm_script() {  # has_npm_script NAME
-  [ -f frontend/package.json ] && node -e "process.exit((require('./frontend/package.json').scripts||{})['$1']?0:1)"
-}
 
 apt_install() {  # apt_install PKG... (only as root with apt-get; never fails the run)
   if [ "$(id -u)" != 0 ] || ! command -v apt-get >/dev/null; then
@@ -41,7 +35,7 @@ apt_install() {  # apt_install PKG... (only as root with apt-get; never fails th
 
 ensure_tools() {
   command -v docker-compose >/dev/null || apt_install docker-compose
-  if has_npm_script e2e && ! command -v chromium >/dev/null && ! command -v chromium-browser >/dev/null; then
+  if ! command -v chromium >/dev/null && ! command -v chromium-browser >/dev/null; then
     apt_install chromium
   fi
 }
@@ -68,19 +62,9 @@ e2e_tests() {
 case "$WHAT" in all|py|e2e) ensure_tools ;; esac
 case "$WHAT" in all|py) bash scripts/ensure-services.sh ;; esac
 
-if [ "$WHAT" = all ] || [ "$WHAT" = py ]; then
-  if [ -n "$(find tests -name 'test_*.py' -print -quit 2>/dev/null)" ]; then stage "python (pytest tests/)" py_tests
-  else skip "python" "no test files under tests/ yet"; fi
-fi
-if [ "$WHAT" = all ] || [ "$WHAT" = ui ]; then
-  if has_npm_script test; then stage "ui component tests (npm test)" ui_tests
-  else skip "ui component tests" "frontend/package.json has no \"test\" script yet"; fi
-fi
-if [ "$WHAT" = all ] || [ "$WHAT" = e2e ]; then
-  if ! has_npm_script e2e; then skip "browser e2e" "frontend/package.json has no \"e2e\" script yet"
-  elif ! $BIN/python -c "from iters.serve import _resolve, _CREATE_APP; _resolve(_CREATE_APP)" >/dev/null 2>&1; then skip "browser e2e" "the API (create_app) is not there yet"
-  else stage "browser e2e (npm run e2e against API + worker)" e2e_tests; fi
-fi
+case "$WHAT" in all|py) stage "python (pytest tests/)" py_tests ;; esac
+case "$WHAT" in all|ui) stage "ui component tests (npm test)" ui_tests ;; esac
+case "$WHAT" in all|e2e) stage "browser e2e (npm run e2e against API + worker)" e2e_tests ;; esac
 
 echo
 echo "==================== summary ($(( $(date +%s) - T_ALL ))s) ===================="

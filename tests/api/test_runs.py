@@ -91,7 +91,7 @@ def test_stop_is_idempotent_and_final(world: World) -> None:
 
     with world.sessions() as s:
         assert runs_repo.set_run_status(s, run["id"], "running") is False
-        assert runs_repo.is_run_active(s, run["id"]) is False
+        assert s.get(Run, run["id"]).status == "stopped"
 
 
 def test_unknown_run_is_404(world: World) -> None:

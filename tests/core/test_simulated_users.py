@@ -6,6 +6,7 @@ import pytest
 
 from iters.core.envs import get_task
 from iters.core.explanations import ActionExplanation, FeatureExplanation, RuleExplanation
+from iters.core.rules import parse_rule
 from iters.core.simulated_users import gridworld_user, highway_user, inventory_user, inventory_user_summary
 from iters.core.spec import MarkSpec, Trajectory
 
@@ -93,12 +94,19 @@ def test_inventory_exactly_five_orders_is_fine():
     assert inventory_user([inv([1, 1, 1, 1, 1, 0, 0] * 2)], 7) == []
 
 
-def test_inventory_rule_parses_if_rules_available():
-    rules = pytest.importorskip("iters.core.rules")
-    parse = getattr(rules, "parse_rule", None)
-    if parse is None:
-        pytest.skip("rule parser not there yet")
-    parse("COUNT(action > 0) > 5", ["stock"])
+def test_inventory_rule_parses_for_the_task_and_holds_on_the_week_it_marks():
+    task = get_task("inventory")
+    d = len(task.features)
+    t = traj(np.zeros((len(BAD_WEEKS) + 1, d)), BAD_WEEKS)
+    (mark,) = inventory_user([t], 7)
+    rule = parse_rule(mark.explanation.rule, [f.name for f in task.features], task.actions)
+    s, e = mark.start, mark.end
+    week = t.actions[s:e + 1][None]
+    assert rule.evaluate(t.states[s:e + 1][None], week, np.array([7]))[0]
+    # the rule is the mark's reason: one order fewer in that week and it no longer holds
+    fewer = week.copy()
+    fewer[0, np.flatnonzero(fewer[0])[0]] = 0
+    assert not rule.evaluate(t.states[s:e + 1][None], fewer, np.array([7]))[0]
 
 
 def hw(ys) -> Trajectory:

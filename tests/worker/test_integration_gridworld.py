@@ -225,7 +225,8 @@ def test_two_runs_on_two_workers(any_store, tmp_path: Path):
                 assert [r.status for r in rows] == ["done", "done"]
                 for r in rows:  # each chunk trained exactly once, by one worker
                     assert len([c for c in r.timings["claims"] if c["phase"] == "train"]) == 1
-                    assert r.metrics["feedback"]["marks"] >= 0
+                    # the feedback learned from the marks its simulated user stored, no more, no fewer
+                    assert r.metrics["feedback"]["marks"] == len(its.marks_for_iteration(s, rid, r.index))
                 spans[rid] = [(c["at"], c["worker"]) for r in rows for c in r.timings["claims"]]
         for rid in ids:
             meta = _checkpoint_meta(art, rid)

@@ -7,36 +7,14 @@ Neither imports torch.
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import sys
 from pathlib import Path
-from typing import Any, Callable
 
 # backend/src/iters/serve.py -> the repository root (editable installs only; images set ITERS_STATIC_DIR).
 REPO_ROOT = Path(__file__).resolve().parents[3]
 
-# Where the store and API parts define their entry points (first one found wins).
-_UPGRADE_DB = ("iters.store.migrate:upgrade_db", "iters.store.migrations:upgrade_db", "iters.store:upgrade_db", "iters.store.db:upgrade_db")
-_CREATE_APP = ("iters.api:create_app", "iters.api.app:create_app", "iters.api.main:create_app")
-
-
-def _resolve(candidates: tuple[str, ...]) -> tuple[str, Callable[..., Any]]:
-    errors = []
-    for spec in candidates:
-        module_name, attr = spec.split(":")
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name and module_name.startswith(exc.name):
-                errors.append(f"{module_name}: not found")
-                continue
-            raise
-        fn = getattr(module, attr, None)
-        if fn is not None:
-            return spec, fn
-        errors.append(f"{module_name}: no {attr}")
-    raise SystemExit("iters: cannot find " + " / ".join(candidates) + " (" + "; ".join(errors) + ")")
+APP_FACTORY = "iters.api.app:create_app"
 
 
 def default_static_dir() -> Path | None:
@@ -77,7 +55,8 @@ def migrate(database_url: str | None = None) -> str:
         path = url.removeprefix("sqlite:///")
         if path and path != ":memory:":
             Path(path).parent.mkdir(parents=True, exist_ok=True)
-    _, upgrade_db = _resolve(_UPGRADE_DB)
+    from iters.store.migrate import upgrade_db
+
     upgrade_db(url)
     return url
 
@@ -112,8 +91,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     # ITERS_APP_FACTORY=module:function serves another app factory (used by the supervisor's tests).
-    override = os.environ.get("ITERS_APP_FACTORY")
-    spec, _ = _resolve((override,) if override else _CREATE_APP)
+    spec = os.environ.get("ITERS_APP_FACTORY") or APP_FACTORY
     ui = f"UI from {settings.static_dir}" if settings.static_dir else "UI not built: API only"
     print(f"iters: serving http://{settings.host}:{settings.port}/ ({ui})", flush=True)
     uvicorn.run(

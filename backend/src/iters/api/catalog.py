@@ -37,15 +37,3 @@ class RegistryCatalog:
             self._cache[name] = task
         return task
 
-
-class StaticCatalog:
-    """A fixed set of task specs (tests, plug-in deployments)."""
-
-    def __init__(self, tasks: Sequence[TaskSpec]) -> None:
-        self._tasks = {t.name: t for t in tasks}
-
-    def list_tasks(self) -> Sequence[TaskSpec]:
-        return list(self._tasks.values())
-
-    def get_task(self, name: str) -> TaskSpec | None:
-        return self._tasks.get(name)

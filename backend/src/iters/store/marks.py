@@ -1,7 +1,7 @@
 """Marks: inclusive step ranges of a summary trajectory with an explanation.
 
-The API checks the rules of the game before calling these; :func:`lock_iteration` serialises mark
-changes with the submit (a mark is never added after the worker has read the marks).
+The API checks the rules of the game before calling these, under a row lock on the iteration
+(``iters.api.routers.common``), so a mark is never added after the worker has read the marks.
 """
 from __future__ import annotations
 
@@ -11,14 +11,6 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from iters.store.models import Iteration, Mark, TrajectoryRow, User
-
-
-def lock_iteration(session: Session, iteration_id: int) -> Iteration | None:
-    """Re-read the iteration with a row lock (``FOR UPDATE`` on PostgreSQL; SQLite locks the file)."""
-    return session.scalars(
-        select(Iteration).where(Iteration.id == iteration_id).with_for_update()
-        .execution_options(populate_existing=True)
-    ).first()
 
 
 def add_mark(

@@ -100,14 +100,8 @@ def set_run_status(
 
 
 def stop_run(session: Session, run_id: int, commit: bool = True) -> bool:
-    """Ask a run to stop: the worker checks :func:`is_run_active` between chunks. True if changed."""
+    """Ask a run to stop: the worker sees the status at its next safe point. True if changed."""
     return set_run_status(session, run_id, "stopped", commit=commit)
-
-
-def is_run_active(session: Session, run_id: int) -> bool:
-    """False once the run is stopped, done or failed (the worker should end its work)."""
-    status = session.scalar(select(Run.status).where(Run.id == run_id))
-    return status is not None and status not in RUN_TERMINAL
 
 
 def _live_claim(run_id: int, cutoff: Any) -> Any:
