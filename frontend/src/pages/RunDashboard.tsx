@@ -2,11 +2,14 @@ import { useState } from "react";
 import { api, type ExportFormat, type ExportTable } from "../api/client";
 import { errorText } from "../api/errors";
 import type { EnvInfo, Iteration } from "../api/types";
+import { BranchPanel } from "../components/BranchPanel";
 import { ConvergenceChart } from "../components/ConvergenceChart";
+import { FeedbackChart } from "../components/FeedbackChart";
 import { IterationArtifacts } from "../components/IterationArtifacts";
 import { RunParamsList } from "../components/RunParamsList";
 import { ErrorNote, ProgressBar, StatusBadge } from "../components/StatusBadge";
 import { saveBlob } from "../lib/download";
+import { iterationEffects } from "../lib/feedbackEffect";
 import { fmtNum, fmtSteps } from "../lib/format";
 import { convergenceRows, references } from "../lib/metrics";
 import { shownIterationStatus } from "../lib/runState";
@@ -206,6 +209,22 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
       <section className="card">
         <h3>Convergence</h3>
         <ConvergenceChart rows={rows} refs={refs} metricName={env?.primary_metric} hasTrue={env?.has_true_reward !== false} />
+      </section>
+
+      <BranchPanel
+        run={r}
+        iterations={iterations}
+        env={env}
+        onReverted={() => {
+          void run.reload();
+          void its.reload();
+        }}
+      />
+
+      <section className="card">
+        <h3>What the feedback did</h3>
+        <p className="small muted">After each submit, R_s is refitted from the marks: the penalty λ·R_s it gives the marked steps against the other steps of the reviewed trajectories, and their shaped return before and after.</p>
+        <FeedbackChart rows={iterationEffects(iterations)} />
       </section>
     </div>
   );

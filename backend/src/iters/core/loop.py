@@ -9,8 +9,7 @@ The work directory's layout is :class:`iters.core.run_dir.RunDir`:
     workdir/ckpt/iter_<i>/                    DQN + replay buffer after chunk i (train_chunk)
     workdir/summary/iter_<i>.pkl              top-m trajectories (summarize)
     workdir/eval/iter_<i>.json                evaluation (evaluate)
-    workdir/feedback/iter_<i>/{buffer.npz, rs.pt, rs.json, result.json}   after the feedback of iteration i
-                                              (rs.json: the window layout R_s expects, see core.artifacts)
+    workdir/feedback/iter_<i>/{buffer.npz, rs.pt, result.json}   after the feedback of iteration i
 
 With ``prune`` (default) the replay buffer of checkpoint i-2 and the feedback buffer of iteration i-2
 are deleted once i is written (≈ 13 MB and 5–100 MB each), since only the previous ones are read again.
@@ -30,7 +29,6 @@ from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
-from iters.core.artifacts import reward_model_manifest
 from iters.core.atomic import atomic_write
 from iters.core.augment import augment_marks
 from iters.core.buffer import FeedbackBuffer
@@ -103,6 +101,12 @@ def _reward_model_before(wd: Path, i: int) -> RewardModel | None:
         if p.exists():
             return RewardModel.load(p)
     return None
+
+
+def reward_model_in_force(cfg: RunConfig, i: int) -> RewardModel | None:
+    """R_s that chunk i trains with (the latest one fitted by the feedback of an iteration < i); None
+    before any feedback was learned. ``i + 1`` gives the R_s after iteration i's feedback."""
+    return _reward_model_before(Path(cfg.resolved().workdir), i)
 
 
 def _seed(c: RunConfig, i: int, salt: int) -> int:
@@ -257,7 +261,6 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, A
         if len(unmarked):
             res["rs_unmarked_mean"] = float(rs.predict(buf.windows[unmarked]).mean())
         rs.save(out / "rs.pt")
-        _write_json(out / "rs.json", reward_model_manifest(task, c.l, lmbda=c.lmbda, scaled=rs.scaled, rs_fit=c.rs_fit))
     t_fit = time.perf_counter()
     res.update({"augment_seconds": t_aug - t0, "buffer_seconds": t_buf - t_aug, "fit_seconds": t_fit - t_buf,
                 "seconds": t_fit - t0})
