@@ -1,4 +1,5 @@
-"""Fault injection with real Celery workers (fake core, tiny k): a worker SIGKILLed mid-shaping, the broker
+"""Fault injection with real Celery workers (fake core, tiny k; the real core for a chunk resumed from its
+mid-chunk checkpoint): a worker SIGKILLed mid-chunk and mid-shaping, the broker
 killed at the end of a phase, and a mark the core cannot use. Checks: no lost marks, no phase done twice,
 the run goes on within seconds, a person's input never fails a run."""
 from __future__ import annotations
@@ -168,5 +169,61 @@ def test_a_mark_the_core_rejects_never_fails_the_run(store, tmp_path: Path):
             assert [m["status"] for m in c.marks(rid, 1)] == ["applied"]
     finally:
         w.stop()
+        api.stop()
+        redis.stop()
+
+
+def test_a_worker_killed_mid_chunk_redoes_at_most_2000_steps(store, tmp_path: Path):
+    """The real core: a worker SIGKILLed well inside a chunk; the next one resumes the chunk from its last
+    mid-chunk checkpoint (saved every 2,000 transitions), so the steps it redoes — the progress stored at
+    the kill minus the step it resumed at — are at most 2,000."""
+    import json
+
+    from iters.core.chunk_checkpoint import DEFAULT_EVERY, partial_path
+
+    db_url, factory = store
+    art = tmp_path / "artifacts"
+    redis = RedisServer(tmp_path)
+    api = ApiServer(db_url, redis.url, art)
+    a = Worker(worker_env(db_url, redis.url, art), "a-killed", tmp_path)
+    b = None
+    k = 3 * DEFAULT_EVERY
+    try:
+        with ItersClient(api.url) as c:
+            rid = c.create_run("gridworld", k=k, n=1, m=3, l=5, p=50, lmbda=0.1, seed=0, b0_episodes=3,
+                               eval_episodes=3, summary_episodes=3,
+                               dqn={"policy_kwargs": {"net_arch": [32, 32]}, "learning_starts": 50,
+                                    "buffer_size": 5000})["id"]
+            partial = partial_path(art / f"run_{rid}", 1)
+            wait_until(lambda: (partial / "meta.json").exists() and _iteration(factory, rid, 1).steps_done
+                       >= DEFAULT_EVERY + 500, 240, "chunk 1 past its first mid-chunk checkpoint", poll=0.05,
+                       workers=[a])
+            a.kill()
+            at_kill = _iteration(factory, rid, 1).steps_done  # the progress the person saw last
+            saved = json.loads((partial / "meta.json").read_text())["done"]
+            b = Worker(worker_env(db_url, redis.url, art), "b-resumes", tmp_path)
+            t_kill = time.monotonic()
+            first = wait_until(lambda: (it := _iteration(factory, rid, 1)).claimed_by
+                               and it.claimed_by.endswith(f":{b.proc.pid}") and it.steps_done > 0
+                               and it.steps_done, RECOVERY_TARGET_S, "b to train on", poll=0.05, workers=[b])
+            resumed_s = time.monotonic() - t_kill
+            c.wait_for(rid, ["awaiting_feedback"], timeout_s=240, poll_s=0.2)
+        meta = json.loads((art / f"run_{rid}" / "ckpt" / "iter_1" / "meta.json").read_text())
+        assert meta["resumed_at"] == saved and saved >= DEFAULT_EVERY and meta["num_timesteps"] == k
+        assert first > saved  # b's first progress is after the checkpoint, not from step 0
+        redone = at_kill - meta["resumed_at"]
+        assert 0 < redone <= DEFAULT_EVERY, (at_kill, meta["resumed_at"])
+        assert not partial.exists()
+        with factory() as s:
+            it1 = its.get_iteration(s, rid, 1)
+            assert it1.steps_done == k and it1.status == "awaiting_feedback"
+            assert len([x for x in it1.timings["claims"] if x["phase"] == "train"]) == 2
+        assert resumed_s < RECOVERY_TARGET_S
+        print(f"\nkilled at step {at_kill}, resumed at {meta['resumed_at']}: {redone} steps redone; "
+              f"training again {resumed_s:.1f}s after the kill")
+    finally:
+        a.kill()
+        if b is not None:
+            b.stop()
         api.stop()
         redis.stop()

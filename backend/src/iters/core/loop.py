@@ -22,12 +22,14 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import json
+import logging
 import pickle
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
+from stable_baselines3.common.callbacks import CallbackList
 
 from iters.core.atomic import atomic_write
 from iters.core.augment import augment_marks
@@ -40,11 +42,12 @@ from iters.core.reward_model import RefitPlan, RewardModel, configure_torch_thre
 from iters.core.run_dir import RunDir
 from iters.core.spec import MarkSpec, TaskSpec, Trajectory
 from iters.core.summary import random_act, policy_act, summarize as summarize_policy, unroll
-from iters.core import training
+from iters.core import chunk_checkpoint, training
 
 __all__ = ["RunConfig", "Mark", "init_run", "train_chunk", "summarize", "evaluate", "apply_feedback",
            "run_iters", "iteration_row"]
 
+log = logging.getLogger("iters.core")
 Mark = tuple[Trajectory, int, int, Any]  # (trajectory, start, end inclusive, explanation)
 ProgressFn = Callable[[int, int], Any]
 
@@ -61,6 +64,8 @@ class RunConfig(RunParams):
     # process may use while they are idle, else 1 (reward_model.refit_threads)
     fit_threads: int | None = None
     prune: bool = True  # drop replay buffers / feedback buffers older than the previous iteration
+    # a chunk saves a mid-chunk checkpoint so that a stop redoes at most this many transitions (0: never)
+    checkpoint_every: int = chunk_checkpoint.DEFAULT_EVERY
 
     def resolved(self, task: TaskSpec | None = None) -> "RunConfig":
         c = resolve_params(self, task)
@@ -149,7 +154,8 @@ def init_run(cfg: RunConfig) -> dict[str, Any]:
 def train_chunk(cfg: RunConfig, i: int, progress_cb: ProgressFn | None = None,
                 progress_every: int = 500) -> dict[str, Any]:
     """Train chunk i (k transitions, rounded up to a multiple of n_envs) from checkpoint i-1 on the shaped
-    reward; checkpoint i (its meta.json records n_envs)."""
+    reward, or on from its mid-chunk checkpoint (``ckpt/partial_<i>``, saved every ``checkpoint_every``
+    transitions); checkpoint i (its meta.json records n_envs and ``resumed_at``, the transitions restored)."""
     c, task, codec, wd = _cfg(cfg)
     out = _ckpt(wd, i)
     if training.chunk_done(out):
@@ -158,30 +164,51 @@ def train_chunk(cfg: RunConfig, i: int, progress_cb: ProgressFn | None = None,
         raise RuntimeError(f"chunk {i} needs the checkpoint of chunk {i - 1} in {wd}")
     t0 = time.perf_counter()
     rs = _reward_model_before(wd, i)
+    partial = chunk_checkpoint.partial_path(wd, i)
     # the replay buffer's layout depends on n_envs: later chunks keep the first chunk's
-    n_envs = c.n_envs if i == 1 else training.checkpoint_n_envs(_ckpt(wd, i - 1))
+    n_envs = chunk_checkpoint.partial_n_envs(partial) or (
+        c.n_envs if i == 1 else training.checkpoint_n_envs(_ckpt(wd, i - 1)))
     env = training.make_train_env(task, c.env_kwargs, codec, rs, c.lmbda, seed=_seed(c, i, 4), n_envs=n_envs)
     try:
-        relabelled = 0
-        if i == 1:
-            model = training.build_model(task, env, c.seed, c.dqn, threads=c.threads)
-        else:
-            model = training.load_checkpoint(_ckpt(wd, i - 1), env, threads=c.threads)
-            if c.relabel:
-                relabelled = model.replay_buffer.relabel(rs, c.lmbda)
+        model, done, relabelled = _chunk_model(c, task, env, wd, i, rs)
         k = training.chunk_transitions(c.k, n_envs)
-        cb = training.ProgressCallback(progress_cb, k, progress_every) if progress_cb else None
-        start_steps = int(model.num_timesteps)
-        training.train_chunk(model, k, i, cb)
+        start_steps = int(model.num_timesteps) - done
+        cbs: list[Any] = [chunk_checkpoint.MidChunkCheckpoint(partial, c.checkpoint_every, start_steps, done,
+                                                              {"iteration": i, "relabelled": relabelled})]
+        if progress_cb:
+            cbs.append(training.ProgressCallback(lambda d, _t: progress_cb(done + d, k), k - done, progress_every))
+        training.train_chunk(model, k, i, CallbackList(cbs), done=done)
     finally:
         env.close()
-    meta = {"iteration": i, "start_steps": start_steps, "relabelled": relabelled,
+    meta = {"iteration": i, "start_steps": start_steps, "relabelled": relabelled, "resumed_at": done,
             "shaped": rs is not None, "train_seconds": time.perf_counter() - t0,
             "exploration_fraction": training.exploration_fraction(i)}
     training.save_checkpoint(model, out, meta)
+    chunk_checkpoint.discard(partial)
     if c.prune and i >= 3:  # chunk i+1 needs only checkpoint i; keep i-1 too for safety
         (_ckpt(wd, i - 2) / "replay_buffer.pkl").unlink(missing_ok=True)
     return json.loads((out / "meta.json").read_text())
+
+
+def _chunk_model(c: RunConfig, task: TaskSpec, env: Any, wd: Path, i: int, rs: RewardModel | None
+                 ) -> tuple[Any, int, int]:
+    """Chunk i's model on ``env``: from its mid-chunk checkpoint if it has a usable one, else new (i = 1)
+    or from checkpoint i-1 with its replay buffer relabelled. Returns (model, transitions done, relabelled)."""
+    partial = chunk_checkpoint.partial_path(wd, i)
+    try:
+        resumed = chunk_checkpoint.resume(partial, env, threads=c.threads)
+    except Exception:  # e.g. written by another SB3 version: the chunk starts over, as without it
+        log.warning("chunk %s: mid-chunk checkpoint %s cannot be used; the chunk starts over", i, partial,
+                    exc_info=True)
+        chunk_checkpoint.discard(partial)
+        resumed = None
+    if resumed is not None:
+        log.info("chunk %s resumes at transition %s of its mid-chunk checkpoint", i, resumed.done)
+        return resumed.model, resumed.done, int(resumed.meta.get("relabelled", 0))
+    if i == 1:
+        return training.build_model(task, env, c.seed, c.dqn, threads=c.threads), 0, 0
+    model = training.load_checkpoint(_ckpt(wd, i - 1), env, threads=c.threads)
+    return model, 0, (model.replay_buffer.relabel(rs, c.lmbda) if c.relabel else 0)
 
 
 def _load_model(c: RunConfig, wd: Path, i: int) -> Any:

@@ -288,15 +288,16 @@ def build_model(task: TaskSpec, env: gym.Env | VecEnv, seed: int, dqn_kwargs: di
     return use_foreach_optimizer(DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kw))
 
 
-def train_chunk(model: DQN, k: int, iteration: int, callback: BaseCallback | None = None) -> DQN:
-    """Train ``k`` more transitions (rounded up to a multiple of the model's n envs) with this chunk's ε
-    schedule (installed here, after any load)."""
+def train_chunk(model: DQN, k: int, iteration: int, callback: BaseCallback | None = None, done: int = 0) -> DQN:
+    """Train a chunk of ``k`` transitions (rounded up to a multiple of the model's n envs) with this chunk's ε
+    schedule (installed here, after any load); ``done`` of them were trained already (a chunk resumed from
+    its mid-chunk checkpoint, see chunk_checkpoint.py)."""
     k = chunk_transitions(k, model.n_envs)
     frac = exploration_fraction(iteration)
     model.exploration_fraction = frac
-    model.exploration_schedule = ChunkEpsilon(model.num_timesteps, k, frac, model.exploration_initial_eps,
-                                              model.exploration_final_eps)
-    model.learn(int(k), reset_num_timesteps=False, callback=callback, progress_bar=False)
+    model.exploration_schedule = ChunkEpsilon(model.num_timesteps - int(done), k, frac,
+                                              model.exploration_initial_eps, model.exploration_final_eps)
+    model.learn(int(k) - int(done), reset_num_timesteps=False, callback=callback, progress_bar=False)
     return model
 
 
