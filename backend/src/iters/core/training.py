@@ -37,7 +37,7 @@ each (SubprocVecEnv). Per transition (one step of one sub-env) the learning stay
 The same n sub-envs stepped by a DummyVecEnv in one process give the same transitions (tested); that is
 the fallback in a daemonic process (a Celery prefork child), where multiprocessing cannot start children.
 If the main process is killed, its env processes see their pipes close and exit (tested); the chunk then
-restarts from the previous checkpoint like a 1-env chunk.
+resumes from its last mid-chunk checkpoint like a 1-env chunk (chunk_checkpoint.py).
 """
 from __future__ import annotations
 
