@@ -5,7 +5,7 @@ import { EventSource } from "eventsource";
 import createClient, { type Middleware } from "openapi-fetch";
 import { ApiError, messageFromBody } from "./errors";
 import type { components, paths } from "./schema";
-import type { EnvDefaults, EnvInfo, Explanation, Iteration, Mark, MarkPatch, NewMark, NewRun, RuleValidateIn, RuleValidation, Run, Trajectory } from "./types";
+import type { Artifact, EnvDefaults, EnvInfo, Explanation, Iteration, Mark, MarkPatch, NewMark, NewRun, RuleValidateIn, RuleValidation, Run, Trajectory } from "./types";
 
 type S = components["schemas"];
 export const API_BASE = "/api/v1";
@@ -170,6 +170,22 @@ export const api = {
     return {
       blob: res.data as Blob,
       filename: filenameFromDisposition(res.response.headers.get("Content-Disposition")) ?? fallback,
+    };
+  },
+  /** The iteration's downloadable files that exist now (agent, R_s and its layout, feedback buffer), with sizes. */
+  listArtifacts: async (id: number, i: number): Promise<Artifact[]> =>
+    (await call(client.GET("/api/v1/runs/{run_id}/iterations/{index}/artifacts", { params: itPath(id, i) }))).items,
+  /** One artifact, fetched with the same auth as every other call and named as the server says. */
+  downloadArtifact: async (id: number, i: number, name: string): Promise<DownloadedFile> => {
+    const res = await send(
+      client.GET("/api/v1/runs/{run_id}/iterations/{index}/artifacts/{name}", {
+        params: { path: { run_id: id, index: i, name } },
+        parseAs: "blob",
+      }),
+    );
+    return {
+      blob: res.data as Blob,
+      filename: filenameFromDisposition(res.response.headers.get("Content-Disposition")) ?? `run-${id}-iteration-${i}-${name}`,
     };
   },
 };

@@ -160,6 +160,74 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/v1/runs/{run_id}/fork": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /**
+         * Fork Run
+         * @description A new run sharing this run's history up to ``iteration``: the same agent, feedback buffer and R_s,
+         *     its summary to mark again. Its marks from that iteration on are its own; the run is not changed.
+         *
+         *     The iteration must await feedback or be done (its feedback is not copied: the fork gives its own).
+         *     A 409 says why not, e.g. the iteration's replay buffer was pruned (a run keeps its latest two).
+         */
+        post: operations["fork_run_api_v1_runs__run_id__fork_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/v1/runs/{run_id}/revert": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /**
+         * Revert Run
+         * @description Take the run back to ``iteration``, awaiting new feedback there with the agent, B/M and R_s it had
+         *     then. Nothing is deleted: the run's iterations as they were (later ones included, with their files) are
+         *     kept as a new branch (``kept``), whose parent is this run.
+         *
+         *     The run must not be worked on (awaiting feedback, stopped, done or failed; stop it first otherwise).
+         */
+        post: operations["revert_run_api_v1_runs__run_id__revert_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/v1/runs/{run_id}/branches": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Branch Family
+         * @description The run and every run it is connected to by fork or revert, each with its iterations (for one chart).
+         */
+        get: operations["branch_family_api_v1_runs__run_id__branches_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/v1/runs/{run_id}/iterations": {
         parameters: {
             query?: never;
@@ -248,6 +316,30 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/v1/runs/{run_id}/iterations/{index}/marks/preview": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        get?: never;
+        put?: never;
+        /**
+         * Preview Mark
+         * @description What this mark (not stored) will add when the feedback is submitted: a sample of its p augmented
+         *     windows (decoded; the worker's own augmentation, whose random elements it draws from the iteration's
+         *     seed), how many stored windows Algorithm 1 will re-count (M + 1) and the count M_A its windows get.
+         *
+         *     The same checks as adding the mark (422 saying what to fix); 409 unless the iteration awaits feedback.
+         */
+        post: operations["preview_mark_api_v1_runs__run_id__iterations__index__marks_preview_post"];
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/v1/runs/{run_id}/iterations/{index}/marks": {
         parameters: {
             query?: never;
@@ -320,6 +412,48 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/v1/runs/{run_id}/iterations/{index}/artifacts": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * List Artifacts
+         * @description The iteration's downloadable files that exist now, with their sizes (older feedback buffers are
+         *     pruned as a run goes on; R_s and its layout appear once an iteration had marks).
+         */
+        get: operations["list_artifacts_api_v1_runs__run_id__iterations__index__artifacts_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/v1/runs/{run_id}/iterations/{index}/artifacts/{name}": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Download Artifact
+         * @description One file of the iteration by its name (``model.zip``: ``stable_baselines3.DQN.load``;
+         *     ``reward_model.pt`` + ``reward_model.json``: R_s and its window layout; ``feedback_buffer.npz``: B/M).
+         */
+        get: operations["download_artifact_api_v1_runs__run_id__iterations__index__artifacts__name__get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/v1/runs/{run_id}/events": {
         parameters: {
             query?: never;
@@ -351,6 +485,86 @@ export interface components {
              * @enum {string}
              */
             kind: "action";
+        };
+        /** ArtifactList */
+        ArtifactList: {
+            /** Items */
+            items: components["schemas"]["ArtifactOut"][];
+        };
+        /** ArtifactOut */
+        ArtifactOut: {
+            /**
+             * Name
+             * @description the name to download it by
+             */
+            name: string;
+            /**
+             * Size
+             * @description bytes
+             */
+            size: number;
+            /** Media Type */
+            media_type: string;
+            /** Description */
+            description: string;
+            /**
+             * Source Iteration
+             * @description the iteration that wrote it (R_s: the latest one with marks)
+             */
+            source_iteration: number;
+        };
+        /**
+         * BranchFamily
+         * @description A run with every run it is connected to by fork or revert, the root first.
+         */
+        BranchFamily: {
+            /** Root Id */
+            root_id: number;
+            /** Runs */
+            runs: components["schemas"]["BranchRun"][];
+        };
+        /**
+         * BranchIn
+         * @description Where a branch starts: an iteration whose agent is trained (awaiting feedback or done).
+         */
+        BranchIn: {
+            /**
+             * Iteration
+             * @description iteration index (1-based)
+             */
+            iteration: number;
+        };
+        /** BranchRun */
+        BranchRun: {
+            run: components["schemas"]["RunOut"];
+            /** Iterations */
+            iterations: components["schemas"]["IterationOut"][];
+        };
+        /**
+         * BufferPreview
+         * @description Algorithm 1 for this mark against the feedback buffer the submit will update.
+         */
+        BufferPreview: {
+            /**
+             * Buffer Size
+             * @description windows stored in B now
+             */
+            buffer_size: number;
+            /**
+             * Matched
+             * @description stored windows similar to the mark: each gets M + 1
+             */
+            matched: number;
+            /**
+             * Matched Marked
+             * @description of those, windows from earlier marks (M > 0)
+             */
+            matched_marked: number;
+            /**
+             * M A
+             * @description the count M_A the mark's own augmented windows get
+             */
+            m_a: number;
         };
         /**
          * EnvOut
@@ -651,6 +865,44 @@ export interface components {
             /** Explanation */
             explanation?: (components["schemas"]["FeatureExplanationIn"] | components["schemas"]["ActionExplanationIn"] | components["schemas"]["RuleExplanationIn"]) | null;
         };
+        /**
+         * MarkPreviewOut
+         * @description What a drafted mark will add when the feedback is submitted (the worker's augmentation code).
+         */
+        MarkPreviewOut: {
+            /**
+             * P
+             * @description augmented windows the mark adds
+             */
+            p: number;
+            /**
+             * Length
+             * @description the mark's L (steps)
+             */
+            length: number;
+            /**
+             * Kept
+             * @description what every augmented window keeps from the mark: feature names, 'action', or 'rule' (windows that satisfy it); the rest is random
+             */
+            kept: string[];
+            /**
+             * Sample
+             * @description a few of the augmented windows, decoded
+             */
+            sample: components["schemas"]["PreviewWindow"][];
+            /** @description null when the stored buffer cannot be read */
+            buffer?: components["schemas"]["BufferPreview"] | null;
+            /**
+             * Buffer Note
+             * @description why buffer is null
+             */
+            buffer_note?: string | null;
+            /**
+             * Lmbda
+             * @description λ: the shaping adds λ·R_s per window
+             */
+            lmbda: number;
+        };
         /** Page[IterationOut] */
         Page_IterationOut_: {
             /** Items */
@@ -701,6 +953,38 @@ export interface components {
              * @description what the run gets when the parameter is omitted
              */
             default: unknown;
+        };
+        /** PreviewStep */
+        PreviewStep: {
+            /** Features */
+            features: {
+                [key: string]: number;
+            };
+            /** Action */
+            action: number;
+            /** Action Name */
+            action_name: string;
+        };
+        /**
+         * PreviewWindow
+         * @description One augmented window decoded: its L steps and the final state.
+         */
+        PreviewWindow: {
+            /** Length */
+            length: number;
+            /** Steps */
+            steps: components["schemas"]["PreviewStep"][];
+            /** Final */
+            final: {
+                [key: string]: number;
+            };
+        };
+        /** RevertOut */
+        RevertOut: {
+            /** @description the run, back at the iteration and awaiting new feedback there */
+            run: components["schemas"]["RunOut"];
+            /** @description a branch holding the run's iterations as they were before */
+            kept: components["schemas"]["RunOut"];
         };
         /** RuleExplanationIn */
         RuleExplanationIn: {
@@ -957,6 +1241,21 @@ export interface components {
             current_iteration: number;
             /** Error */
             error: string | null;
+            /**
+             * Parent Run Id
+             * @description the run this one branched from (null: not a branch)
+             */
+            parent_run_id?: number | null;
+            /**
+             * Forked From Iteration
+             * @description the parent's iteration the branch starts at
+             */
+            forked_from_iteration?: number | null;
+            /**
+             * Branch Kind
+             * @description fork: a new branch of the parent's feedback; revert: the parent's later iterations, kept when the parent went back to forked_from_iteration
+             */
+            branch_kind?: ("fork" | "revert") | null;
             /**
              * Created At
              * Format: date-time
@@ -1887,6 +2186,263 @@ export interface operations {
             };
         };
     };
+    fork_run_api_v1_runs__run_id__fork_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description run id */
+                run_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": components["schemas"]["BranchIn"];
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            201: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["RunOut"];
+                };
+            };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description missing or invalid bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description not found (or not yours) */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description conflict with the current state */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description request body too large */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description invalid request: `detail` says what to fix */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description database busy; retry */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+        };
+    };
+    revert_run_api_v1_runs__run_id__revert_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description run id */
+                run_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": components["schemas"]["BranchIn"];
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["RevertOut"];
+                };
+            };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description missing or invalid bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description not found (or not yours) */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description conflict with the current state */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description request body too large */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description invalid request: `detail` says what to fix */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description database busy; retry */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+        };
+    };
+    branch_family_api_v1_runs__run_id__branches_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description run id */
+                run_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["BranchFamily"];
+                };
+            };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description missing or invalid bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description not found (or not yours) */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description request body too large */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description invalid request: `detail` says what to fix */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description database busy; retry */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+        };
+    };
     list_iterations_api_v1_runs__run_id__iterations_get: {
         parameters: {
             query?: never;
@@ -2150,6 +2706,98 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["SubmitOut"];
+                };
+            };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description missing or invalid bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description not found (or not yours) */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description conflict with the current state */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description request body too large */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description invalid request: `detail` says what to fix */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description database busy; retry */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+        };
+    };
+    preview_mark_api_v1_runs__run_id__iterations__index__marks_preview_post: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description run id */
+                run_id: number;
+                /** @description iteration index (1-based) */
+                index: number;
+            };
+            cookie?: never;
+        };
+        requestBody: {
+            content: {
+                "application/json": components["schemas"]["MarkIn"];
+            };
+        };
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["MarkPreviewOut"];
                 };
             };
             /** @description the request could not be read (e.g. a malformed body) */
@@ -2591,6 +3239,166 @@ export interface operations {
                 };
                 content: {
                     "application/json": components["schemas"]["RuleValidateOut"];
+                };
+            };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description missing or invalid bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description not found (or not yours) */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description request body too large */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description invalid request: `detail` says what to fix */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description database busy; retry */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+        };
+    };
+    list_artifacts_api_v1_runs__run_id__iterations__index__artifacts_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description run id */
+                run_id: number;
+                /** @description iteration index (1-based) */
+                index: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ArtifactList"];
+                };
+            };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description missing or invalid bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description not found (or not yours) */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description request body too large */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description invalid request: `detail` says what to fix */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description database busy; retry */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+        };
+    };
+    download_artifact_api_v1_runs__run_id__iterations__index__artifacts__name__get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description run id */
+                run_id: number;
+                /** @description iteration index (1-based) */
+                index: number;
+                /** @description one of the names GET …/artifacts lists */
+                name: string;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description the file, streamed */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/octet-stream": unknown;
                 };
             };
             /** @description the request could not be read (e.g. a malformed body) */

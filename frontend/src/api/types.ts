@@ -12,6 +12,7 @@ export type Trajectory = S["TrajectoryOut"];
 export type NewMark = S["MarkIn"];
 export type MarkPatch = S["MarkPatch"];
 export type RuleValidateIn = S["RuleValidateIn"];
+export type Artifact = S["ArtifactOut"];
 
 /** What a mark explains: the API's tagged union of explanation bodies. */
 export type Explanation = S["MarkIn"]["explanation"];

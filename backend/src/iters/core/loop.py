@@ -9,7 +9,8 @@ The work directory's layout is :class:`iters.core.run_dir.RunDir`:
     workdir/ckpt/iter_<i>/                    DQN + replay buffer after chunk i (train_chunk)
     workdir/summary/iter_<i>.pkl              top-m trajectories (summarize)
     workdir/eval/iter_<i>.json                evaluation (evaluate)
-    workdir/feedback/iter_<i>/{buffer.npz, rs.pt, result.json}   after the feedback of iteration i
+    workdir/feedback/iter_<i>/{buffer.npz, rs.pt, rs.json, result.json}   after the feedback of iteration i
+                                              (rs.json: the window layout R_s expects, see core.artifacts)
 
 With ``prune`` (default) the replay buffer of checkpoint i-2 and the feedback buffer of iteration i-2
 are deleted once i is written (≈ 13 MB and 5–100 MB each), since only the previous ones are read again.
@@ -31,6 +32,7 @@ from typing import Any, Callable, Iterator, Sequence
 import numpy as np
 from stable_baselines3.common.callbacks import CallbackList
 
+from iters.core.artifacts import reward_model_manifest
 from iters.core.atomic import atomic_write
 from iters.core.augment import augment_marks
 from iters.core.buffer import FeedbackBuffer
@@ -288,6 +290,7 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, A
         if len(unmarked):
             res["rs_unmarked_mean"] = float(rs.predict(buf.windows[unmarked]).mean())
         rs.save(out / "rs.pt")
+        _write_json(out / "rs.json", reward_model_manifest(task, c.l, lmbda=c.lmbda, scaled=rs.scaled, rs_fit=c.rs_fit))
     t_fit = time.perf_counter()
     res.update({"augment_seconds": t_aug - t0, "buffer_seconds": t_buf - t_aug, "fit_seconds": t_fit - t_buf,
                 "seconds": t_fit - t0})
