@@ -39,7 +39,6 @@ export type EnvInfo = Omit<S["EnvOut"], "defaults"> & { defaults: EnvDefaults };
 /** A run as the API sends it, plus extras the UI shows when present (not in RunOut today). */
 export type Run = S["RunOut"] & {
   progress?: number | null;
-  baselines?: Record<string, Record<string, number>> | null;
 };
 
 /** The new-run form's body: RunCreate, with the name optional (the client sends "" when absent); a run

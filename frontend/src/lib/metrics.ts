@@ -1,27 +1,10 @@
-import type { Iteration, Run } from "../api/types";
+import type { Iteration } from "../api/types";
 
 type Dict = Record<string, unknown>;
 const num = (v: unknown): number | null => (typeof v === "number" && Number.isFinite(v) ? v : null);
-
-function pick(d: Dict | undefined | null, keys: string[]): number | null {
-  if (!d) return null;
-  for (const k of keys) {
-    const v = num(d[k]);
-    if (v !== null) return v;
-  }
-  for (const nest of ["final", "eval", "evaluation", "metrics", "task", "feedback"]) {
-    const inner = d[nest];
-    if (inner && typeof inner === "object") {
-      const v = pick(inner as Dict, keys);
-      if (v !== null) return v;
-    }
-  }
-  return null;
-}
-
-export const ENV_KEYS = ["env_return", "mean_env_return", "return_env", "r_env", "env_reward"];
-export const TRUE_KEYS = ["true_return", "mean_true_return", "return_true", "r_true", "true_reward"];
-export const MARK_KEYS = ["n_marks", "marks", "n_marks", "marks_count", "num_marks"];
+/** A finite number stored under `key` (the worker's evaluation writes env_return, true_return and each task metric). */
+const field = (d: Dict | null | undefined, key: string | null | undefined): number | null =>
+  d && key ? num(d[key]) : null;
 
 export interface ConvergenceRow {
   iteration: number;
@@ -31,15 +14,16 @@ export interface ConvergenceRow {
   marks: number | null;
 }
 
+/** One row per iteration, in order: its evaluation (IterationOut.metrics) and how many marks it got. */
 export function convergenceRows(iterations: Iteration[], metric: string | null | undefined): ConvergenceRow[] {
   return [...iterations]
     .sort((a, b) => a.index - b.index)
     .map((it) => ({
       iteration: it.index,
-      env: pick(it.metrics, ENV_KEYS),
-      true: pick(it.metrics, TRUE_KEYS),
-      metric: metric ? pick(it.metrics, [metric, `mean_${metric}`]) : null,
-      marks: num(it.marks_count) ?? pick(it.metrics, MARK_KEYS),
+      env: field(it.metrics, "env_return"),
+      true: field(it.metrics, "true_return"),
+      metric: field(it.metrics, metric),
+      marks: num(it.marks_count),
     }));
 }
 
@@ -50,27 +34,19 @@ export interface Reference {
   metric: number | null;
 }
 
-/** M_env / M_true reference values when the run (or its iterations' metrics) carries them. */
-export function references(run: Run | undefined, iterations: Iteration[], metric: string | null | undefined): Reference[] {
+/** M_env / M_true reference values: the worker stores them in the first iteration's `metrics.baselines`
+ * when the run asked for them (`evaluate_baselines`). */
+export function references(iterations: Iteration[], metric: string | null | undefined): Reference[] {
+  const withBaselines = iterations.find((it) => it.metrics && (it.metrics as Dict).baselines);
+  const baselines = withBaselines ? ((withBaselines.metrics as Dict).baselines as Dict) : null;
   const out: Reference[] = [];
-  const fromDict = (label: string, d: Dict | null | undefined) => {
-    if (!d) return;
-    const r = {
-      label,
-      env: pick(d, ENV_KEYS),
-      true: pick(d, TRUE_KEYS),
-      metric: metric ? pick(d, [metric, `mean_${metric}`]) : null,
-    };
-    if (r.env !== null || r.true !== null || r.metric !== null) out.push(r);
-  };
-  const b = (run?.baselines ?? null) as Dict | null;
-  const last = [...iterations].reverse().find((it) => it.metrics && (it.metrics as Dict).baselines);
-  const fromIt = last ? ((last.metrics as Dict).baselines as Dict) : null;
   for (const [key, label] of [
     ["m_env", "M_env"],
     ["m_true", "M_true"],
   ] as const) {
-    fromDict(label, ((b?.[key] ?? fromIt?.[key]) as Dict) ?? null);
+    const d = (baselines?.[key] ?? null) as Dict | null;
+    const r = { label, env: field(d, "env_return"), true: field(d, "true_return"), metric: field(d, metric) };
+    if (r.env !== null || r.true !== null || r.metric !== null) out.push(r);
   }
   return out;
 }

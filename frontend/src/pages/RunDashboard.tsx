@@ -39,7 +39,7 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
   const itStatus = current ? shownIterationStatus(r?.status, liveIt?.status ?? current.status) : undefined;
   const stepsDone = liveIt?.steps_done ?? current?.steps_done;
   const rows = convergenceRows(iterations, env?.primary_metric);
-  const refs = references(r, iterations, env?.primary_metric);
+  const refs = references(iterations, env?.primary_metric);
   const awaiting = iterations.filter((i) => shownIterationStatus(r?.status, i.status) === "awaiting_feedback");
   const terminal = r && ["stopped", "done", "failed"].includes(r.status);
 

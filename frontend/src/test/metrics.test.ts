@@ -2,7 +2,6 @@ import { describe, expect, it } from "vitest";
 import type { Iteration } from "../api/types";
 import { convergenceRows, references } from "../lib/metrics";
 import { messageFromBody } from "../api/errors";
-import { run } from "./fixtures";
 
 const it_ = (index: number, metrics: Record<string, unknown>, n_marks?: number): Iteration =>
   ({ index, status: "done", progress: 1, metrics, marks_count: n_marks }) as Iteration;
@@ -20,12 +19,12 @@ describe("convergence data", () => {
   });
 
   it("finds M_env / M_true reference values stored with an iteration", () => {
-    const refs = references(run, [it_(1, { baselines: { m_env: { env_return: -51, true_return: -51 }, m_true: { true_return: -5.5, goal: 1 } } })], "goal");
+    const refs = references([it_(1, { baselines: { m_env: { env_return: -51, true_return: -51 }, m_true: { true_return: -5.5, goal: 1 } } })], "goal");
     expect(refs).toEqual([
       { label: "M_env", env: -51, true: -51, metric: null },
       { label: "M_true", env: null, true: -5.5, metric: 1 },
     ]);
-    expect(references(run, [it_(1, {})], "goal")).toEqual([]);
+    expect(references([it_(1, {})], "goal")).toEqual([]);
   });
 });
 
