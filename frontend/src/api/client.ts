@@ -5,7 +5,7 @@ import { EventSource } from "eventsource";
 import createClient, { type Middleware } from "openapi-fetch";
 import { ApiError, messageFromBody } from "./errors";
 import type { components, paths } from "./schema";
-import type { Artifact, EnvDefaults, EnvInfo, Explanation, Iteration, Mark, MarkPatch, NewMark, NewRun, RuleValidateIn, RuleValidation, Run, Trajectory } from "./types";
+import type { Artifact, BranchFamily, EnvDefaults, EnvInfo, Explanation, Iteration, Mark, MarkPatch, MarkPreview, NewMark, NewRun, RevertResult, RuleValidateIn, RuleValidation, Run, Trajectory } from "./types";
 
 type S = components["schemas"];
 export const API_BASE = "/api/v1";
@@ -146,6 +146,18 @@ export const api = {
   submit: async (id: number, i: number) => call(client.POST("/api/v1/runs/{run_id}/iterations/{index}/submit", { params: itPath(id, i) })),
   validateRule: async (body: RuleValidateIn, signal?: AbortSignal) =>
     toRule(await call(client.POST("/api/v1/rules/validate", { body, signal }))),
+  /** What a drafted mark (not stored) will add: a sample of its augmented windows and what Algorithm 1 re-counts. */
+  previewMark: async (id: number, i: number, mark: NewMark, signal?: AbortSignal): Promise<MarkPreview> =>
+    call(client.POST("/api/v1/runs/{run_id}/iterations/{index}/marks/preview", { params: itPath(id, i), body: mark, signal })),
+  /** A new run sharing this run's history up to `iteration`, awaiting its own feedback there. */
+  forkRun: async (id: number, iteration: number) =>
+    toRun(await call(client.POST("/api/v1/runs/{run_id}/fork", { params: runPath(id), body: { iteration } }))),
+  /** Take the run back to `iteration`; its iterations as they were are kept as a new branch (`kept`). */
+  revertRun: async (id: number, iteration: number): Promise<RevertResult> =>
+    call(client.POST("/api/v1/runs/{run_id}/revert", { params: runPath(id), body: { iteration } })),
+  /** The run and every run it is connected to by fork or revert, each with its iterations. */
+  branchFamily: async (id: number): Promise<BranchFamily> =>
+    call(client.GET("/api/v1/runs/{run_id}/branches", { params: runPath(id) })),
   eventsUrl: eventsPath,
   /**
    * Open the run's server-sent event stream (`event: run` / `event: iteration`, JSON data). A

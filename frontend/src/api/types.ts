@@ -13,6 +13,10 @@ export type NewMark = S["MarkIn"];
 export type MarkPatch = S["MarkPatch"];
 export type RuleValidateIn = S["RuleValidateIn"];
 export type Artifact = S["ArtifactOut"];
+export type MarkPreview = S["MarkPreviewOut"];
+export type PreviewWindow = S["PreviewWindow"];
+export type BranchFamily = S["BranchFamily"];
+export type RevertResult = S["RevertOut"];
 
 /** What a mark explains: the API's tagged union of explanation bodies. */
 export type Explanation = S["MarkIn"]["explanation"];

@@ -1,5 +1,6 @@
-import type { EnvInfo, RuleValidation } from "../api/types";
+import type { EnvInfo, NewMark, RuleValidation } from "../api/types";
 import { rangeLength, type Range } from "../lib/range";
+import { AugmentationPreview } from "./AugmentationPreview";
 import { ExplanationEditor, type ExplanationDraft } from "./ExplanationEditor";
 import type { RuleState } from "./RuleInput";
 import { ErrorNote } from "./StatusBadge";
@@ -30,6 +31,8 @@ export interface MarkPanelProps {
   canRedo: boolean;
   onUndo: () => void;
   onRedo: () => void;
+  /** what "Preview augmentation" sends: the drafted mark (null while it is not complete) */
+  preview?: { runId: number; iteration: number; mark: NewMark | null };
 }
 
 /** Mark a range: the range, why it is unwanted, Add (or Update the selected mark), Remove, Undo/Redo. */
@@ -93,6 +96,7 @@ export function MarkPanel(p: MarkPanelProps) {
         )}
         {p.problem && !disabled && <span className="hint">{p.problem}</span>}
       </div>
+      {p.preview && !disabled && <AugmentationPreview runId={p.preview.runId} iteration={p.preview.iteration} mark={p.preview.mark} />}
       {p.notice && (
         <p className="notice" role="status" data-testid="notice">
           {p.notice}
