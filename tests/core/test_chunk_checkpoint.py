@@ -16,6 +16,7 @@ import torch  # noqa: E402
 from stable_baselines3 import DQN  # noqa: E402
 
 from iters.core import chunk_checkpoint, loop, training  # noqa: E402
+from iters.core.explanations import ActionExplanation  # noqa: E402
 
 TINY_DQN = {"policy_kwargs": {"net_arch": [32, 32]}, "learning_starts": 50, "buffer_size": 2000}
 
@@ -57,9 +58,10 @@ def test_a_chunk_stopped_mid_way_resumes_and_ends_as_if_never_stopped(tmp_path: 
     straight, stopped = tmp_path / "straight", tmp_path / "stopped"
     for wd in (straight, stopped):
         loop.init_run(_cfg(wd, env, n_envs))
-    loop.train_chunk(_cfg(straight, env, n_envs), 1)
-    # chunk 2 (shaped-free but from checkpoint 1, relabelled) stopped after its second mid-chunk checkpoint
-    loop.train_chunk(_cfg(stopped, env, n_envs), 1)
+        loop.train_chunk(_cfg(wd, env, n_envs), 1)
+        trajs = loop.summarize(_cfg(wd, env, n_envs), 1)
+        loop.apply_feedback(_cfg(wd, env, n_envs), 1, [(trajs[0], 0, 3, ActionExplanation())])
+    # chunk 2 (shaped by R_s, from checkpoint 1, relabelled) stopped after its second mid-chunk checkpoint
     loop.train_chunk(_cfg(straight, env, n_envs), 2)
     with pytest.raises(Stop):
         loop.train_chunk(_cfg(stopped, env, n_envs), 2, _stop_after(530), progress_every=10)
@@ -70,7 +72,7 @@ def test_a_chunk_stopped_mid_way_resumes_and_ends_as_if_never_stopped(tmp_path: 
     random.seed(123), np.random.seed(123), torch.manual_seed(123)
     seen: list[int] = []
     resumed = loop.train_chunk(_cfg(stopped, env, n_envs), 2, lambda d, t: seen.append(d), progress_every=100)
-    assert resumed["resumed_at"] == 400 and resumed["start_steps"] == 700
+    assert resumed["resumed_at"] == 400 and resumed["start_steps"] == 700 and resumed["shaped"]
     assert resumed["num_timesteps"] == 1400 and seen[0] > 400 and seen[-1] == 700
     assert not partial.exists()  # the finished chunk's checkpoint replaces it
     assert _same(_state(straight, 2), _state(stopped, 2))

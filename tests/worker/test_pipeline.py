@@ -231,3 +231,27 @@ def test_recover_lost_follow_up(any_store, settings):
     # a run created whose start_run message was lost
     run2 = new_run(factory)
     assert ("start_run", {"run_id": run2}) in pipeline.recover(ctx)
+
+
+@pytest.mark.parametrize("bad", [-5, 1e300])
+def test_env_kwargs_the_environment_rejects_stop_the_run_with_what_to_fix_without_attempts(any_store, settings,
+                                                                                            bad):
+    """Stored past the API's check (whose process may lack the environment's package): the worker's check
+    before the run starts stops it, once, saying what to fix; nothing is trained, no attempt is spent."""
+    _, factory = any_store
+    steps = FakeSteps()
+    ctx = ctx_for(factory, settings, steps)
+    run_id = new_run(factory, env="inventory", l=7, env_kwargs={"demand_mean": bad})
+    assert pipeline.start_run(ctx, run_id) == []
+    with factory() as s:
+        run = s.get(Run, run_id)
+        assert run.status == "stopped" and "demand_mean" in run.error and "Start a new run" in run.error
+        assert "Traceback" not in run.error and "/" not in run.error.split("env_kwargs")[0]
+        it = its.get_iteration(s, run_id, 1)
+        assert it.claimed_by is None and it.status != "failed"
+    assert steps.calls == []
+    assert pipeline.start_run(ctx, run_id) == []  # a redelivered task: the run is stopped, nothing runs
+    assert steps.calls == []
+    # a good run next to it starts as before
+    ok = new_run(factory, env="inventory", l=7, env_kwargs={"demand_mean": 30.0})
+    assert drive(ctx, [("start_run", {"run_id": ok})]) == [("start_run", 0), ("train_iteration", 1)]

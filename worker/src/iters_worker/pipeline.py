@@ -33,7 +33,7 @@ from iters.store import baselines as baselines_repo
 from iters.store import iterations as its
 from iters.store import runs as runs_repo
 from iters.store.models import RUN_TERMINAL, Run
-from iters_worker import store_ops as ops
+from iters_worker import run_input, store_ops as ops
 from iters.settings import Settings
 from iters_worker.config import WorkerSettings, run_dir
 from iters_worker.feedback_effect import MarkedRange, iteration_effect, mark_effects
@@ -218,6 +218,11 @@ def start_run(ctx: Context, run_id: int) -> list[NextTask]:
     if claim is None:
         return []
     run = _run(ctx, run_id)
+    problem = run_input.env_problem(ctx.steps.task(run.env), run)
+    if problem is not None:
+        with _session(ctx) as s:
+            run_input.stop_unstartable(s, run_id, 1, ctx.worker, problem)
+        return []
     with _phase(ctx, claim):
         with _session(ctx) as s:
             runs_repo.set_run_status(s, run_id, "running")

@@ -1,18 +1,21 @@
 """Send-time checks with the worker's own code: a rule mark must be one the augmentation can use, and
-env kwargs must build the environment. Each returns what to fix (or None); the routers answer 422.
+env kwargs must build the environment (:func:`iters.core.envs.check.env_kwargs_problem`, which the worker
+runs again before a run starts). Each returns what to fix (or None); the routers answer 422.
 
 Only numpy and gymnasium are imported here (the API process never loads the training stack).
 """
 from __future__ import annotations
 
-import json
 import logging
 import math
 from typing import Any
 
 import numpy as np
 
+from iters.core.envs.check import env_kwargs_problem
 from iters.core.spec import TaskSpec
+
+__all__ = ["rule_mark_problem", "env_kwargs_problem"]
 
 log = logging.getLogger("iters.api")
 
@@ -70,33 +73,3 @@ def rule_mark_problem(task: TaskSpec, l: int, trajectory_id: int, steps: list[An
                 f"of l={l} steps and no window that starts with these steps makes it hold: mark {l} "
                 "consecutive steps where it holds, or change the rule")
     return reason
-
-
-def env_kwargs_problem(task: TaskSpec, env_kwargs: dict[str, Any]) -> str | None:
-    """Why the environment cannot be built (and reset and stepped once) with ``env_kwargs``.
-
-    An environment whose packages the API process lacks (the API image has no training stack) is
-    not checked here; the worker builds it as before.
-    """
-    shown = json.dumps(env_kwargs, sort_keys=True, default=str)
-    env = None
-    try:
-        env = task.make_env(**env_kwargs)
-        env.reset(seed=0)
-        env.step(0)
-    except ImportError:
-        log.info("environment %s cannot be built in the API process; its env_kwargs are checked by the worker",
-                 task.name)
-        return None
-    except (ValueError, TypeError, ArithmeticError) as exc:
-        return f"environment {task.name!r} rejects env_kwargs {shown}: {exc}"
-    except Exception:  # a plug-in's own failure: log it, tell the user which values to look at
-        log.exception("environment %s failed to build with env_kwargs %s", task.name, shown)
-        return f"environment {task.name!r} could not be built with env_kwargs {shown}; check these values"
-    finally:
-        if env is not None:
-            try:
-                env.close()
-            except Exception:  # pragma: no cover - closing is best effort
-                log.debug("closing %s failed", task.name, exc_info=True)
-    return None
