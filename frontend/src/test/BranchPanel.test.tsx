@@ -1,7 +1,7 @@
 import { render, screen, waitFor } from "@testing-library/react";
 import userEvent from "@testing-library/user-event";
 import { afterEach, describe, expect, it, vi } from "vitest";
-import type { Iteration, Run } from "../api/types";
+import type { BranchFamily, Iteration, Run } from "../api/types";
 import { BranchPanel, familyRows } from "../components/BranchPanel";
 import { gridEnv, iteration, run } from "./fixtures";
 import { json, stubFetch, type SeenRequest } from "./http";
@@ -9,11 +9,11 @@ import { json, stubFetch, type SeenRequest } from "./http";
 const done = (index: number, env: number): Iteration => ({ ...iteration, index, status: "done", metrics: { env_return: env, true_return: env }, n_marks: 1, marks_count: 1 });
 const its = [done(1, -20), done(2, -12), { ...iteration, index: 3, metrics: { true_return: -9 } }];
 const fork: Run = { ...run, id: 8, name: "test run · fork at 2", parent_run_id: 7, forked_from_iteration: 2, branch_kind: "fork" };
-const family = {
+const family: BranchFamily = {
   root_id: 7,
   runs: [
     { run, iterations: its },
-    { run: fork, iterations: [done(1, -20), { ...done(2, -12), status: "done" }, { ...iteration, index: 3, metrics: { true_return: -5 } }] },
+    { run: fork, iterations: [done(1, -20), done(2, -12), { ...iteration, index: 3, metrics: { true_return: -5 } }] },
   ],
 };
 
