@@ -78,7 +78,7 @@ docs: $(STAMP)
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
 report: $(STAMP)
-	$(BIN)/python bench/report.py
+	$(BIN)/python bench/results_page.py
 	$(BIN)/iters reproduce-report
 
 # ---- Test -------------------------------------------------------------------------------------------

@@ -84,5 +84,7 @@ nav:
       - studies/inventory-user.md
       - studies/rs-refit.md
       - studies/rs-input-scaling.md
+      - studies/relabel.md
+      - studies/adam-foreach.md
   - Architecture: ARCHITECTURE.md
   - Contributing: contributing.md

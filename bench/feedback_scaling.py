@@ -263,7 +263,7 @@ def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR) -> dict[s
             "peak Δ MiB aug+buf", "peak Δ MiB fit", "B MiB"]
     big = b_pts[-1]
     res = {
-        "title": "Item 3 — feedback processing scaling (augment + Algorithm 1 + R_s retraining)",
+        "title": "Feedback processing scaling (augment + Algorithm 1 + R_s retraining)",
         "budget": budget, "machine": machine, "config": cfg, "command": f"python bench/feedback_scaling.py --budget {budget}",
         "p_sweep": p_pts, "b_sweep": b_pts, "reference_p": ref_p, "reference_b": ref_b, "fit_check": check,
         "exponents": {"p": s_p, "B": s_b, "reference_p": s_ref_p, "reference_B": s_ref_b},

@@ -226,7 +226,7 @@ def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR) -> dict[s
     vratio = report.spread(vratios) if vratios else None
     pred_per_step = 1 / r1 + gs
     res: dict[str, Any] = {
-        "title": "Item 4 — highway-fast-v0 sampling: 1 vs 2 environments in parallel, chunk time for k = 10,000",
+        "title": "Highway-fast-v0 sampling: 1 vs 2 environments in parallel, chunk time for k = 10,000",
         "budget": budget, "machine": machine, "config": cfg, "command": f"python bench/highway_sampling.py --budget {budget}",
         "steps_per_s_1proc": report.spread(one), "steps_per_s_2proc": report.spread(two), "ratio_2proc": ratio,
         "steps_per_s_vec1": report.spread(vec1) if vec1 else None,
@@ -246,7 +246,7 @@ def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR) -> dict[s
              "rows": [["busy loop: 2 procs / 1 proc (what the machine gives 2 processes now; ideal 2)", burn],
                       ["highway ratio / busy-loop ratio (1 = highway scales as well as the machine allows)", rel]]},
             {"title": "Where the time goes: CPU time / wall time of each stepping process (1 = a whole core)",
-             "columns": ["setup", "CPU share per process", "load average at start"],
+             "columns": ["setup", "CPU share per process", "load at start (1, 5, 15 min)"],
              "rows": [["1 process", report.spread(CPU_SHARE[1]), machine.get("loadavg")],
                       ["2 processes", report.spread(CPU_SHARE[2]), machine.get("loadavg")]]},
             {"title": "Chunk time for k = 10,000 (estimate = k / steps/s + k × gradient step)",
@@ -266,16 +266,16 @@ def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR) -> dict[s
         + ([{"item": "2 envs / 1 env steps/s (SubprocVecEnv)", "target": "≥ 1.7", "measured": vratio,
              "met": bool(vratio["median"] >= 1.7)}] if vratio else []),
         "notes": [
-            "Steps/s are medians over interleaved repeats on a shared 2-core machine (load average in the machine "
-            "block); the ratio is taken per repeat, then its median.",
+            "Steps/s are medians over interleaved repeats on a shared 2-core machine (the machine block records "
+            "its load); the ratio is taken per repeat, then its median.",
             "The busy-loop control measures what 2 processes can get from the machine at that moment: if it is far "
             "below 2, the ≥ 1.7 target is out of reach for any code, and highway ratio / control ratio says how much "
             "of what was available the env used.",
-            "Two envs in parallel cannot exceed 2× on 2 cores, and any other process running (teammates' tests, "
+            "Two envs in parallel cannot exceed 2× on 2 cores, and any other process running (other users' tests, "
             "the parent waiting on pipes for SubprocVecEnv) takes from the second core.",
             "The gradient step is timed on synthetic transitions in SB3's plain ReplayBuffer; ITERS uses "
             "ShapingReplayBuffer (same sampling plus the stored windows), so the real chunk is slightly slower; "
-            "shaping (item 1) is not included here.",
+            "shaping (shaping_overhead) is not included here.",
             "With SubprocVecEnv, SB3 does not overlap env steps with gradient steps, so 2 envs only shorten the "
             "env part of the chunk.",
         ],

@@ -175,7 +175,7 @@ def write_from_reproductions(dirs: Sequence[str], out: str | Path, tag: str) -> 
     rows = [[r["env"], r["metric"], r["k"], seed, v["iterations_run"], v["m_true"], v["m_env"], v["tolerance"],
              v["match_iteration"], v["marks_to_match"], v["stable_from_iteration"], v["total_marks"], v["final"],
              r["paper_marks"]] for r in per for seed, v in r["seeds"].items()]
-    res = {"title": f"Item 6 — human effort from the `iters reproduce` runs ({tag})", "budget": "full",
+    res = {"title": f"Human effort from the `iters reproduce` runs ({tag})", "budget": "full",
            "command": "python bench/human_effort.py --from-reproduction " + " ".join(dirs) + f" --tag {tag}",
            "envs": {r["env"]: r for r in per},
            "tables": [{"title": "per seed: first iteration within 10 % of M_true on the task metric",
@@ -284,7 +284,7 @@ def _result(per: dict[str, Any], b: dict[str, Any], budget: str, machine: dict[s
     name = f"{NAME}_{tag}" if tag else NAME
     if overrides and any(v is not None for v in overrides.values()):
         notes.append(f"Overrides of the {budget} budget: {overrides}.")
-    res = {"title": "Item 6 — human effort: marks until the agent matches M_true" + (f" ({tag} run)" if tag else ""),
+    res = {"title": "Human effort: marks until the agent matches M_true" + (f" ({tag} run)" if tag else ""),
            "budget": budget,
            "machine": machine, "config": b, "command": "python bench/human_effort.py " + " ".join(sys.argv[1:]) if __name__ == "__main__"
            else f"python bench/human_effort.py --budget {budget}",

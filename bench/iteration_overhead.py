@@ -325,7 +325,7 @@ def _result(per: dict[str, Any], bcfg: dict[str, Any], budget: str, machine: dic
                        "(shaping + checkpoint load/save + relabel).")
         if fixed["train_s"] < r["plain_median_s"]:
             notes.append(f"{env}: the shaped train phase measured faster than the plain chunk, which it cannot be "
-                         "in expectation (item 1 measures it slower): the machine's load changed more between the "
+                         "in expectation (shaping_overhead measures it slower): the machine's load changed more between the "
                          "two halves of a pair than the effect; treat this env's ratio as noisy.")
     tables.insert(0, {"title": "Phase medians (seconds) of the timed ITERS iterations",
                       "columns": ["env", "k", "plain", "ITERS", "train (incl. ckpt)", "ckpt save", "unroll", "evaluate",
@@ -335,7 +335,7 @@ def _result(per: dict[str, Any], bcfg: dict[str, Any], budget: str, machine: dic
         "Projection to the paper's k: the train phase and plain learn scale with k; unroll, evaluation, store and "
         "feedback processing are per-iteration costs that do not (R_s fit grows with |B|, i.e. with iterations × p).",
         "The cProfile block profiles iteration 1 (not a timed pair; its chunk is unshaped) to show where the "
-        "per-iteration time goes; item 1 (shaping_overhead) covers the shaped chunk itself.",
+        "per-iteration time goes; shaping_overhead covers the shaped chunk itself.",
     ]
     pending = [e for e in bcfg["envs"] if e not in per]
     if pending:

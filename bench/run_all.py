@@ -1,4 +1,4 @@
-"""The benchmark suite's single entry point: runs every bench, then regenerates bench/README.md.
+"""The benchmark suite's single entry point: runs every bench, then regenerates the results page.
 
     python bench/run_all.py --budget reduced     # `make bench`; bounded, < 30 min on the 2-core machine
     python bench/run_all.py --budget full        # the paper's budgets where it matters (hours)
@@ -8,7 +8,7 @@ Each bench runs in its own process (``python bench/<name>.py --budget B --out DI
 so one failing or slow bench does not stop the others; the exit code is 1 if any failed. Results go
 to ``DIR/<name>.json`` (default bench/results), the run's own record to ``DIR/_run_all.json``.
 
-Item 5 (API under load while a worker trains): bench/api_load.py runs three times - alone, while a
+API under load while a worker trains: bench/api_load.py runs three times - alone, while a
 background process trains a DQN (chunked, as the worker does, on GridWorld), alone again - and
 ``api_under_training`` puts them side by side (bench/results/api_load.json is left to api_load.py's own runs).
 """
@@ -27,6 +27,7 @@ from typing import Any, Sequence
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import report  # noqa: E402
+import results_page  # noqa: E402
 
 BENCH = Path(__file__).resolve().parent
 ROOT = BENCH.parent
@@ -39,7 +40,7 @@ STEPS: list[tuple[str, str, dict[str, list[str]], dict[str, int]]] = [
     ("highway_sampling", "highway_sampling.py", {}, {"smoke": 300, "reduced": 300, "full": 1800}),
     ("iteration_overhead", "iteration_overhead.py", {}, {"smoke": 300, "reduced": 660, "full": 7200}),
     ("human_effort", "human_effort.py", {}, {"smoke": 300, "reduced": 420, "full": 12 * 3600}),
-    # item 5: bench/api_load.py alone, with a trainer, alone again (A, T, A); api_load.json stays the API bench's own run
+    # bench/api_load.py alone, with a trainer, alone again (A, T, A); api_load.json stays the API bench's own run
     ("api_under_training", "api_load.py", {}, {"smoke": 120, "reduced": 150, "full": 600}),
 ]
 API_SECONDS = {"smoke": 1.0, "reduced": 5.0, "full": 10.0}
@@ -105,7 +106,7 @@ def _api_summary(before: dict[str, Any] | None, loaded: dict[str, Any] | None, a
             rows.append([phase, label, a.get(key), c.get(key), t,
                          t / (sum(alone) / len(alone)) if alone and t is not None and sum(alone) else None])
     speeds = [float(x.split()[-2]) for x in trainer_log.splitlines() if x.startswith("trainer: chunk")]
-    return {"title": "Item 5 — API under load (50 clients, loopback), alone and while a worker trains",
+    return {"title": "API under load (50 clients, loopback), alone and while a worker trains",
             "phases_training": ph(loaded), "phases_alone_after": ph(after),
             "tables": [{"title": "alone (before) → while a DQN trains in another process → alone (after)",
                         "columns": ["phase", "figure", "alone before", "alone after", "while training",
@@ -134,7 +135,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", default=str(report.RESULTS_DIR))
     ap.add_argument("--only", nargs="+", default=None, help="names of the benches to run")
     ap.add_argument("--skip", nargs="+", default=[], help="names of the benches to skip")
-    ap.add_argument("--no-readme", action="store_true", help="do not regenerate bench/README.md")
+    ap.add_argument("--no-readme", action="store_true",
+                    help="do not regenerate the results page (docs/benchmarks/results.md, or DIR/RESULTS.md)")
     ap.add_argument("--max-minutes", type=float, default=None,
                     help="wall-clock cap of the whole suite (default: 29 for reduced, none otherwise); "
                          "each bench's limit is cut to what is left, and benches are skipped when < 1 min is left")
@@ -169,7 +171,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             continue
         limit = limits[a.budget]
         if cap is not None:
-            left = cap * 60 - (time.perf_counter() - t_all) - 30  # 30 s for the README
+            left = cap * 60 - (time.perf_counter() - t_all) - 30  # 30 s for the results page
             if left < 60:
                 steps.append({"name": name, "status": f"skipped (suite cap {cap:g} min reached)", "seconds": 0.0})
                 print(f"== {name}: skipped, suite cap reached", flush=True)
@@ -227,9 +229,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "command": cmd_line, "budget": a.budget, "machine": machine, "steps": _merge(earlier, steps), "seconds": total,
         "finished": True, "loadavg_end": list(os.getloadavg())}, indent=1))
     if not a.no_readme:
-        readme = report.README if out == report.RESULTS_DIR.resolve() else out / "README.md"
-        report.update_readme(out, readme)
-        print(f"wrote {readme}")
+        page = results_page.PAGE if out == report.RESULTS_DIR.resolve() else out / "RESULTS.md"
+        print(f"wrote {results_page.write_page(out, page)}")
     print(f"suite: {len(steps)} benches in {total / 60:.1f} min; " + ("some FAILED" if failed else "all ok"), flush=True)
     return 1 if failed else 0
 

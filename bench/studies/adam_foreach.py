@@ -19,7 +19,7 @@ from iters.core.envs.registry import get_task
 from iters.core.reward_model import configure_torch_threads
 from iters.core.training import build_model, train_chunk
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # bench/, for report
 from report import chunk_bench_args, spread, write_result  # noqa: E402
 
 

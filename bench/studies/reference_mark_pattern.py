@@ -7,7 +7,7 @@ holds no goal episode with probability (1 − g)^N. This script bins the publish
 rate, counts marked and unmarked ones, and gives the log-likelihood of the marks under each N; our
 own paper-budget run (``bench/results/repro-gridworld-paper``) is binned the same way.
 
-    python bench/reference_mark_pattern.py      # writes bench/results/reference_mark_pattern.json
+    python bench/studies/reference_mark_pattern.py      # writes bench/results/reference_mark_pattern.json
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ import numpy as np
 
 from iters.core.reproduce import reference_dir
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 BINS = (0.0, 0.05, 0.1, 0.2, 0.4, 1.01)  # goal == 0 is its own bin, then [lo, hi)
 POOLS = (1, 5, 10, 20, 30, 50, 100, 200)
 
@@ -82,7 +82,7 @@ def main() -> None:
            "ours_paper_budget": ours(Path(args.ours))}
     res["title"] = "When did the published GridWorld user mark? Summary pool size vs the published marks"
     res["budget"] = "n/a (analysis of recorded results)"
-    res["command"] = "python bench/reference_mark_pattern.py"
+    res["command"] = "python bench/studies/reference_mark_pattern.py"
     sets = [("published best_summary_expl", res["published"]["best_summary_expl"]["all λ"]),
             ("published best_summary_expl λ=0.1", res["published"]["best_summary_expl"].get("λ=0.1")),
             ("published rand_summary_expl", res["published"]["rand_summary_expl"]["all λ"]),

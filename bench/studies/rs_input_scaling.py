@@ -7,7 +7,7 @@ for each variant from the same seed. Reported: train/validation MSE, R_s of the 
 (target −1), of its augmented copies, and — the part shaping depends on — of B⁽⁰⁾ windows grouped by
 whether Algorithm 1 marked them (Inventory: by number of orders in full 7-day windows; only > 5 is marked).
 
-    python bench/rs_input_scaling.py --budget reduced    # B⁽⁰⁾ 100 / 400 episodes, p = 10,000
+    python bench/studies/rs_input_scaling.py --budget reduced    # B⁽⁰⁾ 100 / 400 episodes, p = 10,000
 """
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ from iters.core.envs.registry import get_task
 from iters.core.reward_model import RewardModel, configure_torch_threads
 from iters.core.summary import random_act, unroll
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # bench/, for report
 from report import bench_args, machine_info, write_result  # noqa: E402
 from rs_refit_modes import marks  # noqa: E402
 

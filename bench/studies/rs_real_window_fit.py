@@ -13,18 +13,20 @@ episodes that reach the goal. Variants of B⁽⁰⁾ (100 random-policy episodes
 
 and raw vs scaled R_s inputs. One fit per mark, 20 epochs (the reference's).
 
-    python bench/rs_real_window_fit.py          # ~2–4 min on 2 cores; writes bench/results/rs_real_window_fit.json
+    python bench/studies/rs_real_window_fit.py          # ~2–4 min on 2 cores; writes bench/results/rs_real_window_fit.json
 """
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-import report
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # bench/, for report
+import report  # noqa: E402
 from iters.core.augment import augment_mark
 from iters.core.buffer import FeedbackBuffer
 from iters.core.encoding import WindowCodec
@@ -113,7 +115,7 @@ def main() -> None:
                       f"{r2['shaping_per_step_goal_walks']:+.3f}", flush=True)
     res = {"name": "rs_real_window_fit", "title": __doc__.splitlines()[0], "machine": machine,
            "seconds": time.perf_counter() - t0, "config": {"p": a.p, "lmbda": LMBDA, "seeds": a.seeds, "epochs": 20},
-           "budget": "n/a", "command": "python bench/rs_real_window_fit.py", "rows": rows}
+           "budget": "n/a", "command": "python bench/studies/rs_real_window_fit.py", "rows": rows}
     res["tables"] = [{
         "title": "after the 2nd mark of the same spin (targets: marked −2, unmarked 0); λ = 0.1",
         "columns": ["B⁽⁰⁾", "inputs", "seed", "R_s(marked window) after 1st / 2nd", "R_s(augmented)",

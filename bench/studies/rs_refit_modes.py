@@ -9,7 +9,7 @@ the two fits of a round run back to back (alternating which goes first) so they 
 Quality after each refit, for both: the figures an iteration reports (R_s of the marked window, of its
 augmented copies and of unmarked windows; validation loss) and the MSE against −M over all of B.
 
-    python bench/rs_refit_modes.py --budget reduced     # GridWorld + Inventory, 3 feedback rounds
+    python bench/studies/rs_refit_modes.py --budget reduced     # GridWorld + Inventory, 3 feedback rounds
 """
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ from iters.core.envs.registry import get_task
 from iters.core.reward_model import RewardModel, configure_torch_threads
 from iters.core.summary import random_act, unroll
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # bench/, for report
 from report import bench_args, machine_info, write_result  # noqa: E402
 
 NAME = "rs_refit_modes"

@@ -13,18 +13,20 @@ and reports the shaping term λ·Σ_{L=1..7} R_s per day along three fixed polic
 (violates from day 6), order 5 days of 7 (never violates) and order every other day. R_true's
 penalty is −10 per violating day. λ = 0.5 (the paper's best).
 
-    python bench/rs_rule_scope.py          # ~6-10 min on 2 cores; writes bench/results/rs_rule_scope.json
+    python bench/studies/rs_rule_scope.py          # ~6-10 min on 2 cores; writes bench/results/rs_rule_scope.json
 """
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-import report
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # bench/, for report
+import report  # noqa: E402
 from iters.core.augment import augment_mark
 from iters.core.buffer import FeedbackBuffer
 from iters.core.encoding import WindowCodec
@@ -109,7 +111,7 @@ def main() -> None:
     res = {"name": "rs_rule_scope", "title": __doc__.splitlines()[0], "machine": report.machine_info(),
            "seconds": time.perf_counter() - t0,
            "config": {"p": a.p, "lmbda": LMBDA, "seeds": a.seeds, "epochs": 20, "b0_episodes": a.b0_episodes},
-           "budget": "n/a", "command": "python bench/rs_rule_scope.py", "rows": rows}
+           "budget": "n/a", "command": "python bench/studies/rs_rule_scope.py", "rows": rows}
     res["tables"] = [{
         "title": "shaping λ·Σ_L R_s per day after the 1st / 2nd mark of the same week (R_true: −10 per violating day)",
         "columns": ["rule scope", "seed", "B⁽⁰⁾ windows matched by mark 1", "R_s(marked week) after 1st / 2nd",

@@ -90,7 +90,7 @@ def test_run_all_reports_missing_and_unknown(tmp_path: Path) -> None:
     assert rc == 0
     rec = _strict(tmp_path / "_run_all.json")
     assert rec["finished"] and rec["steps"] == []
-    assert (tmp_path / "README.md").exists()
+    assert "# Benchmark results" in (tmp_path / "RESULTS.md").read_text()
 
 
 def test_human_effort_from_a_reproduction(tmp_path: Path) -> None:
@@ -111,3 +111,19 @@ def test_human_effort_from_a_reproduction(tmp_path: Path) -> None:
     seed = d["envs"]["gridworld"]["seeds"]["0"]
     assert (seed["match_iteration"], seed["marks_to_match"], seed["stable_from_iteration"]) == (2, 2, 4)
     assert seed["total_marks"] == 3 and d["tables"][0]["rows"][0][3] == "0"
+
+
+@pytest.mark.parametrize("script", sorted(p.name for p in (BENCH / "studies").glob("*.py")))
+def test_study_scripts_start(script: str) -> None:
+    """The study scripts live outside the suite; each still imports what it needs and parses its options."""
+    import subprocess
+
+    p = subprocess.run([sys.executable, str(BENCH / "studies" / script), "--help"], capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "usage:" in p.stdout
+
+
+def test_results_page_is_up_to_date() -> None:
+    results_page = importlib.import_module("results_page")
+    assert results_page.main(["--check"]) == 0, "run `python bench/results_page.py` and commit docs/benchmarks/results.md"
