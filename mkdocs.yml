@@ -65,6 +65,7 @@ nav:
       - The rule language: concepts/rules.md
       - Simulated users: concepts/simulated-users.md
       - Run parameters: concepts/run-parameters.md
+      - Branches and the augmentation preview: concepts/branches.md
   - Scripted feedback: scripted-feedback.md
   - REST API:
       - Overview: rest-api.md
