@@ -17,6 +17,14 @@ GETs send ``Accept-Encoding: gzip`` as browsers do (``get_trajectories``) or not
 Bounded: each phase stops after ``--seconds`` or ``--max-requests``, whichever comes first.
 Usage: ``python bench/api_load.py [--seconds 10] [--rate 300] [--workers 1] [--db-url URL]``.
 Writes ``bench/results/api_load.json`` (and prints a Markdown table).
+
+API processes side by side: ``--processes 1 2`` runs the whole plan once per count of uvicorn worker
+processes (each on a fresh database seeded the same way), in that order, and writes
+``bench/results/api_load_processes.json`` with a table of GET trajectories (gzip) and POST marks per
+count against the targets (50 clients: GET p99 ≤ 100 ms and ≥ 500 req/s, POST p99 ≤ 100 ms). ``--quick``
+is a short smoke of it (1.5 s per phase, closed loop only, GET with gzip and POST marks): it shows the
+bench works, its figures are not the measurement. The server takes any number of marks on the one
+iteration (``ITERS_MAX_MARKS_PER_ITERATION`` lifted), so POST measures the write path, not the 409.
 """
 from __future__ import annotations
 
@@ -192,7 +200,8 @@ def cpu_seconds(root_pid: int) -> float:
 
 
 def start_server(url: str, port: int, workers: int) -> subprocess.Popen[bytes]:
-    env = {**os.environ, "ITERS_DATABASE_URL": url, "ITERS_HOST": "127.0.0.1", "ITERS_AUTH_REQUIRED": "false"}
+    env = {**os.environ, "ITERS_DATABASE_URL": url, "ITERS_HOST": "127.0.0.1", "ITERS_AUTH_REQUIRED": "false",
+           "ITERS_MAX_MARKS_PER_ITERATION": str(10**9)}
     env.pop("ITERS_STATIC_DIR", None)
     cmd = [sys.executable, "-m", "uvicorn", "iters.api.app:create_app", "--factory", "--host", "127.0.0.1",
            "--port", str(port), "--workers", str(workers), "--log-level", "warning", "--no-access-log"]
@@ -220,15 +229,16 @@ def machine() -> dict[str, Any]:
             "platform": platform.platform(), "loadavg_before": os.getloadavg()}
 
 
-async def main_async(args: argparse.Namespace) -> dict[str, Any]:
+async def main_async(args: argparse.Namespace, workers: int | None = None) -> dict[str, Any]:
+    workers = args.workers if workers is None else workers
     tmp = Path(tempfile.mkdtemp(prefix="iters-bench-"))
     url = args.db_url or f"sqlite:///{tmp / 'bench.db'}"
     run_id, traj_ids = seed(url)
     port = free_port()
-    proc = start_server(url, port, args.workers)
+    proc = start_server(url, port, workers)
     results: dict[str, Any] = {"date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                                "machine": machine(), "database": url.split(":", 1)[0],
-                               "uvicorn_workers": args.workers, "phases": {}}
+                               "uvicorn_workers": workers, "phases": {}}
     try:
         get_path = f"/api/v1/runs/{run_id}/iterations/1/trajectories"
 
@@ -240,19 +250,23 @@ async def main_async(args: argparse.Namespace) -> dict[str, Any]:
         def mark_req(i: int, k: int) -> tuple[str, str, bytes]:
             start = (i + k) % 45
             kind = ({"kind": "action"}, {"kind": "feature", "features": ["agent_x", "orient"]},
-                    {"kind": "rule", "rule": "COUNT(action > 0) > 2"})[(i + k) % 3]
+                    {"kind": "rule", "rule": "COUNT(action >= 0) >= 1"})[(i + k) % 3]  # holds on any steps
             body = {"trajectory_id": traj_ids[i % len(traj_ids)], "start_step": start,
                     "end_step": start + (k % 5), "explanation": kind}
             return "POST", mark_path, json.dumps(body).encode()
 
-        # warm-up (fills the trajectory caches, warms imports and pools)
-        await phase(port, get_req, "closed", 1.0, 200, args.rate)
-        await phase(port, get_req, "closed", 1.0, 200, args.rate, False)
+        # warm-up (fills the trajectory caches of every process, warms imports and pools)
+        await phase(port, get_req, "closed", 1.0, 200 * workers, args.rate)
+        if not args.quick:
+            await phase(port, get_req, "closed", 1.0, 200, args.rate, False)
         await phase(port, mark_req, "closed", 1.0, 100, args.rate)
         plan = [("get_trajectories", get_req, True), ("get_trajectories_identity", get_req, False),
                 ("post_marks", mark_req, True)]
+        modes = ("closed",) if args.quick else ("open", "closed")
         for name, fn, gz in plan:
-            for mode in ("open", "closed"):
+            if args.quick and not gz:
+                continue
+            for mode in modes:
                 cpu0, own0, load0 = cpu_seconds(proc.pid), time.process_time(), os.getloadavg()[0]
                 res = await phase(port, fn, mode, args.seconds, args.max_requests, args.rate, gz)
                 res["server_cpu_ms_per_request"] = (cpu_seconds(proc.pid) - cpu0) * 1000 / max(1, res["requests"])
@@ -282,15 +296,73 @@ def to_markdown(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+# the issue's targets, 50 clients on loopback
+TARGETS = (("get_trajectories/closed", "p99_ms", "≤", 100.0), ("get_trajectories/closed", "throughput_rps", "≥", 500.0),
+           ("post_marks/closed", "p99_ms", "≤", 100.0))
+
+
+def compare(runs: dict[int, dict[str, Any]], args: argparse.Namespace, seconds: float) -> dict[str, Any]:
+    """The runs with 1, 2 ... API processes side by side, in bench/report.py's format."""
+    rows, targets = [], []
+    for n, res in runs.items():
+        for name, p in res["phases"].items():
+            load = f"open {p['offered_rps']:.0f} req/s" if p["mode"] == "open" else "closed loop"
+            rows.append([n, name.split("/")[0], load, p["requests"], round(p["throughput_rps"]), round(p["p50_ms"], 1),
+                         round(p["p99_ms"], 1), round(p["server_cpu_ms_per_request"], 2), p["statuses"]])
+        for phase_name, key, op, bound in TARGETS:
+            got = res["phases"].get(phase_name, {}).get(key)
+            met = None if got is None or args.quick else (got <= bound if op == "≤" else got >= bound)
+            targets.append({"item": f"{n} API process{'es' if n > 1 else ''}: {phase_name} {key}",
+                            "target": f"{op} {bound:g}", "measured": None if got is None else round(got, 1),
+                            "met": met})
+    first = next(iter(runs.values()))
+    notes = [f"{CLIENTS} keep-alive clients on loopback; {first['database']}; each count on a fresh database seeded "
+             "alike; the load generator runs on the same machine as the server."]
+    if args.quick:
+        notes.append("--quick: a short smoke of the bench (closed loop, 1.5 s per phase) on a busy machine; not a "
+                     "measurement (targets not judged).")
+    return {"title": "API processes side by side: GET trajectories and POST marks, 50 clients",
+            "budget": "smoke" if args.quick else "full", "seconds": seconds,
+            "command": "python bench/api_load.py " + " ".join(sys.argv[1:]),
+            "config": {"processes": list(runs), "seconds_per_phase": args.seconds, "rate": args.rate,
+                       "clients": CLIENTS, "quick": bool(args.quick)},
+            "runs": {str(n): r for n, r in runs.items()},
+            "tables": [{"title": "per API process count",
+                        "columns": ["processes", "endpoint", "load", "requests", "req/s", "p50 ms", "p99 ms",
+                                    "server CPU ms/req", "statuses"], "rows": rows}],
+            "targets": targets, "notes": notes}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seconds", type=float, default=10.0, help="per phase (default %(default)s)")
+    ap.add_argument("--seconds", type=float, default=None, help="per phase (default 10, --quick 1.5)")
     ap.add_argument("--max-requests", type=int, default=20000, help="per phase (default %(default)s)")
     ap.add_argument("--rate", type=float, default=300.0, help="offered load of the open phases, req/s")
     ap.add_argument("--workers", type=int, default=1, help="uvicorn worker processes")
-    ap.add_argument("--db-url", default=None, help="database (default: a fresh SQLite file)")
-    ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "api_load.json"))
+    ap.add_argument("--processes", type=int, nargs="+", default=None,
+                    help="API process counts to run side by side (writes api_load_processes.json)")
+    ap.add_argument("--quick", action="store_true", help="short smoke: closed loop only, 1.5 s per phase")
+    ap.add_argument("--db-url", default=None, help="database (default: a fresh SQLite file per run)")
+    ap.add_argument("--out", default=None, help="result file (default bench/results/api_load.json, "
+                    "or api_load_processes.json with --processes)")
     args = ap.parse_args()
+    if args.seconds is None:
+        args.seconds = 1.5 if args.quick else 10.0
+    if args.processes:
+        if args.db_url:
+            ap.error("--processes seeds a fresh SQLite database per count; leave out --db-url")
+        sys.path.insert(0, str(ROOT / "bench"))
+        import report
+
+        t0 = time.perf_counter()
+        runs = {n: asyncio.run(main_async(args, n)) for n in args.processes}
+        payload = compare(runs, args, time.perf_counter() - t0)
+        out = Path(args.out) if args.out else ROOT / "bench" / "results" / "api_load_processes.json"
+        print(report.write_result(out.stem, payload, out.parent))
+        for r in runs.values():
+            print(to_markdown(r))
+        return 0
+    args.out = args.out or str(ROOT / "bench" / "results" / "api_load.json")
     res = asyncio.run(main_async(args))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

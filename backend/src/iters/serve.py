@@ -78,7 +78,7 @@ def cmd_migrate(args: argparse.Namespace) -> int:
 
 def cmd_serve(args: argparse.Namespace) -> int:
     _apply_overrides(args)
-    from iters.settings import get_settings
+    from iters.settings import api_processes, get_settings
 
     try:
         settings = get_settings()
@@ -93,7 +93,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     # ITERS_APP_FACTORY=module:function serves another app factory (used by the supervisor's tests).
     spec = os.environ.get("ITERS_APP_FACTORY") or APP_FACTORY
     ui = f"UI from {settings.static_dir}" if settings.static_dir else "UI not built: API only"
-    print(f"iters: serving http://{settings.host}:{settings.port}/ ({ui})", flush=True)
+    workers = 1 if args.reload else (args.workers or api_processes(settings))
+    print(f"iters: serving http://{settings.host}:{settings.port}/ ({ui}; {workers} API "
+          f"process{'es' if workers > 1 else ''})", flush=True)
     uvicorn.run(
         spec,
         factory=True,
@@ -101,7 +103,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         port=settings.port,
         reload=args.reload,
         reload_dirs=[str(REPO_ROOT / "backend" / "src")] if args.reload else None,
-        workers=None if args.reload else args.workers,
+        workers=None if args.reload else workers,
         log_level=args.log_level,
         proxy_headers=True,
         forwarded_allow_ips=os.environ.get("FORWARDED_ALLOW_IPS", "127.0.0.1"),
@@ -153,7 +155,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-ui", action="store_true", help="do not serve frontend/dist even when built")
     p.add_argument("--no-migrate", action="store_true", help="skip the schema upgrade")
     p.add_argument("--reload", action="store_true", help="restart on code changes (development)")
-    p.add_argument("--workers", type=int, default=1, help="uvicorn worker processes")
+    p.add_argument("--workers", type=int, default=None,
+                   help="API processes (default: ITERS_API_WORKERS, else one per CPU, at most 4)")
     p.add_argument("--log-level", default="info")
     p.set_defaults(func=cmd_serve)
 

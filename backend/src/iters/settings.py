@@ -6,6 +6,7 @@ deployment sets ``ITERS_DEPLOYMENT=compose``, which refuses to start without its
 """
 from __future__ import annotations
 
+import os
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal
@@ -32,6 +33,10 @@ class Settings(BaseSettings):
     stale_after_s: float = 30.0
     host: str = "127.0.0.1"
     port: int = 8000
+    # API processes of `iters serve` (uvicorn workers); None: one per CPU this process may use, at most 4.
+    # Every process reads the same database: caches are keyed on what the database says (summary
+    # versions), tokens are confirmed per request, event streams poll the database.
+    api_workers: int | None = Field(default=None, ge=1, le=64)
     # Single-user mode: no token needed (only allowed when bound to loopback).
     auth_required: bool = False
     secret_key: str | None = None
@@ -61,6 +66,18 @@ class Settings(BaseSettings):
         if not self.auth_required and self.host not in ("127.0.0.1", "localhost", "::1"):
             raise ValueError("without ITERS_AUTH_REQUIRED=true the server may only bind to 127.0.0.1")
         return self
+
+
+def api_processes(settings: Settings) -> int:
+    """How many API processes ``iters serve`` starts: ``api_workers``, else the CPUs this process may use
+    (at most 4)."""
+    if settings.api_workers is not None:
+        return settings.api_workers
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    return max(1, min(4, cpus))
 
 
 @lru_cache
