@@ -47,10 +47,13 @@ class FakeSteps:
     def make_config(self, run: Run, workdir: Path) -> dict:
         return {"run": run.id, "k": run.k, "m": run.m, "l": run.l, "env": run.env, "workdir": workdir}
 
-    def init_run(self, cfg: dict) -> None:
+    def init_run(self, cfg: dict, progress: Callable[[str, int, int], Any] | None = None) -> None:
         self.calls.append(("init", 0))
+        for done in range(4):
+            if progress is not None:
+                progress("b0", done, 3)
 
-    def baselines(self, cfg: dict, cache_dir: Path) -> dict[str, dict]:
+    def baselines(self, cfg: dict, cache_dir: Path, progress: Callable[[str, int, int], Any] | None = None) -> dict[str, dict]:
         self.calls.append(("baselines", 0))
         return {"m_env": {"env_return": -51.0}, "m_true": {"true_return": -5.5}}
 
@@ -64,7 +67,7 @@ class FakeSteps:
             progress_cb(done, cfg["k"])
         self._log_call("train", i)
 
-    def summarize(self, cfg: dict, i: int) -> list[Trajectory]:
+    def summarize(self, cfg: dict, i: int, progress: Callable[[str, int, int], Any] | None = None) -> list[Trajectory]:
         rng = np.random.default_rng(i)
         out = []
         for _ in range(cfg["m"]):
@@ -76,18 +79,22 @@ class FakeSteps:
             out.append(Trajectory(states, actions, r, -np.ones(T), r, frames=[{}] * (T + 1)))
         return out
 
-    def evaluate(self, cfg: dict, i: int) -> dict:
+    def evaluate(self, cfg: dict, i: int, progress: Callable[[str, int, int], Any] | None = None) -> dict:
+        if progress is not None:
+            progress("evaluating", 5, 5)
         return {"env_return": -10.0 + i, "true_return": -20.0 + i}
 
     def make_marks(self, trajs: Sequence[Trajectory], specs: Sequence[MarkSpec]) -> list:
         return [(trajs[s.trajectory], s.start, s.end, s.explanation) for s in specs]
 
-    def apply_feedback(self, cfg: dict, i: int, marks: list) -> dict:
+    def apply_feedback(self, cfg: dict, i: int, marks: list, progress: Callable[[str, int, int], Any] | None = None) -> dict:
         from iters.core.augment import augment_marks
         from iters.core.encoding import WindowCodec
 
         self._maybe_fail("feedback")
         augment_marks(marks, WindowCodec(get_task(cfg["env"]), cfg["l"]), 4, np.random.default_rng(i))
+        if progress is not None:
+            progress("fitting", 1, 2)
         time.sleep(float(os.environ.get("FAKE_FEEDBACK_S", "0")))
         self._log_call("feedback", i)
         return {"buffer_size": 100 * (len(marks) + 1), "rs_loss": 0.5, "new_marks": len(marks)}

@@ -255,3 +255,39 @@ def test_env_kwargs_the_environment_rejects_stop_the_run_with_what_to_fix_withou
     # a good run next to it starts as before
     ok = new_run(factory, env="inventory", l=7, env_kwargs={"demand_mean": 30.0})
     assert drive(ctx, [("start_run", {"run_id": ok})]) == [("start_run", 0), ("train_iteration", 1)]
+
+
+def test_each_phase_reports_what_it_is_doing(any_store, settings):
+    """The core's progress reports land in the iteration's activity, one phase after another, with the
+    claim that wrote them; a stopped run ends a phase at its next report."""
+    _, factory = any_store
+    seen: list[tuple[str, int, int]] = []
+
+    class Watching(FakeSteps):
+        def evaluate(self, cfg, i, progress=None):
+            def spy(phase, done, total):
+                with factory() as s:
+                    before = (its.get_iteration(s, cfg["run"], i).timings or {}).get("activity")
+                seen.append((before["phase"], before["done"], before["total"]))  # training's last figure
+                return progress(phase, done, total)
+            return super().evaluate(cfg, i, spy)
+
+    ctx = ctx_for(factory, settings, Watching())
+    run_id = new_run(factory)
+    drive(ctx, [("start_run", {"run_id": run_id})])
+    with factory() as s:
+        act = its.get_iteration(s, run_id, 1).timings["activity"]
+    assert seen == [("training", 300, 300)]
+    assert (act["phase"], act["done"], act["total"], act["claim"]) == ("evaluating", 5, 5, 1)
+
+    class StopsWhileBuilding(FakeSteps):
+        def init_run(self, cfg, progress=None):
+            with factory() as s:
+                s.get(Run, cfg["run"]).status = "stopped"
+                s.commit()
+            progress("b0", 1, 3)
+
+    ctx = ctx_for(factory, settings, StopsWhileBuilding())
+    stopped = new_run(factory)
+    with pytest.raises(pipeline.RunStopped):
+        pipeline.start_run(ctx, stopped)

@@ -5,7 +5,7 @@ import { EventSource } from "eventsource";
 import createClient, { type Middleware } from "openapi-fetch";
 import { ApiError, messageFromBody } from "./errors";
 import type { components, paths } from "./schema";
-import type { Artifact, BranchFamily, EnvDefaults, EnvInfo, Explanation, Iteration, Mark, MarkPatch, MarkPreview, NewMark, NewRun, RevertResult, RuleValidateIn, RuleValidation, Run, Trajectory } from "./types";
+import type { Activity, Artifact, BranchFamily, EnvDefaults, EnvInfo, EnvSpeed, Explanation, Iteration, Mark, MarkPatch, MarkPreview, NewMark, NewRun, RevertResult, RuleValidateIn, RuleValidation, Run, Trajectory } from "./types";
 
 type S = components["schemas"];
 export const API_BASE = "/api/v1";
@@ -122,6 +122,8 @@ export const api = {
   deleteRun: async (id: number): Promise<void> => {
     await call(client.DELETE("/api/v1/runs/{run_id}", { params: runPath(id) }));
   },
+  getActivity: async (id: number): Promise<Activity> => call(client.GET("/api/v1/runs/{run_id}/activity", { params: runPath(id) })),
+  envSpeed: async (env: string): Promise<EnvSpeed> => call(client.GET("/api/v1/envs/{env}/speed", { params: { path: { env } } })),
   listIterations: async (id: number): Promise<Iteration[]> =>
     (await call(client.GET("/api/v1/runs/{run_id}/iterations", { params: runPath(id) }))).items.map(toIteration),
   getIteration: async (id: number, i: number) =>

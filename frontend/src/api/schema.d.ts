@@ -454,6 +454,47 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/v1/runs/{run_id}/activity": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Run Activity
+         * @description The phase the run is in with its progress figure and time left, or its place in the queue.
+         */
+        get: operations["run_activity_api_v1_runs__run_id__activity_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
+    "/api/v1/envs/{env}/speed": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Env Speed
+         * @description Training steps per second and the other phases' mean times, measured on this machine's finished
+         *     chunks of the environment (null before a first one).
+         */
+        get: operations["env_speed_api_v1_envs__env__speed_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/v1/runs/{run_id}/events": {
         parameters: {
             query?: never;
@@ -485,6 +526,58 @@ export interface components {
              * @enum {string}
              */
             kind: "action";
+        };
+        /**
+         * ActivityOut
+         * @description What a run is doing now, for someone who waits.
+         */
+        ActivityOut: {
+            /**
+             * Phase
+             * @description a worker phase (b0_policy, b0, baselines, training, summary, evaluating, augmenting, fitting), or starting (init, train, feedback), waiting (for a worker), awaiting_feedback, stopped, done, failed
+             */
+            phase: string;
+            /**
+             * Label
+             * @description what the phase does, to show
+             */
+            label: string;
+            /** Iteration */
+            iteration: number | null;
+            /**
+             * Done
+             * @description how far the phase is, in `unit`
+             */
+            done?: number | null;
+            /** Total */
+            total: number | null;
+            /**
+             * Unit
+             * @description steps, episodes, marks or epochs
+             * @default
+             */
+            unit: string;
+            /**
+             * Since
+             * @description when the phase began
+             */
+            since?: string | null;
+            /**
+             * Eta S
+             * @description seconds left at the phase's speed so far
+             */
+            eta_s?: number | null;
+            /**
+             * Queue Position
+             * @description while waiting: 1 = next for a free worker
+             */
+            queue_position?: number | null;
+            /**
+             * Busy
+             * @description while waiting: phases the workers are doing for other runs now
+             * @default 0
+             */
+            busy: number;
         };
         /** ArtifactList */
         ArtifactList: {
@@ -616,6 +709,39 @@ export interface components {
              * @description every parameter of POST /runs with its default here
              */
             params?: components["schemas"]["ParamOut"][];
+        };
+        /**
+         * EnvSpeedOut
+         * @description What this machine's workers measured for an environment (none of it before a first run).
+         */
+        EnvSpeedOut: {
+            /** Env */
+            env: string;
+            /**
+             * Chunks
+             * @description finished chunks the figures come from
+             */
+            chunks: number;
+            /**
+             * Steps Per S
+             * @description training steps per second
+             */
+            steps_per_s?: number | null;
+            /**
+             * Iteration Overhead S
+             * @description per iteration: summary, evaluation, storing
+             */
+            iteration_overhead_s?: number | null;
+            /**
+             * Feedback S
+             * @description a submit's refit: augment, B/M, R_s
+             */
+            feedback_s?: number | null;
+            /**
+             * Start S
+             * @description before the first chunk: B⁽⁰⁾ and any baselines
+             */
+            start_s?: number | null;
         };
         /** ErrorItem */
         ErrorItem: {
@@ -3399,6 +3525,160 @@ export interface operations {
                 };
                 content: {
                     "application/octet-stream": unknown;
+                };
+            };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description missing or invalid bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description not found (or not yours) */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description request body too large */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description invalid request: `detail` says what to fix */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description database busy; retry */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+        };
+    };
+    run_activity_api_v1_runs__run_id__activity_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description run id */
+                run_id: number;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ActivityOut"];
+                };
+            };
+            /** @description the request could not be read (e.g. a malformed body) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description missing or invalid bearer token */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description not found (or not yours) */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description request body too large */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description invalid request: `detail` says what to fix */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description database busy; retry */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+        };
+    };
+    env_speed_api_v1_envs__env__speed_get: {
+        parameters: {
+            query?: never;
+            header?: never;
+            path: {
+                /** @description environment name */
+                env: string;
+            };
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["EnvSpeedOut"];
                 };
             };
             /** @description the request could not be read (e.g. a malformed body) */

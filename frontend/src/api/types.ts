@@ -17,6 +17,8 @@ export type MarkPreview = S["MarkPreviewOut"];
 export type PreviewWindow = S["PreviewWindow"];
 export type BranchFamily = S["BranchFamily"];
 export type RevertResult = S["RevertOut"];
+export type Activity = S["ActivityOut"];
+export type EnvSpeed = S["EnvSpeedOut"];
 
 /** What a mark explains: the API's tagged union of explanation bodies. */
 export type Explanation = S["MarkIn"]["explanation"];

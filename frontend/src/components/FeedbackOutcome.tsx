@@ -1,10 +1,13 @@
-import type { Iteration } from "../api/types";
+import type { Activity, Iteration } from "../api/types";
 import { fmtShaping, iterationEffects, signed } from "../lib/feedbackEffect";
 import { href } from "../lib/router";
+import { ActivityNote } from "./ActivityNote";
 
 export interface FeedbackOutcomeProps {
   runId: number;
   iteration: Iteration;
+  /** what the worker is doing with the marks (augmenting, fitting R_s), while it does */
+  activity?: Activity | null;
   /** the run's last iteration: no next one to review */
   last: boolean;
   nextReady: boolean;
@@ -14,11 +17,12 @@ export interface FeedbackOutcomeProps {
  * After a submit, on the review page itself: while the marks are learned from, what is happening; once
  * R_s is refitted, what it changed on the marked steps against the unmarked ones, and where to go next.
  */
-export function FeedbackOutcome({ runId, iteration, last, nextReady }: FeedbackOutcomeProps) {
+export function FeedbackOutcome({ runId, iteration, activity, last, nextReady }: FeedbackOutcomeProps) {
   if (iteration.status === "shaping") {
     return (
       <div className="card feedback-outcome" data-testid="feedback-outcome" data-state="learning">
         <p>Learning from your marks: augmenting them, updating the feedback buffer and refitting R_s. The change on the marked steps appears here when it is done.</p>
+        {activity && activity.iteration === iteration.index && <ActivityNote activity={activity} />}
       </div>
     );
   }

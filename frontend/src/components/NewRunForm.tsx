@@ -1,6 +1,7 @@
 import { useEffect, useState } from "react";
-import type { EnvInfo, NewRun, ParamInfo, Run } from "../api/types";
+import type { EnvInfo, EnvSpeed, NewRun, ParamInfo, Run } from "../api/types";
 import { errorText } from "../api/errors";
+import { estimateRun, fmtDuration } from "../lib/estimate";
 import { ErrorNote } from "./StatusBadge";
 
 type Field = "k" | "n" | "m" | "l" | "p" | "lmbda" | "seed";
@@ -125,11 +126,13 @@ export interface NewRunFormProps {
   envs: EnvInfo[];
   onCreate: (r: NewRun) => Promise<Run>;
   onCreated: (r: Run) => void;
+  /** what this machine's workers measured for an environment (for the estimate of a run's time) */
+  speedOf?: (env: string) => Promise<EnvSpeed>;
   onCancel?: () => void;
 }
 
 /** Start a run: each environment's defaults from GET /envs, checked before anything is sent. */
-export function NewRunForm({ envs, onCreate, onCreated, onCancel }: NewRunFormProps) {
+export function NewRunForm({ envs, onCreate, onCreated, onCancel, speedOf }: NewRunFormProps) {
   const [values, setValues] = useState<Values>(() => defaultsFor(envs[0]));
   const [touched, setTouched] = useState(false);
   const [busy, setBusy] = useState(false);
@@ -139,8 +142,20 @@ export function NewRunForm({ envs, onCreate, onCreated, onCancel }: NewRunFormPr
     // eslint-disable-next-line react-hooks/exhaustive-deps
   }, [envs]);
 
+  const [speed, setSpeed] = useState<EnvSpeed | null>(null);
+  useEffect(() => {
+    setSpeed(null);
+    if (!speedOf || !values.env) return;
+    let gone = false;
+    speedOf(values.env).then((s) => !gone && setSpeed(s), () => {});
+    return () => {
+      gone = true;
+    };
+  }, [speedOf, values.env]);
+
   const env = envs.find((e) => e.name === values.env);
   const errs = validateRun(values, env);
+  const estimate = estimateRun(speed, Number(values.k), Number(values.n), values.baselines);
   const advanced = advancedParams(env);
   const ok = Object.keys(errs).length === 0;
   const canAuto = env?.has_simulated_user !== false;
@@ -293,6 +308,20 @@ export function NewRunForm({ envs, onCreate, onCreated, onCancel }: NewRunFormPr
         <input type="checkbox" checked={values.baselines} onChange={(e) => set("baselines", e.target.checked)} />
         Also train the M_env and M_true baselines (k·n steps each) for reference lines in the charts
       </label>
+      {speed && (
+        <p className="small" data-testid="run-estimate">
+          {estimate !== null ? (
+            <>
+              ≈ {fmtDuration(estimate)} for k × n = {values.k} × {values.n} training steps on this machine{" "}
+              <span className="muted">
+                ({Math.round(speed.steps_per_s ?? 0).toLocaleString("en-US")} steps/s measured on its last {speed.chunks} chunk{speed.chunks === 1 ? "" : "s"} of this environment, plus summary, evaluation and refits; your review time not included)
+              </span>
+            </>
+          ) : (
+            <span className="muted">No estimate yet: this machine has not finished a chunk of this environment.</span>
+          )}
+        </p>
+      )}
       <ErrorNote error={error} onDismiss={() => setError(null)} />
       <div className="form-actions">
         <button type="submit" className="btn primary" disabled={busy || (touched && !ok)}>

@@ -3,6 +3,7 @@ import { api } from "../api/client";
 import { errorText } from "../api/errors";
 import type { EnvInfo, Mark, Trajectory } from "../api/types";
 import { describeExplanation, draftProblem, toExplanation } from "../components/ExplanationEditor";
+import { ActivityNote } from "../components/ActivityNote";
 import { FeedbackOutcome } from "../components/FeedbackOutcome";
 import { MarkList } from "../components/MarkList";
 import { MarkPanel } from "../components/MarkPanel";
@@ -23,6 +24,7 @@ import { useAsync } from "../lib/useAsync";
 import { useMarkDraft } from "../lib/useMarkDraft";
 import { useMarks } from "../lib/useMarks";
 import { useReviewKeys } from "../lib/useReviewKeys";
+import { useActivity } from "../lib/useActivity";
 import { useRunEvents } from "../lib/useRunEvents";
 import { useTrajectoryPlayback, SPEEDS } from "../lib/useTrajectoryPlayback";
 
@@ -86,6 +88,8 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
   const [notice, setNotice] = useFlash();
   const [limitNote, setLimitNote] = useFlash();
 
+  const working = run.data?.status !== "stopped" && (it.data?.status === "training" || it.data?.status === "shaping");
+  const activity = useActivity(runId, working, it.data?.status);
   const readOnly = readOnlyReason(run.data, it.data);
   const editable = readOnly === null;
   const shown = it.data ? shownIterationStatus(run.data?.status, it.data.status) : undefined;
@@ -317,11 +321,11 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
       {it.data.status === "training" && r.status !== "stopped" && (
         <div className="card">
           <p>This iteration is still training; its trajectories appear here when it is ready.</p>
-          <ProgressBar value={it.data.progress} />
+          {activity && activity.iteration === iteration ? <ActivityNote activity={activity} /> : <ProgressBar value={it.data.progress} />}
         </div>
       )}
       <ErrorNote error={loadError} />
-      {submitted && <FeedbackOutcome runId={runId} iteration={it.data} last={isLast} nextReady={r.status === "awaiting_feedback" && r.current_iteration > iteration} />}
+      {submitted && <FeedbackOutcome runId={runId} iteration={it.data} activity={activity} last={isLast} nextReady={r.status === "awaiting_feedback" && r.current_iteration > iteration} />}
       {it.data.status === "failed" && <ErrorNote error={`This iteration failed${it.data.last_error ? `: ${it.data.last_error}` : "."}`} />}
       {list.length > 0 && traj && (
         <div className="review-grid">

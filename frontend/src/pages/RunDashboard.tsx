@@ -3,6 +3,7 @@ import { api, type ExportFormat, type ExportTable } from "../api/client";
 import { errorText } from "../api/errors";
 import type { EnvInfo, Iteration } from "../api/types";
 import { BranchPanel } from "../components/BranchPanel";
+import { ActivityNote } from "../components/ActivityNote";
 import { ConvergenceChart } from "../components/ConvergenceChart";
 import { FeedbackChart } from "../components/FeedbackChart";
 import { IterationArtifacts } from "../components/IterationArtifacts";
@@ -15,6 +16,7 @@ import { convergenceRows, references } from "../lib/metrics";
 import { shownIterationStatus } from "../lib/runState";
 import { href } from "../lib/router";
 import { useAsync } from "../lib/useAsync";
+import { useActivity } from "../lib/useActivity";
 import { useRunEvents } from "../lib/useRunEvents";
 
 export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }) {
@@ -42,6 +44,9 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
   const refs = references(iterations, env?.primary_metric);
   const awaiting = iterations.filter((i) => shownIterationStatus(r?.status, i.status) === "awaiting_feedback");
   const terminal = r && ["stopped", "done", "failed"].includes(r.status);
+  // the phase and its figure, or the queue: read while the run trains or waits for a worker
+  const activity = useActivity(runId, !!r && !terminal && itStatus !== "awaiting_feedback", `${r?.status}/${current?.index}/${itStatus}`);
+  const working = !!activity && !["awaiting_feedback", "stopped", "done", "failed"].includes(activity.phase);
 
   const stop = async () => {
     if (!r || !window.confirm("Stop this run? The current policy and all feedback are kept.")) return;
@@ -136,16 +141,21 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
                 Iteration {current.index} of {r.n} · <StatusBadge status={itStatus ?? current.status} />
               </span>
               <span className="mono small">
-                {itStatus === "training"
+                {working ? "" : itStatus === "training"
                   ? `${Math.round(progress * 100)}%${typeof stepsDone === "number" ? ` · ${fmtSteps(stepsDone)} / ${fmtSteps(r.k)} steps` : ""}`
                   : itStatus === "stopped" && current.status === "training"
                     ? `stopped at ${Math.round(progress * 100)}%; Resume goes on from the last checkpoint`
                     : ""}
               </span>
             </div>
-            <ProgressBar value={itStatus === "training" || (itStatus === "stopped" && current.status === "training") ? progress : 1} label="Current chunk progress" />
+            {working ? (
+              <ActivityNote activity={activity} />
+            ) : (
+              <ProgressBar value={itStatus === "training" || (itStatus === "stopped" && current.status === "training") ? progress : 1} label="Current chunk progress" />
+            )}
           </div>
         )}
+        {!current && working && <ActivityNote activity={activity} />}
         <div className="actions-row">
           {awaiting.map((i) => (
             <a key={i.index} className="btn primary" href={href.review(r.id, i.index)} data-testid="review-link">

@@ -55,6 +55,7 @@ export function RunsPage({ envs, showForm }: { envs: EnvInfo[]; showForm: boolea
         <NewRunForm
           envs={envs}
           onCreate={(r) => api.createRun(r)}
+          speedOf={api.envSpeed}
           onCreated={(r) => navigate(href.run(r.id))}
           onCancel={() => navigate(href.runs())}
         />

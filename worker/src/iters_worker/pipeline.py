@@ -41,6 +41,7 @@ from iters_worker.feedback_effect import MarkedRange, iteration_effect, mark_eff
 log = logging.getLogger("iters_worker")
 
 NextTask = tuple[str, dict[str, Any]]  # (task short name, kwargs)
+PhaseFn = Callable[[str, int, int], Any]  # progress(phase, done, total), phases of iters.core.activity
 
 
 class RunStopped(Exception):
@@ -51,12 +52,12 @@ class Steps(Protocol):
     """What the pipeline needs from the core (``iters.core.loop``); tests pass a fake."""
 
     def make_config(self, run: Run, workdir: Path) -> Any: ...
-    def init_run(self, cfg: Any) -> Any: ...
-    def baselines(self, cfg: Any, cache_dir: Path) -> dict[str, dict]: ...
+    def init_run(self, cfg: Any, progress: PhaseFn | None = None) -> Any: ...
+    def baselines(self, cfg: Any, cache_dir: Path, progress: PhaseFn | None = None) -> dict[str, dict]: ...
     def train_chunk(self, cfg: Any, i: int, progress_cb: Callable[..., Any]) -> Any: ...
-    def summarize(self, cfg: Any, i: int) -> list[Trajectory]: ...
-    def evaluate(self, cfg: Any, i: int) -> dict[str, Any]: ...
-    def apply_feedback(self, cfg: Any, i: int, marks: list[Any]) -> dict[str, Any]: ...
+    def summarize(self, cfg: Any, i: int, progress: PhaseFn | None = None) -> list[Trajectory]: ...
+    def evaluate(self, cfg: Any, i: int, progress: PhaseFn | None = None) -> dict[str, Any]: ...
+    def apply_feedback(self, cfg: Any, i: int, marks: list[Any], progress: PhaseFn | None = None) -> dict[str, Any]: ...
     def make_marks(self, trajs: Sequence[Trajectory], specs: Sequence[MarkSpec]) -> list[Any]: ...
     def task(self, env: str) -> Any: ...
 
@@ -106,6 +107,27 @@ class _Heartbeat:
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
+
+
+class _Activity:
+    """``report(phase, done, total)`` for the core's steps: written as the iteration's activity at once
+    when the phase changes or ends, else at most every ``progress_interval_s``; each write is a safe
+    point (a stopped run or a lost claim ends the phase there)."""
+
+    def __init__(self, ctx: Context, claim: ops.Claim, hb: "_Heartbeat") -> None:
+        self.ctx, self.claim, self.hb = ctx, claim, hb
+        self.phase: str | None = None
+        self.last = -1e9
+
+    def __call__(self, phase: str, done: int, total: int) -> bool:
+        now = time.monotonic()
+        if phase == self.phase and done < total and now - self.last < self.ctx.settings.progress_interval_s:
+            return True
+        self.phase, self.last = phase, now
+        _check_active(self.ctx, self.claim, self.hb)
+        with _session(self.ctx) as s:
+            ops.set_activity(s, self.claim, phase, done, total)
+        return True
 
 
 class PhaseError(RuntimeError):
@@ -223,12 +245,13 @@ def start_run(ctx: Context, run_id: int) -> list[NextTask]:
         with _session(ctx) as s:
             run_input.stop_unstartable(s, run_id, 1, ctx.worker, problem)
         return []
-    with _phase(ctx, claim):
+    with _phase(ctx, claim) as hb:
         with _session(ctx) as s:
             runs_repo.set_run_status(s, run_id, "running")
         cfg = ctx.steps.make_config(run, run_dir(ctx.settings, run_id))
+        report = _Activity(ctx, claim, hb)
         t0 = time.perf_counter()
-        ctx.steps.init_run(cfg)
+        ctx.steps.init_run(cfg, report)
         timings: dict[str, float] = {"buffer0_s": time.perf_counter() - t0}
         metrics: dict[str, Any] = {}
         if run.evaluate_baselines:
@@ -238,7 +261,7 @@ def start_run(ctx: Context, run_id: int) -> list[NextTask]:
                 cached = {k: b.metrics for k in ("m_env", "m_true")
                           if (b := baselines_repo.get_baseline(s, run.env, chash, run.seed, k)) is not None}
             if len(cached) < 2:
-                computed = ctx.steps.baselines(cfg, Path(ctx.settings.artifacts_dir))
+                computed = ctx.steps.baselines(cfg, Path(ctx.settings.artifacts_dir), report)
                 with _session(ctx) as s:
                     for kind, m in computed.items():
                         if kind not in cached:
@@ -277,6 +300,7 @@ def train_iteration(ctx: Context, run_id: int, i: int) -> list[NextTask]:
             with _session(ctx) as s:
                 if not ops.set_progress(s, claim, int(done), int(total or run.k)):
                     raise ops.ClaimLost("claim lost during training")
+                ops.set_activity(s, claim, "training", int(done), int(total or run.k))
             store_s[0] += time.perf_counter() - t0
             return True
 
@@ -284,11 +308,12 @@ def train_iteration(ctx: Context, run_id: int, i: int) -> list[NextTask]:
         ctx.steps.train_chunk(cfg, i, progress)
         t_train, c_train = time.perf_counter() - t0, time.process_time() - c0
         _check_active(ctx, claim, hb)
+        report = _Activity(ctx, claim, hb)
         t0 = time.perf_counter()
-        trajs = ctx.steps.summarize(cfg, i)
+        trajs = ctx.steps.summarize(cfg, i, report)
         t_unroll = time.perf_counter() - t0
         t0 = time.perf_counter()
-        metrics = ctx.steps.evaluate(cfg, i)
+        metrics = ctx.steps.evaluate(cfg, i, report)
         t_eval = time.perf_counter() - t0
         task = ctx.steps.task(run.env)
         t0 = time.perf_counter()
@@ -348,7 +373,7 @@ def apply_feedback(ctx: Context, run_id: int, i: int) -> list[NextTask]:
         cfg = ctx.steps.make_config(run, run_dir(ctx.settings, run_id))
         t0, c0 = time.perf_counter(), time.process_time()
         try:
-            stats = ctx.steps.apply_feedback(cfg, i, ctx.steps.make_marks(trajs, specs)) or {}
+            stats = ctx.steps.apply_feedback(cfg, i, ctx.steps.make_marks(trajs, specs), _Activity(ctx, claim, hb)) or {}
         except MarkRejected as exc:
             return _hand_back(ctx, claim, run, mark_ids, [exc, *exc.others])
         t_fb, c_fb = time.perf_counter() - t0, time.process_time() - c0

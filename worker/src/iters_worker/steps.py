@@ -42,10 +42,10 @@ class LoopSteps:
         return self.loop.RunConfig(**run_params(run), workdir=str(workdir), artifacts=str(Path(s.artifacts_dir)),
                                    threads=s.torch_threads)
 
-    def init_run(self, cfg: Any) -> dict[str, Any]:
-        return self.loop.init_run(cfg)
+    def init_run(self, cfg: Any, progress: Callable[[str, int, int], Any] | None = None) -> dict[str, Any]:
+        return self.loop.init_run(cfg, progress)
 
-    def baselines(self, cfg: Any, artifacts: Path) -> dict[str, dict]:
+    def baselines(self, cfg: Any, artifacts: Path, progress: Callable[[str, int, int], Any] | None = None) -> dict[str, dict]:
         """M_env (and M_true when the task has R_true) trained k·n steps, cached under artifacts:
         ``{"m_env": {env_return, true_return, <metrics>..., "curve": [per iteration]}, "m_true": ...}``."""
         from iters.core.baselines import train_baseline
@@ -53,11 +53,13 @@ class LoopSteps:
         c = cfg.resolved()
         task = self.task(c.env)
         out: dict[str, dict] = {}
-        for kind, store_kind in (("env", "m_env"), ("true", "m_true")):
-            if kind == "true" and not task.has_true_reward:
-                continue
+        kinds = [(k, sk) for k, sk in (("env", "m_env"), ("true", "m_true")) if k == "env" or task.has_true_reward]
+        for j, (kind, store_kind) in enumerate(kinds):
+            # both baselines as one count of training steps
+            report = None if progress is None else (
+                lambda d, t, j=j: progress("baselines", j * t + int(d), len(kinds) * t))
             curve = train_baseline(task, kind, c.env_kwargs, c.seed, c.k, c.n, str(artifacts), c.dqn,
-                                   c.eval_episodes)
+                                   c.eval_episodes, progress=report)
             # the final evaluation at the top (what the UI draws as reference lines), the curve beside
             out[store_kind] = {**(curve[-1] if curve else {}), "curve": curve}
         return out
@@ -65,17 +67,18 @@ class LoopSteps:
     def train_chunk(self, cfg: Any, i: int, progress_cb: Callable[..., Any]) -> dict[str, Any]:
         return self.loop.train_chunk(cfg, i, progress_cb, progress_every=get_worker_settings().progress_every)
 
-    def summarize(self, cfg: Any, i: int) -> list[Trajectory]:
-        return self.loop.summarize(cfg, i)
+    def summarize(self, cfg: Any, i: int, progress: Callable[[str, int, int], Any] | None = None) -> list[Trajectory]:
+        return self.loop.summarize(cfg, i, progress)
 
-    def evaluate(self, cfg: Any, i: int) -> dict[str, Any]:
-        return self.loop.evaluate(cfg, i)
+    def evaluate(self, cfg: Any, i: int, progress: Callable[[str, int, int], Any] | None = None) -> dict[str, Any]:
+        return self.loop.evaluate(cfg, i, progress)
 
     def make_marks(self, trajs: Sequence[Trajectory], specs: Sequence[MarkSpec]) -> list[Any]:
         return [(trajs[s.trajectory], s.start, s.end, s.explanation) for s in specs]
 
-    def apply_feedback(self, cfg: Any, i: int, marks: list[Any]) -> dict[str, Any]:
-        return self.loop.apply_feedback(cfg, i, marks)
+    def apply_feedback(self, cfg: Any, i: int, marks: list[Any],
+                       progress: Callable[[str, int, int], Any] | None = None) -> dict[str, Any]:
+        return self.loop.apply_feedback(cfg, i, marks, progress)
 
     def shaping(self, cfg: Any, i: int, trajs: Sequence[Trajectory]) -> list[list[float]] | None:
         """λ·Σ_L R_s per step of ``trajs`` under the R_s in force after iteration i's feedback (None if

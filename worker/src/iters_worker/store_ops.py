@@ -134,6 +134,20 @@ def set_progress(session: Session, c: Claim, steps_done: int, total: int) -> boo
                             worker_id=c.worker)
 
 
+def set_activity(session: Session, c: Claim, phase: str, done: int, total: int) -> None:
+    """What the claimed phase is doing now, in ``timings["activity"]`` (phase, done, total, when the phase
+    began, when this was written); fenced, commits. The API shows it while the claim is held."""
+    it = _held(session, c)
+    t = dict(it.timings or {})
+    now = utcnow().isoformat()
+    prev = t.get("activity") or {}
+    since = prev.get("since") if prev.get("phase") == phase and prev.get("claim") == c.attempt else now
+    t["activity"] = {"phase": phase, "done": int(done), "total": int(total), "since": since, "at": now,
+                     "claim": c.attempt}
+    it.timings = t
+    session.commit()
+
+
 def record(session: Session, c: Claim, *, metrics: dict | None = None, timings: dict | None = None,
            status: str | None = None, phase_done: bool = False, release: bool = False) -> None:
     """Merge metrics and this phase's timings, set the status, finish/release the phase; fenced."""

@@ -13,7 +13,7 @@ from iters.api.catalog import RegistryCatalog, TaskCatalog
 from iters.api.deps import AppState, TokenCheck
 from iters.api.errors import BodySizeLimit, install_error_handlers
 from iters.api import events
-from iters.api.routers import artifacts, branches, envs, health, iterations, mark_preview, marks, rules, runs
+from iters.api.routers import activity, artifacts, branches, envs, health, iterations, mark_preview, marks, rules, runs
 from iters.queue import TaskQueue
 from iters.settings import Settings, get_settings
 from iters.store.db import make_engine, make_session_factory
@@ -76,7 +76,7 @@ def create_app(
     app.state.iters = state
     _openapi_names_envs(app, state.catalog)
     install_error_handlers(app)
-    for module in (health, envs, runs, branches, iterations, mark_preview, marks, rules, artifacts):
+    for module in (health, envs, runs, branches, iterations, mark_preview, marks, rules, artifacts, activity):
         app.include_router(module.router, prefix=API_PREFIX)
     app.include_router(events.router, prefix=API_PREFIX)
     app.add_middleware(TokenCheck)

@@ -434,3 +434,32 @@ class Health(BaseModel):
     broker: bool | None = Field(None, description="the task queue's broker answers (null: not checked)")
     down: list[Literal["database", "broker"]] = Field(default_factory=list, description="what does not answer")
     version: str
+
+
+# ---- what a run is doing, and how fast this machine's workers are ---------------------------------
+class ActivityOut(BaseModel):
+    """What a run is doing now, for someone who waits."""
+
+    phase: str = Field(..., description="a worker phase (b0_policy, b0, baselines, training, summary, evaluating, "
+                                        "augmenting, fitting), or starting (init, train, feedback), waiting (for a "
+                                        "worker), awaiting_feedback, stopped, done, failed")
+    label: str = Field(..., description="what the phase does, to show")
+    iteration: int | None
+    done: int | None = Field(None, description="how far the phase is, in `unit`")
+    total: int | None
+    unit: str = Field("", description="steps, episodes, marks or epochs")
+    since: datetime | None = Field(None, description="when the phase began")
+    eta_s: float | None = Field(None, description="seconds left at the phase's speed so far")
+    queue_position: int | None = Field(None, description="while waiting: 1 = next for a free worker")
+    busy: int = Field(0, description="while waiting: phases the workers are doing for other runs now")
+
+
+class EnvSpeedOut(BaseModel):
+    """What this machine's workers measured for an environment (none of it before a first run)."""
+
+    env: str
+    chunks: int = Field(..., description="finished chunks the figures come from")
+    steps_per_s: float | None = Field(None, description="training steps per second")
+    iteration_overhead_s: float | None = Field(None, description="per iteration: summary, evaluation, storing")
+    feedback_s: float | None = Field(None, description="a submit's refit: augment, B/M, R_s")
+    start_s: float | None = Field(None, description="before the first chunk: B⁽⁰⁾ and any baselines")

@@ -1,7 +1,7 @@
 """Evaluation of a policy: mean R_env return, mean R_true return and mean task metrics (greedy policy)."""
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -32,8 +32,10 @@ def evaluate_trajectories(task: TaskSpec, trajs: Sequence[Trajectory]) -> dict[s
 
 
 def evaluate_policy(task: TaskSpec, env_kwargs: dict[str, Any] | None, model: Any, episodes: int,
-                    seed: int, deterministic: bool = True) -> dict[str, float]:
-    """Unroll ``episodes`` episodes (fixed seeds from ``seed``) of the model and average them."""
+                    seed: int, deterministic: bool = True,
+                    progress: Callable[[int, int], Any] | None = None) -> dict[str, float]:
+    """Unroll ``episodes`` episodes (fixed seeds from ``seed``) of the model and average them
+    (``progress(done, episodes)`` after each)."""
     trajs = unroll(task, env_kwargs, policy_act(model, deterministic), episodes, EVAL_SEED_OFFSET + seed,
-                   record_frames=True)
+                   record_frames=True, progress=progress)
     return evaluate_trajectories(task, trajs)

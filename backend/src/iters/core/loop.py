@@ -116,13 +116,23 @@ def reward_model_in_force(cfg: RunConfig, i: int) -> RewardModel | None:
     return _reward_model_before(Path(cfg.resolved().workdir), i)
 
 
+def _phase(progress: PhaseFn | None, phase: str) -> Callable[[int, int], Any] | None:
+    return None if progress is None else (lambda done, total: progress(phase, int(done), int(total)))
+
+
 def _seed(c: RunConfig, i: int, salt: int) -> int:
     return int(c.seed) * 1_000_003 + i * 1009 + salt
 
 
 # --------------------------------------------------------------------------- steps
-def init_run(cfg: RunConfig) -> dict[str, Any]:
-    """Write config.json and B⁽⁰⁾: windows of ``b0_episodes`` episodes of the b0 policy (M = 0)."""
+#: ``progress(phase, done, total)``: what a step is doing (a phase of ``iters.core.activity.PHASES``) and
+#: how far it is
+PhaseFn = Callable[[str, int, int], Any]
+
+
+def init_run(cfg: RunConfig, progress: PhaseFn | None = None) -> dict[str, Any]:
+    """Write config.json and B⁽⁰⁾: windows of ``b0_episodes`` episodes of the b0 policy (M = 0); reports
+    ``b0_policy`` (M_env's training steps, with ``b0_policy = m_env``) and ``b0`` (episodes unrolled)."""
     c, task, codec, wd = _cfg(cfg)
     path = _fb(wd, 0) / "buffer.npz"
     if path.exists():
@@ -133,12 +143,14 @@ def init_run(cfg: RunConfig) -> dict[str, Any]:
     if c.b0_policy == "m_env":
         from iters.core.baselines import baseline_model_path, train_baseline
         from stable_baselines3 import DQN
-        train_baseline(task, "env", c.env_kwargs, c.seed, c.k, c.n, c.artifacts, c.dqn, c.eval_episodes)
+        train_baseline(task, "env", c.env_kwargs, c.seed, c.k, c.n, c.artifacts, c.dqn, c.eval_episodes,
+                       progress=_phase(progress, "b0_policy"))
         m_env = baseline_model_path(c.artifacts, "env", task, c.env_kwargs, c.seed, c.k, c.n, c.dqn, c.eval_episodes)
         act = policy_act(DQN.load(m_env, device="cpu"), deterministic=False)
     else:
         act = random_act(task.n_actions, _seed(c, 0, 1))
-    trajs = unroll(task, c.env_kwargs, act, c.b0_episodes, _seed(c, 0, 2), codec, record_frames=False)
+    trajs = unroll(task, c.env_kwargs, act, c.b0_episodes, _seed(c, 0, 2), codec, record_frames=False,
+                   progress=_phase(progress, "b0"))
     rng = np.random.default_rng(_seed(c, 0, 3))
     lengths = None if c.b0_windows == "all" else [c.l]
     windows = np.concatenate([codec.trajectory_windows(t, rng, lengths) for t in trajs]) if trajs else \
@@ -223,34 +235,38 @@ def _load_model(c: RunConfig, wd: Path, i: int) -> Any:
     return DQN.load(path, device="cpu")
 
 
-def summarize(cfg: RunConfig, i: int) -> list[Trajectory]:
-    """Top-m of ``summary_episodes`` episodes of policy i by training return (cached)."""
+def summarize(cfg: RunConfig, i: int, progress: PhaseFn | None = None) -> list[Trajectory]:
+    """Top-m of ``summary_episodes`` episodes of policy i by training return (cached); reports ``summary``."""
     c, task, codec, wd = _cfg(cfg)
     path = RunDir(wd).summary(i)
     if path.exists():
         return pickle.loads(path.read_bytes())
     model = _load_model(c, wd, i)
     trajs = summarize_policy(task, c.env_kwargs, model, c.m, c.summary_episodes, _seed(c, i, 5), codec,
-                             _reward_model_before(wd, i), c.lmbda, deterministic=c.deterministic_summary)
+                             _reward_model_before(wd, i), c.lmbda, deterministic=c.deterministic_summary,
+                             progress=_phase(progress, "summary"))
     atomic_write(path, pickle.dumps(trajs))
     return trajs
 
 
-def evaluate(cfg: RunConfig, i: int) -> dict[str, Any]:
-    """Mean R_env, R_true and task metrics of policy i over ``eval_episodes`` fixed-seed episodes."""
+def evaluate(cfg: RunConfig, i: int, progress: PhaseFn | None = None) -> dict[str, Any]:
+    """Mean R_env, R_true and task metrics of policy i over ``eval_episodes`` fixed-seed episodes (cached);
+    reports ``evaluating``."""
     c, task, codec, wd = _cfg(cfg)
     path = RunDir(wd).evaluation(i)
     if path.exists():
         return json.loads(path.read_text())
     t0 = time.perf_counter()
-    res = {"iteration": i, **evaluate_policy(task, c.env_kwargs, _load_model(c, wd, i), c.eval_episodes, c.seed)}
+    res = {"iteration": i, **evaluate_policy(task, c.env_kwargs, _load_model(c, wd, i), c.eval_episodes, c.seed,
+                                             progress=_phase(progress, "evaluating"))}
     res["eval_seconds"] = time.perf_counter() - t0
     _write_json(path, res)
     return res
 
 
-def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, Any]:
-    """Augment each mark p times, update B/M (Algorithm 1), retrain R_s; returns what was learned."""
+def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark], progress: PhaseFn | None = None) -> dict[str, Any]:
+    """Augment each mark p times, update B/M (Algorithm 1), retrain R_s; returns what was learned. Reports
+    ``augmenting`` (before the marks are augmented) and ``fitting`` (R_s's epochs)."""
     c, task, codec, wd = _cfg(cfg)
     out = _fb(wd, i)
     if (out / "result.json").exists():
@@ -262,6 +278,8 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, A
     t0 = time.perf_counter()
     buf = FeedbackBuffer.load(_fb(wd, prev) / "buffer.npz", codec)
     rng = np.random.default_rng(_seed(c, i, 6))
+    if progress is not None:
+        progress("augmenting", 0, len(marks))
     aug = augment_marks(marks, codec, c.p, rng, c.noise_std, c.rule_scope)  # MarkRejected: a mark's index
     t_aug = time.perf_counter()
     stats = buf.add_iteration(aug) if aug else {"matched": 0, "new": 0, "mark_counts": [], "matched_per_mark": [],
@@ -276,7 +294,7 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark]) -> dict[str, A
         res["fit_threads"] = configure_torch_threads(refit_threads(c.fit_threads))
         try:
             fit = rs.fit(buf, changed=buf.last_changed if c.rs_fit == "incremental" else None,
-                         plan=RefitPlan(max_epochs=c.rs_max_epochs))
+                         plan=RefitPlan(max_epochs=c.rs_max_epochs), on_epoch=_phase(progress, "fitting"))
         finally:
             configure_torch_threads(c.threads)
         res.update({k: v for k, v in fit.items() if k != "val_history"})

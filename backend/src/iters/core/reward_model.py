@@ -31,6 +31,10 @@ OPTIMIZERS: dict[str, Callable[..., torch.optim.Optimizer]] = {"rmsprop": torch.
 FIT_MODES = ("incremental", "full")
 
 
+#: ``on_epoch(epochs done, most epochs)``: progress of a fit
+EpochFn = Callable[[int, int], Any]
+
+
 @dataclass(frozen=True)
 class RefitPlan:
     """How much an incremental refit trains (see :meth:`RewardModel.fit_incremental`)."""
@@ -171,19 +175,20 @@ class RewardModel:
         self.net.eval()
 
     # ------------------------------------------------------------------ training
-    def fit(self, buffer: Any, changed: np.ndarray | None = None, plan: RefitPlan | None = None) -> dict[str, float]:
+    def fit(self, buffer: Any, changed: np.ndarray | None = None, plan: RefitPlan | None = None,
+            on_epoch: EpochFn | None = None) -> dict[str, float]:
         """Train on the buffer (windows -> -M); returns train/val MSE and N.
 
         ``changed`` (row indices that are new or whose M changed since the last fit) switches a model
         that has been fitted before to :meth:`fit_incremental`; without it every epoch covers all of B
-        (the reference's behaviour).
+        (the reference's behaviour). ``on_epoch(done, most)`` after each epoch.
         """
         x_np, m_np = buffer_arrays(buffer)
         if changed is not None:
-            return self.fit_incremental(x_np, -m_np, changed, plan)
-        return self.fit_arrays(x_np, -m_np)
+            return self.fit_incremental(x_np, -m_np, changed, plan, on_epoch)
+        return self.fit_arrays(x_np, -m_np, on_epoch)
 
-    def fit_arrays(self, x_np: np.ndarray, y_np: np.ndarray) -> dict[str, float]:
+    def fit_arrays(self, x_np: np.ndarray, y_np: np.ndarray, on_epoch: EpochFn | None = None) -> dict[str, float]:
         """Train on explicit inputs/targets (the shaping targets are ``-M``), every row in every epoch."""
         n = self._check(x_np)
         if n == 0:
@@ -192,10 +197,10 @@ class RewardModel:
         perm = rng.permutation(n)
         n_val = int(round(n * self.val_fraction)) if n >= 5 else 0
         val_idx, train_idx = perm[:n_val], perm[n_val:]
-        return self._train(x_np, y_np, lambda _epoch: train_idx, val_idx, n)
+        return self._train(x_np, y_np, lambda _epoch: train_idx, val_idx, n, on_epoch=on_epoch)
 
     def fit_incremental(self, x_np: np.ndarray, y_np: np.ndarray, changed: np.ndarray,
-                        plan: "RefitPlan | None" = None) -> dict[str, float]:
+                        plan: "RefitPlan | None" = None, on_epoch: EpochFn | None = None) -> dict[str, float]:
         """Continue from the current weights where B changed, rehearsing the rest, until validation stalls.
 
         An epoch is a window of at most ``plan.rows_per_epoch`` changed rows (a fresh permutation, taken
@@ -248,7 +253,7 @@ class RewardModel:
 
         res = self._train(x_np, y_np, rows, None, n, epochs=plan.max_epochs, val_fn=val_loss,
                           patience=plan.patience, min_improvement=plan.min_improvement,
-                          target_loss=plan.target_loss, plateau_lr_factor=plan.plateau_lr_factor)
+                          target_loss=plan.target_loss, plateau_lr_factor=plan.plateau_lr_factor, on_epoch=on_epoch)
         res["n_per_epoch"] = take + n_old
         res["changed"] = int(len(changed))
         return res
@@ -262,7 +267,8 @@ class RewardModel:
                val_idx: np.ndarray | None, n: int, epochs: int | None = None,
                val_fn: Callable[[Callable[[torch.Tensor], torch.Tensor], torch.Tensor], float] | None = None,
                patience: int | None = None, min_improvement: float = 0.0,
-               target_loss: float = 0.0, plateau_lr_factor: float = 1.0) -> dict[str, float]:
+               target_loss: float = 0.0, plateau_lr_factor: float = 1.0,
+               on_epoch: EpochFn | None = None) -> dict[str, float]:
         """Minibatch RMSprop over ``epoch_rows(epoch)`` for ``epochs`` (default ``self.epochs``) epochs.
 
         Without ``patience``: a fixed number of epochs, then the MSE on ``val_idx`` (the reference).
@@ -297,6 +303,8 @@ class RewardModel:
                 count += len(xb)
             train_loss = total / max(count, 1)
             done, rows_trained = epoch + 1, rows_trained + count
+            if on_epoch is not None:
+                on_epoch(done, epochs)
             if patience is None or val_fn is None:
                 continue
             self.net.eval()

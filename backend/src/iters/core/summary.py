@@ -35,8 +35,10 @@ def random_act(n_actions: int, seed: int = 0) -> ActFn:
 
 def unroll(task: TaskSpec, env_kwargs: dict[str, Any] | None, act: ActFn, episodes: int, seed: int,
            codec: Any = 5, reward_model: Any = None, lmbda: float = 0.0, n_envs: int = 8,
-           record_frames: bool = True, max_steps: int = 100_000) -> list[Trajectory]:
-    """Run ``episodes`` episodes (seeds seed, seed+1, ...) and return them as Trajectories."""
+           record_frames: bool = True, max_steps: int = 100_000,
+           progress: Callable[[int, int], Any] | None = None) -> list[Trajectory]:
+    """Run ``episodes`` episodes (seeds seed, seed+1, ...) and return them as Trajectories;
+    ``progress(done, episodes)`` after each finished episode."""
     kwargs = {**(task.env_kwargs or {}), **(env_kwargs or {})}
     n_envs = max(1, min(n_envs, episodes))
     envs = [ShapedReward(task.make_env(**kwargs), task, codec, reward_model, lmbda, seed=seed + 7 * i,
@@ -76,6 +78,8 @@ def unroll(task: TaskSpec, env_kwargs: dict[str, Any] | None, act: ActFn, episod
             obs[i] = o
             if term or trunc or len(rec["actions"]) >= max_steps:
                 out[rec["ep"]] = _to_traj(rec, seed)
+                if progress is not None:
+                    progress(sum(t is not None for t in out), episodes)
                 if next_ep < episodes:
                     start(i)
                     still.append(i)
@@ -104,9 +108,11 @@ def train_return(t: Trajectory) -> float:
 
 
 def summarize(task: TaskSpec, env_kwargs: dict[str, Any] | None, model: Any, m: int, episodes: int, seed: int,
-              codec: Any, reward_model: Any, lmbda: float, deterministic: bool = True) -> list[Trajectory]:
+              codec: Any, reward_model: Any, lmbda: float, deterministic: bool = True,
+              progress: Callable[[int, int], Any] | None = None) -> list[Trajectory]:
     """Top-m of ``episodes`` unrolled trajectories by training return (ties: earlier episode first)."""
-    trajs = unroll(task, env_kwargs, policy_act(model, deterministic), episodes, seed, codec, reward_model, lmbda)
+    trajs = unroll(task, env_kwargs, policy_act(model, deterministic), episodes, seed, codec, reward_model, lmbda,
+                   progress=progress)
     order = sorted(range(len(trajs)), key=lambda i: (-train_return(trajs[i]), i))
     top = [trajs[i] for i in order[:m]]
     for rank, t in enumerate(top):
