@@ -15,6 +15,7 @@ from typing import Any, Callable
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 from torch import nn
 
 from .atomic import atomic_path
@@ -51,16 +52,30 @@ class RefitPlan:
 
 
 def configure_torch_threads(n: int | None = None) -> int:
-    """Set torch intra-op threads (default 1, or $ITERS_TORCH_THREADS).
+    """Set the compute threads of this process to ``n`` (default 1, or $ITERS_TORCH_THREADS): torch's
+    intra-op threads and numpy's BLAS threads alike.
 
-    Measured on the shared 2-core machine: fitting R_s on 10k windows took 5.7 s with 1 thread and
-    78 s with 2 (load average ≈ 2, intra-op threads spin against other processes), so 1 is the default.
+    Both pools spin-wait: on a busy core a second thread costs far more than it gives, and for the
+    per-step R_s forward (a few rows) numpy's BLAS threads cost more than the work itself even on a quiet
+    machine (bench/results/shaping_overhead.json). The refit raises torch's count to the idle cores for
+    its duration (:func:`refit_threads`).
     """
     if n is None:
         n = int(os.environ.get("ITERS_TORCH_THREADS", "1"))
     if torch.get_num_threads() != n:
         torch.set_num_threads(n)
+    _limit_blas_threads(n)
     return n
+
+
+_blas_threads: int | None = None
+
+
+def _limit_blas_threads(n: int) -> None:
+    global _blas_threads
+    if _blas_threads != n:
+        threadpool_limits(limits=n, user_api="blas")
+        _blas_threads = n
 
 
 IDLE_SAMPLE_S = 0.1

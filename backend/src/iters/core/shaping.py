@@ -11,10 +11,17 @@ pad actions ×(l-L) | L]``. Padding is drawn within the feature bounds from a pr
 ``ShapingReplayBuffer`` (SB3 ``replay_buffer_class``) keeps R_env and the windows of each stored
 transition so that ``relabel(reward_model, lmbda)`` recomputes every stored reward in one batched
 pass when R_s changes (otherwise the buffer holds rewards shaped by an outdated R_s).
+
+During a chunk (``deferred_shaping``) the wrapper leaves the R_s term to the buffer: the env step returns
+R_env, and the buffer shapes its new rows in one batched forward just before a sampled batch would read
+one of them (or once ``DEFER_ROWS`` are waiting). Every reward DQN learns from is the same as the wrapper
+would have given; one forward of a few hundred rows replaces a forward of l rows per step, which was most
+of the shaping's cost per step (bench/shaping_overhead.py).
 """
 from __future__ import annotations
 
-from typing import Any, SupportsFloat
+from contextlib import contextmanager
+from typing import Any, Iterator, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
@@ -24,10 +31,14 @@ from iters.core.encoding import random_states
 from iters.core.reward_model import RewardModel
 from iters.core.spec import TaskSpec
 
-__all__ = ["SuffixWindows", "ShapedReward", "ShapingReplayBuffer", "shaped_sum", "trajectory_shaping", "window_l"]
+__all__ = ["SuffixWindows", "ShapedReward", "ShapingReplayBuffer", "deferred_shaping", "shaped_sum",
+           "trajectory_shaping", "window_l"]
 
 INFO_WINDOWS = "shaping_windows"
 INFO_N = "shaping_n"
+INFO_DEFERRED = "shaping_deferred"
+#: rows a deferring buffer lets wait at most before it shapes them
+DEFER_ROWS = 64
 
 
 def window_l(codec: Any) -> int:
@@ -134,6 +145,7 @@ class ShapedReward(gym.Wrapper):
         self.l = window_l(codec)
         self.enc = SuffixWindows(task, self.l, seed=seed)
         self.store_windows = store_windows
+        self.defer = False  # set by ``deferred_shaping``: the replay buffer adds the R_s term
         self.set_reward_model(reward_model, lmbda)
 
     def set_reward_model(self, reward_model: RewardModel | None, lmbda: float) -> None:
@@ -162,12 +174,15 @@ class ShapedReward(gym.Wrapper):
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, r_env, terminated, truncated, info = self.env.step(action)
         n = self.enc.step(int(action), self._state(obs, info))
-        shaping = self._shaping(n)
         info["r_env"] = float(r_env)
-        info["r_shaping"] = shaping
         if self.store_windows:
             info[INFO_WINDOWS] = self.enc.out.copy()
             info[INFO_N] = n
+        if self.defer and self.store_windows:
+            info[INFO_DEFERRED] = True
+            return obs, float(r_env), terminated, truncated, info
+        shaping = self._shaping(n)
+        info["r_shaping"] = shaping
         return obs, float(r_env) + shaping, terminated, truncated, info
 
 
@@ -185,10 +200,52 @@ class ShapingReplayBuffer(ReplayBuffer):
         self.windows = np.zeros((self.buffer_size, self.n_envs, self.window_count, self.window_size),
                                 dtype=np.float32)
         self.n_valid = np.zeros((self.buffer_size, self.n_envs), dtype=np.int16)
+        self._shaper: tuple[RewardModel, float] | None = None  # (R_s, λ) while deferring
+        self._pending: list[int] = []  # rows whose rewards still lack the R_s term
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled (``save_replay_buffer``) with every reward complete and without the R_s."""
+        self.flush()
+        state = dict(self.__dict__)
+        state["_shaper"], state["_pending"] = None, []
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        state.setdefault("_shaper", None)
+        state.setdefault("_pending", [])
+        self.__dict__.update(state)
+
+    def defer(self, reward_model: RewardModel | None, lmbda: float) -> None:
+        """Shape the rows added from now on with (R_s, λ), in batches; ``None`` ends it (after a flush)."""
+        self.flush()
+        self._shaper = None if reward_model is None else (reward_model, float(lmbda))
+
+    def flush(self) -> None:
+        """Add the R_s term to the rows still waiting for it (one batched forward)."""
+        if not self._pending:
+            return
+        if self._shaper is None:
+            raise RuntimeError("rows wait for their R_s term, but the buffer has no R_s to shape them with")
+        rm, lmbda = self._shaper
+        rows = np.asarray(self._pending, dtype=np.int64)
+        self._pending = []
+        w = self.windows[rows].reshape(-1, self.window_count, self.window_size)
+        s = shaped_sum(rm, w, self.n_valid[rows].reshape(-1)).reshape(len(rows), self.n_envs)
+        self.rewards[rows] = self.base_rewards[rows] + np.float32(lmbda) * s
+
+    def _get_samples(self, batch_inds: np.ndarray, env: Any = None) -> Any:
+        if self._pending and (len(self._pending) >= DEFER_ROWS or np.isin(batch_inds, self._pending).any()):
+            self.flush()
+        return super()._get_samples(batch_inds, env)
 
     def add(self, obs: np.ndarray, next_obs: np.ndarray, action: np.ndarray, reward: np.ndarray,
             done: np.ndarray, infos: list[dict[str, Any]]) -> None:
         pos = self.pos
+        if infos and infos[0].get(INFO_DEFERRED):
+            if self._shaper is None:
+                raise RuntimeError("the env left the R_s term to the replay buffer, which has no R_s: "
+                                   "train inside deferred_shaping()")
+            self._pending.append(pos)
         for e, info in enumerate(infos):
             self.base_rewards[pos, e] = info.get("r_env", reward[e])
             w = info.get(INFO_WINDOWS)
@@ -205,6 +262,7 @@ class ShapingReplayBuffer(ReplayBuffer):
     def relabel(self, reward_model: RewardModel | None, lmbda: float) -> int:
         """rewards = R_env + λ·Σ R_s over every stored transition; returns how many were relabelled."""
         n = self.filled()
+        self._pending = []  # every row is recomputed below
         if n == 0:
             return 0
         base = self.base_rewards[:n].reshape(-1)
@@ -215,3 +273,25 @@ class ShapingReplayBuffer(ReplayBuffer):
         s = shaped_sum(reward_model, w, self.n_valid[:n].reshape(-1))
         self.rewards[:n] = (base + np.float32(lmbda) * s).reshape(n, self.n_envs)
         return n * self.n_envs
+
+
+@contextmanager
+def deferred_shaping(model: Any) -> Iterator[None]:
+    """While training ``model`` (an SB3 off-policy model with a ``ShapingReplayBuffer``): its env's steps
+    return R_env and the buffer adds λ·Σ R_s to its new rows in batches (module docstring). A no-op for
+    any other buffer or env. The buffer's rewards are complete again on exit."""
+    buf, env = getattr(model, "replay_buffer", None), model.get_env()
+    if not isinstance(buf, ShapingReplayBuffer) or env is None or not env.env_is_wrapped(ShapedReward)[0]:
+        yield
+        return
+    rm, lmbda = env.get_attr("reward_model", [0])[0], float(env.get_attr("lmbda", [0])[0])
+    if rm is None or lmbda == 0.0:
+        yield
+        return
+    buf.defer(rm, lmbda)
+    env.set_attr("defer", True)
+    try:
+        yield
+    finally:
+        env.set_attr("defer", False)
+        buf.defer(None, 0.0)

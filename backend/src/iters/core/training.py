@@ -59,7 +59,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from iters.core.envs.generic import dqn_defaults
 from iters.core.reward_model import configure_torch_threads
-from iters.core.shaping import ShapedReward, ShapingReplayBuffer, window_l
+from iters.core.shaping import ShapedReward, ShapingReplayBuffer, deferred_shaping, window_l
 from iters.core.spec import TaskSpec
 
 __all__ = ["DEFAULT_DQN", "dqn_kwargs_for", "ChunkEpsilon", "ProgressCallback", "exploration_fraction",
@@ -297,7 +297,8 @@ def train_chunk(model: DQN, k: int, iteration: int, callback: BaseCallback | Non
     model.exploration_fraction = frac
     model.exploration_schedule = ChunkEpsilon(model.num_timesteps - int(done), k, frac,
                                               model.exploration_initial_eps, model.exploration_final_eps)
-    model.learn(int(k) - int(done), reset_num_timesteps=False, callback=callback, progress_bar=False)
+    with deferred_shaping(model):
+        model.learn(int(k) - int(done), reset_num_timesteps=False, callback=callback, progress_bar=False)
     return model
 
 
