@@ -33,11 +33,14 @@ help:
 	@echo "make report     regenerate the benchmark results page and the reproduction report in docs/"
 
 # ---- Python -----------------------------------------------------------------------------------------
-$(STAMP): backend/pyproject.toml worker/pyproject.toml requirements/constraints.txt
+# examples/: environment plug-in packages (entry point group iters.tasks); installed so the tests run them
+EXAMPLES := $(wildcard examples/*/pyproject.toml)
+
+$(STAMP): backend/pyproject.toml worker/pyproject.toml requirements/constraints.txt $(EXAMPLES)
 	@test -x $(BIN)/python || { echo "creating $(VENV) with $(PY)"; $(PY) -m venv $(VENV); }
 	@echo "$(SINCE) installing pinned Python packages (first time: a few minutes)"
 	$(PIP_INSTALL) --upgrade pip setuptools wheel
-	$(PIP_INSTALL) -e "backend[train,dev]" -e worker
+	$(PIP_INSTALL) -e "backend[train,dev]" -e worker $(foreach e,$(EXAMPLES),-e $(dir $(e)))
 	@touch $(STAMP)
 	@echo "$(SINCE) Python packages installed"
 

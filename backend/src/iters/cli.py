@@ -30,6 +30,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from iters.core.envs.plugins import PluginError
+    from iters.core.envs.registry import load_plugins
+
+    try:  # every subcommand sees the same environments as the API and the worker
+        load_plugins()
+    except PluginError as exc:
+        print(f"iters: {exc}", file=sys.stderr)
+        return 2
     args = build_parser().parse_args(argv)
     return int(args.func(args) or 0)
 

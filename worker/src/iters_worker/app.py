@@ -12,10 +12,12 @@ from typing import Any
 
 from celery import signals
 
+from iters.core.envs.registry import load_plugins
 from iters.queue import make_celery
 from iters_worker.config import get_worker_settings
 
 log = logging.getLogger("iters_worker")
+load_plugins()  # environment plug-ins: a bad one stops the worker here, before it takes any task
 
 app = make_celery(get_worker_settings(), name="iters_worker")
 app.conf.update(

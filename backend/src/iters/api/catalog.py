@@ -18,6 +18,7 @@ class RegistryCatalog:
 
     def __init__(self) -> None:
         self._cache: dict[str, TaskSpec] = {}
+        self._registry().load_plugins()  # a bad plug-in stops the API at start (PluginError), not a request
 
     def _registry(self) -> Any:
         from iters.core.envs import registry

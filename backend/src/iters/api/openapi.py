@@ -5,13 +5,25 @@ import json
 import sys
 
 from iters.api.app import create_app
+from iters.core.envs.registry import BUILTIN_TASKS, get_task
+from iters.core.spec import TaskSpec
 from iters.settings import Settings
 
 
 def schema() -> dict:
-    """The API's OpenAPI document (built on an in-memory database; nothing is touched)."""
-    app = create_app(Settings(database_url="sqlite://"), queue=_NoQueue())
+    """The API's OpenAPI document (built on an in-memory database; nothing is touched). Its ``env`` enums
+    name the built-in environments: the committed client does not depend on the plug-ins installed here
+    (a server's own /openapi.json lists its plug-ins too)."""
+    app = create_app(Settings(database_url="sqlite://"), queue=_NoQueue(), catalog=_BuiltinCatalog())
     return app.openapi()
+
+
+class _BuiltinCatalog:
+    def list_tasks(self) -> list[TaskSpec]:
+        return [get_task(name) for name in BUILTIN_TASKS]
+
+    def get_task(self, name: str) -> TaskSpec | None:
+        return get_task(name) if name in BUILTIN_TASKS else None
 
 
 class _NoQueue:

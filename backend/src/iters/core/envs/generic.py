@@ -5,12 +5,12 @@ Also holds small helpers the built-in tasks share (DQN defaults, frame of a flat
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Callable, Sequence
 
 import gymnasium as gym
 import numpy as np
 
-from iters.core.spec import FeatureSpec, TaskSpec, Trajectory
+from iters.core.spec import FeatureSpec, SimulatedUser, TaskSpec, Trajectory
 
 #: Infinite (or huge) observation bounds are clipped to ±this for window padding and augmentation.
 DEFAULT_UNBOUNDED_RANGE = 10.0
@@ -82,6 +82,13 @@ def return_metrics(traj: Trajectory) -> dict[str, float]:
     return {"return": float(np.sum(traj.env_rewards)), "length": float(traj.length)}
 
 
+def _feature(f: tuple[Any, ...], kind: str) -> FeatureSpec:
+    """``(name, low, high[, kind])`` as a FeatureSpec."""
+    if not 3 <= len(f) <= 4:
+        raise ValueError(f"a feature is a FeatureSpec or (name, low, high[, kind]), got {f!r}")
+    return FeatureSpec(str(f[0]), float(f[1]), float(f[2]), f[3] if len(f) == 4 else kind)  # type: ignore[arg-type]
+
+
 def task_from_gym(
     name: str,
     env_id: str,
@@ -92,12 +99,21 @@ def task_from_gym(
     action_names: tuple[str, ...] | None = None,
     defaults: dict[str, Any] | None = None,
     env_kwargs: dict[str, Any] | None = None,
+    features: Sequence[FeatureSpec | tuple[Any, ...]] | None = None,
+    metrics: Callable[[Trajectory], dict[str, float]] | None = None,
+    primary_metric: str | None = None,
+    simulated_user: SimulatedUser | None = None,
+    simulated_user_description: str = "",
+    user_variants: dict[str, SimulatedUser] | None = None,
 ) -> TaskSpec:
     """Build a :class:`TaskSpec` for a gymnasium env with a ``Discrete`` action space and a ``Box`` observation.
 
-    Features are ``f0..f{d-1}`` (the flattened observation) with the space bounds, infinite or
-    larger-than-``unbounded_range`` bounds clipped to ``±unbounded_range``. There is no R_true,
-    no simulated user, and the UI shows the features as a table.
+    ``features`` names the flattened observation's components, one per component, each a
+    :class:`FeatureSpec` or ``(name, low, high[, kind])``: the bounds window padding and augmentation draw
+    within. Without it features are ``f0..f{d-1}`` with the space bounds, infinite or
+    larger-than-``unbounded_range`` bounds clipped to ``±unbounded_range``. There is no R_true; ``metrics``
+    (default: return and length) and an optional scripted ``simulated_user`` come from the caller; the UI
+    shows the features as a table.
     """
     env_kwargs = dict(env_kwargs or {})
     probe = gym.make(env_id, **env_kwargs)
@@ -114,17 +130,21 @@ def task_from_gym(
     hi = np.clip(np.nan_to_num(obs_space.high.ravel().astype(np.float64), nan=unbounded_range),
                  -unbounded_range, unbounded_range)
     integral = np.issubdtype(obs_space.dtype, np.integer)
-    features = tuple(
-        FeatureSpec(f"f{i}", float(lo[i]), float(hi[i]), "discrete" if integral else "continuous",
-                    f"observation component {i}")
-        for i in range(lo.shape[0])
-    )
+    kind = "discrete" if integral else "continuous"
+    if features is None:
+        feats = tuple(FeatureSpec(f"f{i}", float(lo[i]), float(hi[i]), kind, f"observation component {i}")
+                      for i in range(lo.shape[0]))
+    else:
+        feats = tuple(f if isinstance(f, FeatureSpec) else _feature(f, kind) for f in features)
+        if len(feats) != lo.shape[0]:
+            raise ValueError(f"{env_id}: the observation has {lo.shape[0]} components but {len(feats)} features "
+                             "were given")
     n_act = int(act_space.n)
     if action_names is None:
         action_names = tuple(f"a{i}" for i in range(n_act))
     if len(action_names) != n_act:
         raise ValueError(f"{env_id}: {n_act} actions but {len(action_names)} action names")
-    names = tuple(f.name for f in features)
+    names = tuple(f.name for f in feats)
 
     def make_env(**kwargs: Any) -> gym.Env:
         return GymTaskWrapper(gym.make(env_id, **{**env_kwargs, **kwargs}), names)
@@ -141,16 +161,18 @@ def task_from_gym(
         name=name,
         title=title or env_id,
         description=description or f"gymnasium {env_id} (generic plug-in, no true reward)",
-        features=features,
+        features=feats,
         actions=tuple(action_names),
         make_env=make_env,
         state_of=flat_state,
-        metrics=return_metrics,
+        metrics=metrics or return_metrics,
         defaults=base_defaults,
         explanation_kinds=("feature", "action", "rule"),
         has_true_reward=False,
-        primary_metric="return",
-        simulated_user=None,
+        primary_metric=primary_metric or "return",
+        simulated_user=simulated_user,
+        simulated_user_description=simulated_user_description,
+        user_variants=dict(user_variants or {}),
         env_kwargs=env_kwargs,
         renderer="table",
     )

@@ -3,7 +3,9 @@
 Importing this module needs only numpy and gymnasium (no torch, no highway_env). It also registers
 the gymnasium ids ``iters/GridWorld-v0``, ``iters/Inventory-v0`` and ``iters/Highway-v0``.
 Specs are built on first use; :func:`get_task` / :func:`list_tasks` return copies whose
-``defaults`` dicts may be mutated freely.
+``defaults`` dicts may be mutated freely. Plug-ins (:mod:`iters.core.envs.plugins`: the ``iters.tasks``
+entry points and ``ITERS_TASK_PLUGINS``) are loaded by :func:`load_plugins`, which the API, the worker
+and the ``iters`` command call when they start, and at the latest on the registry's first use.
 """
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ from typing import Callable
 
 import gymnasium as gym
 
+from iters.core.envs import plugins
 from iters.core.spec import TaskSpec
 
 
@@ -51,6 +54,7 @@ def _cartpole() -> TaskSpec:
 _FACTORIES: dict[str, Callable[[], TaskSpec]] = {
     "gridworld": _gridworld, "inventory": _inventory, "highway": _highway, "cartpole": _cartpole,
 }
+BUILTIN_TASKS: tuple[str, ...] = tuple(_FACTORIES)  # the package's own tasks (plug-ins come on top)
 _TASKS: dict[str, TaskSpec] = {}
 _ORDER: list[str] = list(_FACTORIES)  # registration order, stable whatever gets built first
 
@@ -67,15 +71,34 @@ def register_task(spec: TaskSpec, *, replace: bool = False) -> None:
         _ORDER.append(spec.name)
 
 
-def _names() -> list[str]:
-    return list(_ORDER)
-
-
 _LOCK = threading.RLock()  # the API resolves tasks from several threads; build each spec once
+_PLUGINS: list[str] | None = None  # names registered by load_plugins, once it has run
+
+
+def load_plugins() -> list[str]:
+    """Register every configured plug-in once per process; returns their task names.
+
+    Raises :class:`~iters.core.envs.plugins.PluginError` naming the plug-in and what to fix (an import
+    error, a factory that does not return TaskSpecs, an invalid spec, a name already taken).
+    """
+    global _PLUGINS
+    with _LOCK:
+        if _PLUGINS is None:
+            specs = plugins.load_sources(plugins.configured_sources(), taken=list(_ORDER))
+            for spec in specs:
+                register_task(spec)
+            _PLUGINS = [s.name for s in specs]
+        return list(_PLUGINS)
+
+
+def _names() -> list[str]:
+    load_plugins()
+    return list(_ORDER)
 
 
 def _resolve(name: str) -> TaskSpec:
     with _LOCK:
+        load_plugins()
         if name not in _TASKS:
             if name not in _FACTORIES:
                 raise UnknownTaskError(f"unknown task {name!r}; known tasks: {', '.join(sorted(_names()))}")
