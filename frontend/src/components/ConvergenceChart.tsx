@@ -27,7 +27,7 @@ export function ConvergenceChart({ rows, refs, metricName, hasTrue }: { rows: Co
   const margin = { top: 8, right: 16, bottom: 0, left: -8 };
   return (
     <div className="charts" data-testid="convergence-chart">
-      <Panel title={hasTrue ? "Return per iteration (R_env, R_true)" : "Return per iteration (R_env)"} empty={!anyEnv && !anyTrue}>
+      <Panel title={hasTrue ? "Return per iteration, R_env and R_true (per episode; higher is better)" : "Return per iteration, R_env (per episode; higher is better)"} empty={!anyEnv && !anyTrue}>
         <LineChart data={rows} margin={margin}>
           <CartesianGrid stroke="var(--line)" vertical={false} />
           <XAxis dataKey="iteration" tick={{ fontSize: 11 }} allowDecimals={false} />

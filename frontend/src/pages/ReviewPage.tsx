@@ -329,7 +329,7 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
       {it.data.status === "failed" && <ErrorNote error={`This iteration failed${it.data.last_error ? `: ${it.data.last_error}` : "."}`} />}
       {list.length > 0 && traj && (
         <div className="review-grid">
-          <TrajectoryList trajectories={list} active={trajIdx} marks={marks.marks} onPick={pickTraj} />
+          <TrajectoryList trajectories={list} active={trajIdx} marks={marks.marks} onPick={pickTraj} primaryMetric={env.primary_metric} />
 
           <section className="card stage-card">
             <Player env={env} trajectory={traj} current={play.current} playing={play.playing} onTogglePlay={play.toggle} onSeek={play.seek} />
