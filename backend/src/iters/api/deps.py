@@ -8,7 +8,7 @@ from collections.abc import AsyncIterator
 from contextvars import ContextVar
 from dataclasses import dataclass, field
 from threading import Lock
-from typing import Annotated, Any
+from typing import Annotated, Any, Hashable
 
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -28,21 +28,22 @@ log = logging.getLogger("iters.api")
 
 
 class BytesCache:
-    """A small thread-safe LRU of serialised responses keyed by (iteration id, summary version)."""
+    """A small thread-safe LRU of serialised responses, keyed by what the database says of their data
+    (e.g. (iteration id, summary version)), so every API process caches the same thing."""
 
     def __init__(self, max_items: int = 128) -> None:
-        self._data: OrderedDict[tuple[int, int], bytes] = OrderedDict()
+        self._data: OrderedDict[Hashable, bytes] = OrderedDict()
         self._lock = Lock()
         self.max_items = max_items
 
-    def get(self, key: tuple[int, int]) -> bytes | None:
+    def get(self, key: Hashable) -> bytes | None:
         with self._lock:
             value = self._data.get(key)
             if value is not None:
                 self._data.move_to_end(key)
             return value
 
-    def put(self, key: tuple[int, int], value: bytes) -> None:
+    def put(self, key: Hashable, value: bytes) -> None:
         with self._lock:
             self._data[key] = value
             self._data.move_to_end(key)
@@ -61,6 +62,7 @@ class AppState:
     queue: TaskQueue
     catalog: TaskCatalog
     trajectory_cache: BytesCache = field(default_factory=BytesCache)
+    read_cache: BytesCache = field(default_factory=lambda: BytesCache(512))  # GET run / iterations (hot_reads)
     local_user_id: int | None = None
     token_cache: dict[str, tuple["CurrentUser", float]] = field(default_factory=dict)
     events_poll_s: float = 0.5

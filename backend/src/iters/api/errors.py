@@ -205,6 +205,10 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
+#: the 304 answer of a GET with an ETag (If-None-Match matched it)
+NOT_MODIFIED: dict[str, Any] = {"description": "not modified (If-None-Match matched the ETag)"}
+
+
 def responses(*extra: int) -> dict[int | str, dict[str, Any]]:
     """OpenAPI responses of a route: the common errors plus ``extra`` (e.g. 409)."""
     out = dict(ERROR_RESPONSES)

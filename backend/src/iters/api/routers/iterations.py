@@ -10,8 +10,9 @@ from sqlalchemy import bindparam, select
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
+from iters.api import hot_reads
 from iters.api.deps import AppState, DbSession, ReadSession, State, UserDep
-from iters.api.errors import ApiError, conflict, not_found, responses
+from iters.api.errors import NOT_MODIFIED, ApiError, conflict, not_found, responses
 from iters.api.routers.common import IterIndex, RunId, iteration_out, mark_counts, owned_iteration, owned_run
 from iters.api.schemas import IterationOut, Page, SubmitOut, TrajectoryList
 from iters.queue import APPLY_FEEDBACK
@@ -23,13 +24,21 @@ log = logging.getLogger("iters.api")
 router = APIRouter(tags=["iterations"])
 
 
-@router.get("/runs/{run_id}/iterations", response_model=Page[IterationOut], responses=responses())
-def list_iterations(run_id: RunId, session: ReadSession, user: UserDep) -> Page[IterationOut]:
-    """All iterations of a run in order (at most n)."""
-    run = owned_run(session, run_id, user.id)
-    counts = mark_counts(session, run.id)
-    items = [iteration_out(it, counts.get(it.id, 0)) for it in it_repo.list_iterations(session, run.id)]
-    return Page[IterationOut](items=items, total=len(items), limit=max(1, len(items)), offset=0)
+@router.get("/runs/{run_id}/iterations", response_model=Page[IterationOut],
+            responses={**responses(), 304: NOT_MODIFIED})
+def list_iterations(run_id: RunId, request: Request, state: State, session: ReadSession, user: UserDep) -> Response:
+    """All iterations of a run in order (at most n); cached per version of the list, with an ``ETag``."""
+    key = hot_reads.iterations_version(session, run_id, user.id)
+    if key is None:
+        owned_run(session, run_id, user.id)  # the 404
+
+    def build() -> bytes:
+        run = owned_run(session, run_id, user.id)
+        counts = mark_counts(session, run.id)
+        items = [iteration_out(it, counts.get(it.id, 0)) for it in it_repo.list_iterations(session, run.id)]
+        page = Page[IterationOut](items=items, total=len(items), limit=max(1, len(items)), offset=0)
+        return page.model_dump_json().encode()
+    return hot_reads.cached_json(request, state, key, build)
 
 
 @router.get("/runs/{run_id}/iterations/{index}", response_model=IterationOut, responses=responses())
@@ -47,7 +56,7 @@ _SUMMARY_KEY = (
 
 
 @router.get("/runs/{run_id}/iterations/{index}/trajectories", response_model=TrajectoryList,
-            responses={**responses(), 304: {"description": "not modified (If-None-Match matched the ETag)"}})
+            responses={**responses(), 304: NOT_MODIFIED})
 async def get_trajectories(run_id: RunId, index: IterIndex, request: Request, state: State,
                            session: ReadSession, user: UserDep) -> Response:
     """The iteration's summary: m trajectories by rank, each step with features, action, rewards, frame.

@@ -7,13 +7,14 @@ import json
 import logging
 from typing import Any, Literal
 
-from fastapi import APIRouter, Query, Response
+from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import JSONResponse
 from sqlalchemy.exc import IntegrityError
 
 from iters.api.checks import env_kwargs_problem
+from iters.api import hot_reads
 from iters.api.deps import DbSession, ReadSession, State, UserDep, revoked
-from iters.api.errors import ApiError, invalid, not_found, responses
+from iters.api.errors import NOT_MODIFIED, ApiError, invalid, not_found, responses
 from iters.api.routers.common import RunId, iteration_out, mark_counts, owned_run, run_out
 from iters.api.schemas import ExportMark, Page, RunCreate, RunExport, RunOut
 from iters.core.params import ParamError, RunParams
@@ -96,9 +97,14 @@ def list_runs(
     return Page[RunOut](items=[run_out(r) for r in rows], total=total, limit=limit, offset=offset)
 
 
-@router.get("/runs/{run_id}", response_model=RunOut, responses=responses())
-def get_run(run_id: RunId, session: ReadSession, user: UserDep) -> RunOut:
-    return run_out(owned_run(session, run_id, user.id))
+@router.get("/runs/{run_id}", response_model=RunOut, responses={**responses(), 304: NOT_MODIFIED})
+def get_run(run_id: RunId, request: Request, state: State, session: ReadSession, user: UserDep) -> Response:
+    """The run's status, parameters and progress (cached per version of the run, with an ``ETag``)."""
+    key = hot_reads.run_version(session, run_id, user.id)
+    if key is None:
+        owned_run(session, run_id, user.id)  # the 404
+    return hot_reads.cached_json(request, state, key,
+                                 lambda: run_out(owned_run(session, run_id, user.id)).model_dump_json().encode())
 
 
 @router.post("/runs/{run_id}/stop", response_model=RunOut, responses=responses())
