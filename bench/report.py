@@ -146,7 +146,8 @@ def chunk_bench_args(description: str, envs: Sequence[str],
 def write_result(name: str, payload: dict[str, Any], out: str | Path | None = None) -> Path:
     """Write ``<out>/<name>.json`` atomically (adds name and machine if missing).
 
-    ``out`` defaults to $ITERS_BENCH_OUT (set by run_all.py for the benches it starts) or bench/results.
+    ``out`` defaults to $ITERS_BENCH_OUT (set by run_all.py for the benches it starts) or bench/results;
+    a result written there also regenerates the results page (docs/benchmarks/results.md).
     """
     out = Path(out if out is not None else os.environ.get("ITERS_BENCH_OUT") or RESULTS_DIR)
     out.mkdir(parents=True, exist_ok=True)
@@ -154,6 +155,12 @@ def write_result(name: str, payload: dict[str, Any], out: str | Path | None = No
     payload.setdefault("machine", machine_info())
     path = out / f"{name}.json"
     atomic_write(path, json.dumps(_finite(json.loads(json.dumps(payload, default=_default))), indent=1, allow_nan=False))
+    if out.resolve() == RESULTS_DIR.resolve():
+        if str(BENCH_DIR) not in sys.path:
+            sys.path.insert(0, str(BENCH_DIR))
+        import results_page  # beside this file; imports this module
+
+        results_page.write_page(out)
     return path
 
 
