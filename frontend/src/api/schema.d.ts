@@ -75,7 +75,10 @@ export interface paths {
             path?: never;
             cookie?: never;
         };
-        /** Get Run */
+        /**
+         * Get Run
+         * @description The run's status, parameters and progress (cached per version of the run, with an ``ETag``).
+         */
         get: operations["get_run_api_v1_runs__run_id__get"];
         put?: never;
         post?: never;
@@ -237,7 +240,7 @@ export interface paths {
         };
         /**
          * List Iterations
-         * @description All iterations of a run in order (at most n).
+         * @description All iterations of a run in order (at most n); cached per version of the list, with an ``ETag``.
          */
         get: operations["list_iterations_api_v1_runs__run_id__iterations_get"];
         put?: never;
@@ -1926,6 +1929,13 @@ export interface operations {
                     "application/json": components["schemas"]["RunOut"];
                 };
             };
+            /** @description not modified (If-None-Match matched the ETag) */
+            304: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content?: never;
+            };
             /** @description the request could not be read (e.g. a malformed body) */
             400: {
                 headers: {
@@ -2589,6 +2599,13 @@ export interface operations {
                 content: {
                     "application/json": components["schemas"]["Page_IterationOut_"];
                 };
+            };
+            /** @description not modified (If-None-Match matched the ETag) */
+            304: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content?: never;
             };
             /** @description the request could not be read (e.g. a malformed body) */
             400: {
