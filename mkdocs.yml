@@ -67,6 +67,7 @@ nav:
       - Run parameters: concepts/run-parameters.md
       - Branches and the augmentation preview: concepts/branches.md
   - Scripted feedback: scripted-feedback.md
+  - Your own environment: plugins.md
   - REST API:
       - Overview: rest-api.md
       - Reference: reference/rest-api.md
