@@ -199,6 +199,15 @@ try {
   const extended = await page.getByTestId("selection-label").textContent();
   check("Shift-click extends the range at either end", extendedBack.includes(`Range ${from}–${endTo}`) && extended.includes(`Range ${from}–${endTo + 1}`), `${extendedBack}; ${extended}`);
   await shot("06b-review-resized-range");
+  // ---- what the drafted mark will add: the worker's augmentation, on the run's stored buffer ----------
+  await page.getByTestId("preview-augmentation").click();
+  await page.getByTestId("preview-result").waitFor({ timeout: 20_000 });
+  const previewText = await page.getByTestId("preview-result").textContent();
+  const previewWindows = await page.getByTestId("preview-window").count();
+  check("Preview augmentation shows the windows the drafted mark adds and the stored windows it re-counts",
+    previewText.includes("Adds 200 windows") && previewWindows > 0 && (await page.getByTestId("preview-recount").count()) === 1,
+    previewText.slice(0, 240));
+  await shot("06c-review-augmentation-preview");
   await rule.focus();
   await page.keyboard.press("Enter");
   await page.getByTestId("marks").getByText(`steps ${from}–${endTo + 1}`).waitFor({ timeout: 15_000 });
@@ -254,7 +263,9 @@ try {
 
   // ---- submit and see the next iteration begin ---------------------------------------------------
   await page.getByTestId("submit").click();
-  await page.waitForURL(new RegExp(`#/runs/${runId}$`), { timeout: 20_000 });
+  // the review stays open after a submit (it shows what the refit changed); the dashboard shows what follows
+  await page.getByTestId("notice").filter({ hasText: "Submitted" }).waitFor({ timeout: 20_000 });
+  await page.goto(`${BASE}/#/runs/${runId}`);
   await page.locator(".iter-node").nth(1).waitFor({ timeout: TIMEOUT });
   const node2 = await page.locator(".iter-node").nth(1).textContent();
   check("the next iteration begins after submit", node2.trim().startsWith("2"), node2.trim().slice(0, 60));
@@ -308,6 +319,27 @@ try {
     }
   } else {
     await shot("10-dashboard-stopped");
+  }
+  // ---- fork the latest iteration that can branch: the fork's review of it, with no marks yet ---------
+  await page.goto(`${BASE}/#/runs/${runId}`);
+  await page.getByTestId("branch-points").waitFor({ timeout: 10_000 });
+  const forks = page.locator('[data-testid^="fork-"]');
+  if (await forks.count()) {
+    const forkAt = Number((await forks.last().getAttribute("data-testid")).slice(5));
+    await forks.last().click();
+    await page.waitForURL(new RegExp(`#/runs/\\d+/iterations/${forkAt}$`), { timeout: 20_000 }).catch(() => {});
+    const forkId = Number((page.url().match(/#\/runs\/(\d+)\//) ?? [])[1]);
+    const forked = forkId && forkId !== runId ? await api(`/runs/${forkId}`) : null;
+    const forkMarks = forked ? (await api(`/runs/${forkId}/iterations/${forkAt}/marks`)).total : -1;
+    check("Fork here opens a new run's review of that iteration, from the same agent and without its marks",
+      !!forked && forked.parent_run_id === runId && forked.forked_from_iteration === forkAt && forkMarks === 0,
+      JSON.stringify(forked && { id: forked.id, parent: forked.parent_run_id, at: forked.forked_from_iteration, forkMarks }));
+    await page.goto(`${BASE}/#/runs/${forkId}`);
+    await page.getByTestId("branch-chart").waitFor({ timeout: 15_000 }).catch(() => {});
+    check("the fork's dashboard charts the branch family", (await page.getByTestId("branch-list").locator("li").count()) === 2);
+    await shot("10d-dashboard-fork");
+  } else {
+    check("the dashboard offers a fork of an iteration", false, "no Fork here button");
   }
   await page.goto(`${BASE}/#/runs`);
   await page.getByTestId("runs-table").waitFor();

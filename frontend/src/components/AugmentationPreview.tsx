@@ -102,9 +102,11 @@ export function AugmentationPreview({ runId, iteration, mark, disabled }: { runI
             <p className="small muted">{preview.buffer_note}</p>
           )}
           <p className="muted small">A sample of the windows (the worker draws the random parts from the iteration's seed):</p>
-          {preview.sample.map((w, n) => (
-            <WindowTable key={n} w={w} n={n} kept={preview.kept} />
-          ))}
+          <div className="preview-windows">
+            {preview.sample.map((w, n) => (
+              <WindowTable key={n} w={w} n={n} kept={preview.kept} />
+            ))}
+          </div>
         </div>
       )}
     </div>
