@@ -55,7 +55,7 @@ services:
       ITERS_PORT: "8000"
       ITERS_AUTH_REQUIRED: "true"
       ITERS_CORS_ORIGINS: ${ITERS_CORS_ORIGINS:-[]}
-      # API processes (uvicorn workers): ITERS_API_WORKERS, unset here = one per CPU of the container, at most 4
+      # API processes (uvicorn workers): ITERS_API_WORKERS; unset = one per CPU of the container, at most 4 (PostgreSQL)
       # ITERS_API_WORKERS: "2"
     command: ["iters", "serve"]        # migrates the database first
     volumes:

@@ -33,9 +33,12 @@ class Settings(BaseSettings):
     stale_after_s: float = 30.0
     host: str = "127.0.0.1"
     port: int = 8000
-    # API processes of `iters serve` (uvicorn workers); None: one per CPU this process may use, at most 4.
-    # Every process reads the same database: caches are keyed on what the database says (summary
-    # versions), tokens are confirmed per request, event streams poll the database.
+    # API processes of `iters serve` (uvicorn workers); None: one per CPU this process may use, at most 4,
+    # with PostgreSQL, and one with SQLite (writers of several processes wait on SQLite's busy timeout,
+    # which sleeps: POST marks p99 1.1 s with 1 process and 3.6 s with 2 in the --quick smoke of
+    # bench/results/api_load_processes.json, on a busy machine). Every process
+    # reads the same database: caches are keyed on what the database says (summary versions, updated_at),
+    # tokens are confirmed per request, event streams poll the database.
     api_workers: int | None = Field(default=None, ge=1, le=64)
     # Single-user mode: no token needed (only allowed when bound to loopback).
     auth_required: bool = False
@@ -69,10 +72,12 @@ class Settings(BaseSettings):
 
 
 def api_processes(settings: Settings) -> int:
-    """How many API processes ``iters serve`` starts: ``api_workers``, else the CPUs this process may use
-    (at most 4)."""
+    """How many API processes ``iters serve`` starts: ``api_workers``, else 1 with SQLite and the CPUs this
+    process may use (at most 4) with another database."""
     if settings.api_workers is not None:
         return settings.api_workers
+    if settings.database_url.startswith("sqlite"):
+        return 1
     try:
         cpus = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
