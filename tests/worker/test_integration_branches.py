@@ -65,6 +65,9 @@ def test_fork_and_revert_train_on_from_their_own_copies(store, tmp_path: Path):
             assert meta(fork_dir, 3)["shaped"] is True
             fb = c.iteration(fid, 2)["metrics"]["feedback"]
             assert fb["marks"] == 1 and fb["buffer_size"] > c.iteration(rid, 1)["metrics"]["feedback"]["buffer_size"]
+            # per mark, what the preview promised and what R_s made of it: its windows penalised below unmarked ones
+            assert len(fb["matched_per_mark"]) == 1 and fb["mark_counts"][0] >= 1
+            assert len(fb["rs_augmented_per_mark"]) == 1 and fb["rs_augmented_per_mark"][0] < fb["rs_unmarked_mean"]
             assert digests(parent_dir) == parent_files  # the parent's files are untouched
             assert not (parent_dir / "feedback" / "iter_2").exists()
 
