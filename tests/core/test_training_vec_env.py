@@ -76,7 +76,7 @@ def test_kwargs_keep_one_update_per_transition_and_k_rounds_up() -> None:
     assert loop.RunConfig(env="highway", workdir="/tmp/x", n_envs=3).resolved().n_envs == 3
 
 
-def test_two_envs_same_seed_same_q_network_and_one_process_gives_the_same(monkeypatch) -> None:
+def test_two_envs_same_seed_same_q_network_and_one_process_gives_the_same() -> None:
     task = get_task("gridworld")
     a, env_a = _chunk(task, 2, seed=0, k=300)
     b, env_b = _chunk(task, 2, seed=0, k=300)
@@ -94,13 +94,27 @@ def test_two_envs_same_seed_same_q_network_and_one_process_gives_the_same(monkey
     assert not np.array_equal(buf.observations[:150, 0], buf.observations[:150, 1])
     for env in (env_a, env_b, env_c, env_1):
         env.close()
-    # a daemonic process (Celery prefork child) steps the same sub-envs in-process: the same transitions
-    monkeypatch.setattr(training.multiprocessing, "current_process", lambda: type("P", (), {"daemon": True})())
-    with pytest.warns(RuntimeWarning, match="daemonic"):
-        d, env_d = _chunk(task, 2, seed=0, k=300)
-    env_d.close()
-    assert isinstance(env_d, DummyVecEnv) and _same(_weights(a), _weights(d))
-    assert np.array_equal(buf.observations, d.replay_buffer.observations)
+    # the same sub-envs stepped in this process give the same transitions
+    dummy = DummyVecEnv([training._SubEnvFactory(task, {}, 5, None, 0.0, 11, i) for i in range(2)])
+    d = training.build_model(task, dummy, 0, TINY)
+    training.train_chunk(d, 300, 1)
+    dummy.close()
+    assert _same(_weights(a), _weights(d)) and np.array_equal(buf.observations, d.replay_buffer.observations)
+    # a daemonic process (a Celery prefork pool child) starts env processes of its own too: same result
+    import billiard
+
+    with billiard.Pool(1) as pool:
+        env_kind, weights = pool.apply(_chunk_in_pool_child, (2, 0, 300))
+    assert env_kind == "SubprocVecEnv" and _same(_weights(a), weights)
+
+
+def _chunk_in_pool_child(n_envs: int, seed: int, k: int) -> tuple[str, dict[str, torch.Tensor]]:
+    import multiprocessing
+
+    assert multiprocessing.current_process().daemon
+    model, env = _chunk(get_task("gridworld"), n_envs, seed=seed, k=k)
+    env.close()
+    return type(env).__name__, _weights(model)
 
 
 def test_progress_and_epsilon_count_transitions() -> None:

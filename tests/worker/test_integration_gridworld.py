@@ -271,3 +271,26 @@ def test_b0_windows_set_on_the_run_is_what_the_worker_trains_with(store, tmp_pat
     finally:
         w.stop()
         api.stop()
+
+
+def test_a_prefork_worker_steps_a_runs_envs_in_processes_of_their_own(store, tmp_path: Path):
+    """The product's worker (Celery's prefork pool, whose children are daemonic) trains a run with
+    n_envs = 2 in two env processes, not in-process."""
+    db_url, _factory = store
+    art = tmp_path / "artifacts"
+    flush_redis_db(REDIS)
+    api = ApiServer(db_url, REDIS, art)
+    w = Worker(worker_env(db_url, REDIS, art), "w1", tmp_path, pool="prefork")
+    try:
+        with ItersClient(api.url) as c:
+            rid = c.create_run("gridworld", k=200, n=2, m=2, l=5, p=50, lmbda=0.1, seed=3, dqn=SMALL_DQN,
+                               auto=True, n_envs=2, **FAST)["id"]
+            wait_until(lambda: c.run(rid)["status"] in ("done", "failed"), 240, "the run to finish", workers=[w])
+            assert c.run(rid)["status"] == "done", w.log()[-3000:]
+        meta = _checkpoint_meta(art, rid)
+        assert sorted(meta) == [1, 2]
+        assert [meta[i]["n_envs"] for i in (1, 2)] == [2, 2]
+        assert [meta[i]["env_processes"] for i in (1, 2)] == [2, 2], w.log()[-3000:]
+    finally:
+        w.stop()
+        api.stop()

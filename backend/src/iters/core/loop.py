@@ -196,7 +196,7 @@ def train_chunk(cfg: RunConfig, i: int, progress_cb: ProgressFn | None = None,
         env.close()
     meta = {"iteration": i, "start_steps": start_steps, "relabelled": relabelled, "resumed_at": done,
             "shaped": rs is not None, "train_seconds": time.perf_counter() - t0,
-            "exploration_fraction": training.exploration_fraction(i)}
+            "exploration_fraction": training.exploration_fraction(i), "env_processes": training.env_processes(env)}
     training.save_checkpoint(model, out, meta)
     chunk_checkpoint.discard(partial)
     if c.prune and i >= 3:  # chunk i+1 needs only checkpoint i; keep i-1 too for safety

@@ -28,16 +28,15 @@ each (SubprocVecEnv). Per transition (one step of one sub-env) the learning stay
 - episodes: n interleaved streams; sub-env i starts each chunk from a seed derived from (run seed, chunk
   seed, i), so sub-envs, chunks and run seeds get distinct seeds (SB3 alone would give run seed + i, which
   run seed + 1 uses too; with 1 env the env restarts from the run seed every chunk, as before).
-- shaping happens inside each sub-env (its own ShapedReward with the chunk's R_s, pickled into the
-  process), not in the main process with a VecEnvWrapper: the wrapper stack, its infos for the replay
-  buffer and its per-episode reset on auto-reset are those of the 1-env path, and the R_s forward runs in
-  parallel beside the env step instead of on the main process's serial path (gradient steps, action
-  selection). The env processes live for one chunk, which has a fixed R_s.
+- shaping: each sub-env has its own ShapedReward with the chunk's R_s (pickled into the process), so the
+  wrapper stack, its infos for the replay buffer and its per-episode reset on auto-reset are those of the
+  1-env path; during the chunk the R_s term is added by the replay buffer in batches (shaping.py). The env
+  processes live for one chunk, which has a fixed R_s.
 
-The same n sub-envs stepped by a DummyVecEnv in one process give the same transitions (tested); that is
-the fallback in a daemonic process (a Celery prefork child), where multiprocessing cannot start children.
-If the main process is killed, its env processes see their pipes close and exit (tested); the chunk then
-resumes from its last mid-chunk checkpoint like a 1-env chunk (chunk_checkpoint.py).
+The same n sub-envs stepped by a DummyVecEnv in one process give the same transitions (tested). A daemonic
+process (a Celery prefork pool child) starts the env processes too (env_processes.py). If the main
+process is killed, its env processes see their pipes close and exit (tested); the chunk then resumes from
+its last mid-chunk checkpoint like a 1-env chunk (chunk_checkpoint.py).
 """
 from __future__ import annotations
 
@@ -46,7 +45,6 @@ import multiprocessing
 import os
 import shutil
 import tempfile
-import warnings
 from pathlib import Path
 from typing import Any, Callable
 
@@ -57,6 +55,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
+from iters.core.env_processes import as_process_parent
 from iters.core.envs.generic import dqn_defaults
 from iters.core.reward_model import configure_torch_threads
 from iters.core.shaping import ShapedReward, ShapingReplayBuffer, deferred_shaping, window_l
@@ -65,7 +64,7 @@ from iters.core.spec import TaskSpec
 __all__ = ["DEFAULT_DQN", "dqn_kwargs_for", "ChunkEpsilon", "ProgressCallback", "exploration_fraction",
            "build_model", "use_foreach_optimizer", "train_chunk", "save_checkpoint", "chunk_done",
            "checkpoint_complete", "load_checkpoint", "make_shaped_env", "make_train_env", "dqn_kwargs_for_envs",
-           "chunk_transitions", "checkpoint_n_envs", "ENV_START_METHOD"]
+           "chunk_transitions", "checkpoint_n_envs", "env_processes", "ENV_START_METHOD"]
 
 # The reference configuration (shared with the task specs) plus the ε bounds the chunk schedule uses.
 DEFAULT_DQN: dict[str, Any] = {
@@ -150,8 +149,8 @@ def make_shaped_env(task: TaskSpec, env_kwargs: dict[str, Any] | None, codec: An
 
 # forkserver: children fork from a clean server process (no inherited threads or locks of the caller, e.g.
 # a worker's heartbeat thread); the server imports this module and the env's package once, so later chunks
-# start their env processes without importing torch/SB3/the simulator again (2 Highway envs: ≈ 0.1 s
-# instead of ≈ 0.9 s per chunk on the 2-core VM).
+# start their env processes without importing torch/SB3/the simulator again (the process start time per
+# chunk is `process_start_s` in bench/results/vec_env_chunk.json).
 ENV_START_METHOD = "forkserver"
 _preload_set = False
 
@@ -217,13 +216,15 @@ def make_train_env(task: TaskSpec, env_kwargs: dict[str, Any] | None, codec: Any
     if n_envs == 1:
         return make_shaped_env(task, env_kwargs, codec, reward_model, lmbda, seed)
     fns = [_SubEnvFactory(task, env_kwargs, window_l(codec), reward_model, lmbda, seed, i) for i in range(n_envs)]
-    if multiprocessing.current_process().daemon:
-        warnings.warn(f"daemonic process: the {n_envs} envs step in this process (DummyVecEnv), same "
-                      "transitions, no speed-up", RuntimeWarning, stacklevel=2)
-        return DummyVecEnv(fns)  # type: ignore[arg-type]
     if ENV_START_METHOD == "forkserver":
         _preload_forkserver(task, env_kwargs)
-    return SubprocVecEnv(fns, start_method=ENV_START_METHOD)  # type: ignore[arg-type]
+    with as_process_parent():  # a Celery pool child is daemonic (env_processes.py)
+        return SubprocVecEnv(fns, start_method=ENV_START_METHOD)  # type: ignore[arg-type]
+
+
+def env_processes(env: gym.Env | VecEnv) -> int:
+    """How many processes of their own step the chunk's envs (0: they step in this process)."""
+    return int(env.num_envs) if isinstance(env, SubprocVecEnv) else 0
 
 
 def _buffer_kwargs(env: gym.Env | VecEnv, task: TaskSpec) -> dict[str, Any]:
@@ -244,8 +245,8 @@ def use_foreach_optimizer(model: DQN) -> DQN:
     """Switch the policy's optimizer to torch's multi-tensor (foreach) update.
 
     torch takes that path by default only for GPU tensors; on the CPU Adam then updates parameter by
-    parameter. The foreach update is bitwise the same (tests/core/test_training.py) and took 5–7 % less
-    time per chunk (bench/adam_foreach.py). Set on the optimizer, not in the DQN kwargs, so cache keys and
+    parameter. The foreach update is bitwise the same (tests/core/test_training.py) and a little faster
+    per chunk (bench/results/adam_foreach.json). Set on the optimizer, not in the DQN kwargs, so cache keys and
     old checkpoints are unaffected (a loaded optimizer state brings back its saved ``foreach``).
     """
     for group in model.policy.optimizer.param_groups:
