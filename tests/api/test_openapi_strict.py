@@ -24,7 +24,7 @@ def _strings(node: object, where: str = ""):
 
 
 def test_request_strings_the_server_rejects_nul_in_say_so() -> None:
-    for model in ("RunCreate", "FeatureExplanationIn", "RuleExplanationIn"):
+    for model in ("RunCreate", "FeatureExplanation", "RuleExplanation"):
         for where, s in _strings(SCHEMAS[model], model):
             if "enum" in s or "const" in s:
                 continue
@@ -64,3 +64,21 @@ def test_mark_post_documents_the_idempotency_key() -> None:
 def test_429_and_409_are_documented_where_they_happen() -> None:
     assert "429" in DOC["paths"]["/api/v1/runs/{run_id}/events"]["get"]["responses"]
     assert "409" in DOC["paths"]["/api/v1/runs/{run_id}/iterations/{index}/marks"]["post"]["responses"]
+
+
+def test_the_bearer_token_is_optional_in_the_schema_exactly_when_the_server_takes_requests_without_one(
+        tmp_path) -> None:
+    from fastapi.testclient import TestClient
+
+    from iters.api.app import create_app
+    from iters.settings import Settings
+    from iters.store.migrate import upgrade_db
+
+    url = f"sqlite:///{tmp_path / 'sec.db'}"
+    upgrade_db(url)
+    for auth in (False, True):
+        client = TestClient(create_app(Settings(database_url=url, auth_required=auth, secret_key="s" * 20)))
+        doc = client.get("/api/v1/openapi.json").json()
+        ops = [op for path in doc["paths"].values() for op in path.values() if isinstance(op, dict) and "security" in op]
+        assert ops and all(({} in op["security"]) is (not auth) for op in ops)
+        assert client.get("/api/v1/runs").status_code == (401 if auth else 200)

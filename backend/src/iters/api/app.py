@@ -74,7 +74,7 @@ def create_app(
         {"tracing": False, "metrics": False, "logs": False, "operation_spans": False},
     )
     app.state.iters = state
-    _openapi_names_envs(app, state.catalog)
+    _openapi_names_envs(app, state.catalog, auth_required=settings.auth_required)
     install_error_handlers(app)
     for module in (health, envs, runs, branches, iterations, mark_preview, marks, rules, artifacts, activity):
         app.include_router(module.router, prefix=API_PREFIX)
@@ -89,13 +89,20 @@ def create_app(
     return app
 
 
-def _openapi_names_envs(app: FastAPI, catalog: TaskCatalog) -> None:
-    """The schema's ``env`` fields are an enum of the catalog's environments (built on first use)."""
+def _openapi_names_envs(app: FastAPI, catalog: TaskCatalog, auth_required: bool = True) -> None:
+    """The schema's ``env`` fields are an enum of the catalog's environments (built on first use). Without
+    ``auth_required`` (local single-user mode) the bearer token is optional, as the server takes requests
+    without one: each operation's ``security`` also lists the empty requirement."""
     build = app.openapi
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:
             schema = build()
+            if not auth_required:
+                for path in schema.get("paths", {}).values():
+                    for op in path.values():
+                        if isinstance(op, dict) and op.get("security") and {} not in op["security"]:
+                            op["security"].append({})
             names = [t.name for t in catalog.list_tasks()]
             models = schema.get("components", {}).get("schemas", {})
             for model in ("RunCreate", "RuleValidateIn"):
