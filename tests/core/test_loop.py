@@ -19,6 +19,7 @@ pytest.importorskip("stable_baselines3")
 from iters.core import loop, training  # noqa: E402
 from iters.core.explanations import ActionExplanation  # noqa: E402
 from iters.core.spec import MarkSpec  # noqa: E402
+from iters.core.shaping import shaped_sum  # noqa: E402
 
 TINY_DQN = {"policy_kwargs": {"net_arch": [32, 32]}, "learning_starts": 50, "buffer_size": 2000}
 
@@ -327,3 +328,26 @@ def test_apply_feedback_rejects_an_unusable_mark_by_its_index(tmp_path: Path) ->
     assert e.value.index == 1 and e.value.others == []
     assert not (tmp_path / "run/feedback/iter_1/result.json").exists()
     assert loop.apply_feedback(cfg, 1, marks[:1])["marks"] == 1
+
+
+def test_a_chunk_after_feedback_without_marks_keeps_its_stored_rewards(tmp_path: Path) -> None:
+    """No refit in iteration 2's feedback: chunk 3 trains with the R_s chunk 2 had, so its replay buffer is
+    not relabelled (its rewards are already that R_s's); after a refit it is."""
+    marks_on = {1}
+    calls = {"i": 0}
+
+    def user(trajs, l):
+        calls["i"] += 1
+        return always_mark(trajs, l) if calls["i"] in marks_on else []
+
+    cfg = tiny_cfg(tmp_path / "run", n=3)
+    loop.run_iters(cfg, user, progress=False)
+    assert loop.train_chunk(cfg, 2)["relabelled"] == 300  # iteration 1's feedback refitted R_s
+    assert loop.train_chunk(cfg, 3)["relabelled"] == 0
+    model = training.load_checkpoint(tmp_path / "run/ckpt/iter_3", training.make_shaped_env(
+        loop.get_task("gridworld"), {}, 5, None, 0.0, 0))
+    buf, rs = model.replay_buffer, loop.reward_model_in_force(cfg, 3)
+    n = buf.filled()
+    want = buf.base_rewards[:n, 0] + np.float32(cfg.resolved().lmbda) * shaped_sum(rs, buf.windows[:n, 0],
+                                                                                   buf.n_valid[:n, 0])
+    np.testing.assert_allclose(buf.rewards[:n, 0], want, rtol=1e-4, atol=1e-5)

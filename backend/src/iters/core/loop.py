@@ -222,7 +222,10 @@ def _chunk_model(c: RunConfig, task: TaskSpec, env: Any, wd: Path, i: int, rs: R
     if i == 1:
         return training.build_model(task, env, c.seed, c.dqn, threads=c.threads), 0, 0
     model = training.load_checkpoint(_ckpt(wd, i - 1), env, threads=c.threads)
-    return model, 0, (model.replay_buffer.relabel(rs, c.lmbda) if c.relabel else 0)
+    # the feedback of iteration i-1 refitted no R_s: the stored rewards are those of R_s in force already
+    if not c.relabel or not (_fb(wd, i - 1) / "rs.pt").exists():
+        return model, 0, 0
+    return model, 0, model.replay_buffer.relabel(rs, c.lmbda)
 
 
 def _load_model(c: RunConfig, wd: Path, i: int) -> Any:
