@@ -227,7 +227,7 @@ def _replay(session: Session, it: IterRef, index: int, key: str, digest: str | N
     return mark_out(session, earlier, index)
 
 
-@router.patch("/runs/{run_id}/iterations/{index}/marks/{mark_id}", response_model=MarkOut,
+@router.patch("/runs/{run_id}/iterations/{index}/marks/{mark_id:int}", response_model=MarkOut,
               responses=responses(409))
 def edit_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, body: MarkPatch, state: State,
               session: DbSession, user: UserDep) -> MarkOut:
@@ -253,7 +253,7 @@ def edit_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, body: MarkPatch, 
     return out
 
 
-@router.delete("/runs/{run_id}/iterations/{index}/marks/{mark_id}", status_code=204,
+@router.delete("/runs/{run_id}/iterations/{index}/marks/{mark_id:int}", status_code=204,
                responses=responses(409))
 def delete_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, session: DbSession, user: UserDep) -> Response:
     """Remove a mark while the iteration awaits feedback."""

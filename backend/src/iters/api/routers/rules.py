@@ -35,8 +35,8 @@ def validate_rule(body: RuleValidateIn, state: State, session: ReadSession, user
         if row is None:
             raise not_found(f"trajectory {body.trajectory_id}")
         traj, run = row[0], row[1]
-        if body.run_id is not None and body.run_id != run.id:
-            raise invalid(f"trajectory {traj.id} belongs to run {run.id}, not run {body.run_id}", field="run_id")
+        if body.run_id is not None and body.run_id != run.id:  # no such trajectory in that run
+            raise not_found(f"trajectory {traj.id} in run {body.run_id}")
     elif body.run_id is not None:
         run = owned_run(session, body.run_id, user.id)
     env_name = body.env if body.env is not None else (run.env if run is not None else None)

@@ -1,0 +1,32 @@
+"""What schema fuzzing (schemathesis --checks all) found, each fixed: a method the schema does not list is a
+405 naming the ones it does, and a trajectory asked for in another run is as "not found" as a missing one."""
+from __future__ import annotations
+
+from api_support import World
+
+API = "/api/v1"
+
+
+def test_undeclared_methods_on_marks_preview_are_405_with_allow(world: World) -> None:
+    run = world.create_run()
+    world.worker_summary(run["id"], 1)
+    for method in ("PATCH", "DELETE", "PUT"):
+        r = world.client.request(method, f"{API}/runs/{run['id']}/iterations/1/marks/preview", json={})
+        assert r.status_code == 405, (method, r.text)
+        assert r.headers["allow"] == "POST"
+    # the mark routes themselves still take their ids
+    assert world.client.delete(f"{API}/runs/{run['id']}/iterations/1/marks/99999").status_code == 404
+
+
+def test_a_trajectory_validated_against_another_run_is_a_404(world: World) -> None:
+    one, two = world.create_run(), world.create_run()
+    world.worker_summary(one["id"], 1)
+    traj = world.trajectories(one["id"])[0]["id"]
+    body = {"rule": "COUNT(action > 0) > 0", "trajectory_id": traj}
+    assert world.client.post(f"{API}/rules/validate", json={**body, "run_id": one["id"]}).status_code == 200
+    other = world.client.post(f"{API}/rules/validate", json={**body, "run_id": two["id"]})
+    missing = world.client.post(f"{API}/rules/validate", json={**body, "run_id": 2_147_483_646})
+    assert other.status_code == missing.status_code == 404, (other.text, missing.text)
+    # the same answer as for a run that does not exist: nothing says where the trajectory is
+    assert other.json()["detail"].replace(f"run {two['id']}", "run N") == \
+        missing.json()["detail"].replace("run 2147483646", "run N")
