@@ -205,3 +205,20 @@ def test_copy_run_dir_refuses_a_non_empty_target(tmp_path: Path) -> None:
     assert sorted(map(str, copy_run_dir(world_dir, tmp_path / "c", 1))) == sorted(
         ["ckpt/iter_1/meta.json", "ckpt/iter_1/model.zip", "ckpt/iter_1/replay_buffer.pkl",
          "feedback/iter_0/buffer.npz", "summary/iter_1.pkl"])
+
+
+def test_deleting_the_parent_leaves_the_fork_its_rows_and_files(bworld: World) -> None:
+    from iters_worker.pipeline import remove_run_files
+
+    rid = run_with_history(bworld, done=1)
+    fork = bworld.client.post(f"{API}/runs/{rid}/fork", json={"iteration": 2}).json()
+    bworld.client.post(f"{API}/runs/{rid}/stop")
+    assert bworld.client.delete(f"{API}/runs/{rid}").status_code == 204
+    assert remove_run_files(bworld.settings, rid, bworld.sessions)  # what the worker does after the delete
+    after = bworld.client.get(f"{API}/runs/{fork['id']}").json()
+    assert after["parent_run_id"] is None and after["forked_from_iteration"] == 2
+    dst = Path(bworld.settings.artifacts_dir) / f"run_{fork['id']}"
+    assert (dst / "ckpt/iter_2/model.zip").read_text() == "model.zip 2"
+    assert (dst / "feedback/iter_1/buffer.npz").read_text() == "buffer.npz 1"
+    fam = bworld.client.get(f"{API}/runs/{fork['id']}/branches").json()
+    assert [b["run"]["id"] for b in fam["runs"]] == [fork["id"]]
