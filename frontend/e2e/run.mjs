@@ -6,11 +6,10 @@
 // explanation) and one by dragging (rule explanation, after seeing a rule error), submits, sees the
 // next iteration begin, then reads the marks back through the API and checks ranges and explanations.
 // Screenshots go to e2e/screenshots/. Prints "N passed, M failed" and exits non-zero on a failure.
-import { chromium } from "playwright-core";
-import { mkdirSync, mkdtempSync, rmSync, existsSync } from "node:fs";
-import { tmpdir } from "node:os";
+import { mkdirSync, existsSync } from "node:fs";
 import { join, dirname } from "node:path";
 import { fileURLToPath } from "node:url";
+import { launch } from "./harness.mjs";
 
 const here = dirname(fileURLToPath(import.meta.url));
 const BASE = (process.env.ITERS_E2E_URL || "http://127.0.0.1:8000").replace(/\/$/, "");
@@ -36,18 +35,7 @@ async function api(path, init) {
   return body;
 }
 
-const profile = mkdtempSync(join(tmpdir(), "iters-e2e-profile-"));
-const browser = await chromium.launchPersistentContext(profile, {
-  executablePath: CHROMIUM,
-  headless: true,
-  args: ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-    "--disable-sync", "--no-first-run", "--disable-dev-shm-usage"],
-  viewport: { width: 1440, height: 960 },
-});
-const page = browser.pages()[0] ?? (await browser.newPage());
-const consoleErrors = [];
-page.on("console", (m) => m.type() === "error" && consoleErrors.push(m.text()));
-page.on("pageerror", (e) => consoleErrors.push(String(e)));
+const { page, consoleErrors, close } = await launch();
 const shot = async (name) => {
   await page.screenshot({ path: join(SHOTS, `${name}.png`), fullPage: true });
   log(`screenshot ${name}.png`);
@@ -350,8 +338,7 @@ try {
   check("e2e flow ran to the end", false, String(e?.stack ?? e));
   await shot("zz-failure").catch(() => {});
 } finally {
-  await browser.close();
-  rmSync(profile, { recursive: true, force: true });
+  await close();
 }
 const passed = results.filter((r) => r.ok).length;
 const nf = results.length - passed;

@@ -4,6 +4,15 @@ import { Panel } from "./ConvergenceChart";
 
 const fmt = (v: unknown) => (typeof v === "number" ? v.toFixed(3) : String(v));
 
+/** Grid, axes, tooltip and legend of one panel (recharts wants them as direct children). */
+const frame = () => [
+  <CartesianGrid key="g" stroke="var(--line)" vertical={false} />,
+  <XAxis key="x" dataKey="iteration" tick={{ fontSize: 11 }} allowDecimals={false} />,
+  <YAxis key="y" tick={{ fontSize: 11 }} domain={["auto", "auto"]} tickFormatter={fmt} />,
+  <Tooltip key="t" formatter={fmt} />,
+  <Legend key="l" wrapperStyle={{ fontSize: 12 }} />,
+];
+
 /**
  * What the feedback did, per iteration with a refit: λ·R_s per marked step against per unmarked step
  * after the refit (the marked steps before it dashed), and the summary's shaped return before and after.
@@ -15,11 +24,7 @@ export function FeedbackChart({ rows }: { rows: IterationEffect[] }) {
     <div className="charts" data-testid="feedback-chart" data-iterations={rows.length}>
       <Panel title="λ·R_s per step: marked vs unmarked (lower = more penalised)" empty={empty}>
         <LineChart data={rows} margin={margin}>
-          <CartesianGrid stroke="var(--line)" vertical={false} />
-          <XAxis dataKey="iteration" tick={{ fontSize: 11 }} allowDecimals={false} />
-          <YAxis tick={{ fontSize: 11 }} domain={["auto", "auto"]} tickFormatter={fmt} />
-          <Tooltip formatter={fmt} />
-          <Legend wrapperStyle={{ fontSize: 12 }} />
+          {frame()}
           <ReferenceLine y={0} stroke="var(--line)" />
           <Line dataKey="markedAfter" name="marked steps, after the refit" stroke="#dc2626" strokeWidth={2} dot={{ r: 3 }} connectNulls isAnimationActive={false} />
           <Line dataKey="markedBefore" name="marked steps, before" stroke="#dc2626" strokeDasharray="4 3" dot={{ r: 2 }} connectNulls isAnimationActive={false} />
@@ -28,11 +33,7 @@ export function FeedbackChart({ rows }: { rows: IterationEffect[] }) {
       </Panel>
       <Panel title="Shaped return of the summary, R_env + λ·R_s (higher = better)" empty={empty}>
         <LineChart data={rows} margin={margin}>
-          <CartesianGrid stroke="var(--line)" vertical={false} />
-          <XAxis dataKey="iteration" tick={{ fontSize: 11 }} allowDecimals={false} />
-          <YAxis tick={{ fontSize: 11 }} domain={["auto", "auto"]} tickFormatter={fmt} />
-          <Tooltip formatter={fmt} />
-          <Legend wrapperStyle={{ fontSize: 12 }} />
+          {frame()}
           <Line dataKey="shapedBefore" name="under the R_s it trained with" stroke="var(--accent)" strokeDasharray="4 3" dot={{ r: 2 }} connectNulls isAnimationActive={false} />
           <Line dataKey="shapedAfter" name="under the refitted R_s" stroke="var(--accent)" strokeWidth={2} dot={{ r: 3 }} connectNulls isAnimationActive={false} />
         </LineChart>

@@ -162,6 +162,20 @@ export function Timeline(props: TimelineProps) {
     </div>
   );
 
+  const shapingLane = (name: string, title: string, testid: string, values: (number | null | undefined)[]) =>
+    lane(
+      name,
+      title,
+      testid,
+      cells.map((i) => {
+        const v = values[i];
+        const a = typeof v === "number" ? Math.min(1, Math.abs(v) / maxShaping) : 0;
+        return (
+          <div key={i} className="tl-shape" data-value={typeof v === "number" ? v : undefined} style={{ background: `rgba(220, 38, 38, ${0.08 + 0.8 * a})` }} onMouseOver={() => over(i)} onMouseDown={(e) => down(i, e)} />
+        );
+      }),
+    );
+
   return (
     <div className="timeline" data-testid="timeline" aria-label="Step timeline" onMouseLeave={() => setHover(null)}>
       <div className="tl-lane">
@@ -208,30 +222,18 @@ export function Timeline(props: TimelineProps) {
           )),
         )}
       {hasBefore &&
-        lane(
+        shapingLane(
           hasShaping ? "λ·R_s before" : "λ·R_s",
           "Shaping penalty λ·R_s per step under the R_s this iteration trained with (darker = stronger penalty)",
           "shaping-before-strip",
-          cells.map((i) => {
-            const v = shapingBefore![i];
-            const a = typeof v === "number" ? Math.min(1, Math.abs(v) / maxShaping) : 0;
-            return (
-              <div key={i} className="tl-shape" data-value={typeof v === "number" ? v : undefined} style={{ background: `rgba(220, 38, 38, ${0.08 + 0.8 * a})` }} onMouseOver={() => over(i)} onMouseDown={(e) => down(i, e)} />
-            );
-          }),
+          shapingBefore!,
         )}
       {hasShaping &&
-        lane(
+        shapingLane(
           hasBefore ? "λ·R_s after" : "λ·R_s",
           "Shaping penalty λ·R_s per step under the R_s refitted from this iteration's marks (darker = stronger penalty)",
           "shaping-strip",
-          cells.map((i) => {
-            const v = shaping![i];
-            const a = typeof v === "number" ? Math.min(1, Math.abs(v) / maxShaping) : 0;
-            return (
-              <div key={i} className="tl-shape" data-value={typeof v === "number" ? v : undefined} style={{ background: `rgba(220, 38, 38, ${0.08 + 0.8 * a})` }} onMouseOver={() => over(i)} onMouseDown={(e) => down(i, e)} />
-            );
-          }),
+          shaping!,
         )}
       {hasEvents &&
         lane(

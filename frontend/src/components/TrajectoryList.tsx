@@ -2,11 +2,11 @@ import type { Mark, Trajectory } from "../api/types";
 import { fmtNum } from "../lib/format";
 import { metricName, metricTitle } from "../lib/metricNames";
 
-/** The trajectory's task metrics in words, the primary one first ("Turns 12 per episode"). */
+/** The trajectory's task metrics in words, the primary one first ("Turns 12"; units and which way is better on hover). */
 function metricsOf(metrics: Record<string, unknown>, primary?: string | null): { main: string | null; all: string } {
   const keys = Object.keys(metrics).filter((k) => typeof metrics[k] === "number");
   keys.sort((a, b) => (a === primary ? -1 : b === primary ? 1 : 0));
-  const say = (k: string) => `${metricName(k).label} ${fmtNum(metrics[k])}${metricName(k).unit ? ` ${metricName(k).unit}` : ""}`;
+  const say = (k: string) => `${metricName(k).label} ${fmtNum(metrics[k])}`;
   return { main: keys.length ? say(keys[0]) : null, all: keys.map((k) => `${metricTitle(k)}: ${fmtNum(metrics[k])}`).join("\n") };
 }
 
