@@ -5,7 +5,7 @@
 // before) the λ·R_s lane and the shaped return are there; one marks a range, undoes, redoes, resizes it
 // by an edge and explains it, submits, and sees λ·R_s change on those steps on the same page; the marks
 // CSV numbers the steps as the timeline does; the dashboard charts what the feedback did; the new-run
-// form estimates a run from the speed this machine measured. Screenshots: e2e/screenshots/2x-*.png.
+// form estimates a run from the speed this machine measured. Screenshots: e2e/screenshots/3x-*.png.
 import { api, BASE, openBrowser, post, TIMEOUT, until } from "./harness.mjs";
 
 const SMALL_DQN = { policy_kwargs: { net_arch: [32, 32] }, learning_starts: 50, buffer_size: 5000 };
@@ -61,7 +61,7 @@ try {
   const queuedApi = await api(`/runs/${b.id}/activity`);
   check("a run waiting for the worker says it is queued and where", /Queued: waiting for a worker, (next|\d+(st|nd|rd|th)) in line/.test(queuedText),
     `${queuedText} (API: ${JSON.stringify(queuedApi)})`);
-  await shot("20-dashboard-queued");
+  await shot("30-dashboard-queued");
   await post(`/runs/${b.id}/stop`);
 
   await page.goto(`${BASE}/#/runs/${a.id}`);
@@ -69,7 +69,7 @@ try {
   await working.first().waitFor({ timeout: 60_000 }).catch(() => {});
   const workingText = (await working.count()) ? await working.first().textContent() : "";
   check("the dashboard names the phase with its own progress figure", /(Building B⁽⁰⁾|Training|Unrolling the summary|Evaluating): [\d.k]+ \/ [\d.k]+ (episodes|steps)/.test(workingText), workingText);
-  await shot("21-dashboard-phase");
+  await shot("31-dashboard-phase");
   await until(async () => (await api(`/runs/${a.id}/iterations/1`).catch(() => ({}))).status === "awaiting_feedback", TIMEOUT);
   check("the worker reported B⁽⁰⁾ in episodes, the chunk in steps and the evaluation in episodes",
     phases.has("b0") && phases.get("training")?.endsWith("/600 steps") && (phases.has("evaluating") || phases.has("summary")),
@@ -137,7 +137,7 @@ try {
   const row = csv.split("\n").map((l) => l.split(",")).find((r) => r[2] === String(mark.id));
   check("the marks CSV numbers the steps as the timeline does", !!row && row[5] === "6" && row[6] === "9", row?.join(",") ?? csv.slice(0, 200));
   const before = await laneValues("shaping-before-strip", 6, 9);
-  await shot("22-review-current-iteration-marked");
+  await shot("32-review-current-iteration-marked");
 
   // submit: the refit's change on exactly those steps, on this page
   await page.getByTestId("submit").click();
@@ -153,7 +153,7 @@ try {
     `before ${before.map((v) => v.toFixed(3))} → after ${after.map((v) => v.toFixed(3))}; ${shown}`);
   const outcome = await page.getByTestId("effect-marked").textContent();
   check("what the feedback did: marked steps against unmarked ones", /marked steps \(\d+\): −?[\d.]+ → −?[\d.]+/.test(outcome), outcome);
-  await shot("23-review-after-submit-change");
+  await shot("33-review-after-submit-change");
 
   // ---- the dashboard charts what the feedback did; the form estimates a run ----------------------
   await page.goto(`${BASE}/#/runs/${a.id}`);
@@ -161,7 +161,7 @@ try {
   const charted = Number(await page.getByTestId("feedback-chart").getAttribute("data-iterations"));
   check("the dashboard charts the feedback of each refitted iteration", charted === 2 && (await page.locator('[data-testid="feedback-chart"] svg').count()) >= 2, `${charted} iterations`);
   await page.getByTestId("feedback-chart").scrollIntoViewIfNeeded();
-  await shot("24-dashboard-feedback-chart");
+  await shot("34-dashboard-feedback-chart");
   await post(`/runs/${a.id}/stop`).catch(() => {});
 
   await page.goto(`${BASE}/#/new`);
@@ -171,14 +171,14 @@ try {
   const speed = await api("/envs/gridworld/speed");
   check("the new-run form estimates the run from this machine's measured speed", /^≈ [\d.]+ (s|min|h) for k × n = 20000 × \d+ training steps/.test(est) && speed.chunks >= 2 && speed.steps_per_s > 0,
     `${est.slice(0, 160)} (measured: ${JSON.stringify(speed)})`);
-  await shot("25-new-run-estimate");
+  await shot("35-new-run-estimate");
   check("no uncaught errors in the page", consoleErrors.filter((e) => !/EventSource|net::ERR/.test(e)).length === 0, consoleErrors.slice(0, 3).join(" | "));
   polling = false;
   await poll;
 } catch (e) {
   crashed = true;
   check("the flow ran to the end", false, String(e?.stack ?? e));
-  await shot("2z-failure").catch(() => {});
+  await shot("3z-failure").catch(() => {});
 } finally {
   polling = false;
 }
