@@ -41,3 +41,14 @@ def test_convergence_plot_adds_a_panel_for_the_task_metric(tmp_path, env: str, m
     reproduce.plot(_rows(metric), path, env, {"k": 10, "n": 3, "lambdas": [2.0]})
     height, width = matplotlib.image.imread(path).shape[:2]
     assert round(width / height / (8 / 5)) == panels  # each panel is 8 × 5 inches
+
+
+def test_collect_over_empty_run_directories_says_what_to_do(tmp_path, capsys) -> None:
+    from iters.cli import build_parser
+
+    args = build_parser().parse_args(["reproduce", "--env", "inventory", "--collect", "--seeds", "0",
+                                      "--no-baselines", "--workdir", str(tmp_path / "runs"),
+                                      "--out", str(tmp_path / "out")])
+    assert reproduce.main(args) == 2
+    assert "no finished iteration" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -348,6 +349,10 @@ def main(args: argparse.Namespace) -> int:
     else:
         for j in jobs:
             rows += _job(j)
+    if not rows:  # --collect over run directories that hold no finished iteration yet
+        print(f"iters reproduce: no finished iteration to report in {args.workdir or 'the run directories'}; "
+              "run without --collect first", file=sys.stderr)
+        return 2
     meta.update({"env": args.env, "seconds": time.perf_counter() - t0, "seeds": args.seeds,
                  "budget_scale": args.budget_scale, "relabel": not args.no_relabel,
                  "rs_fit": args.rs_fit or "incremental", "rs_scale_inputs": args.rs_scale_inputs, "b0_windows": args.b0_windows,
