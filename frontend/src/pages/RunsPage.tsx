@@ -101,6 +101,12 @@ export function RunsPage({ envs, showForm }: { envs: EnvInfo[]; showForm: boolea
                   <td>
                     <a href={href.run(r.id)}>{r.name || `Run ${r.id}`}</a>
                     {r.auto && <span className="badge neutral small-badge">simulated user</span>}
+                    {r.parent_run_id != null && (
+                      <span className="muted small" data-testid="branch-of">
+                        {" "}
+                        {r.branch_kind === "revert" ? `kept by the revert of run ${r.parent_run_id} to ${r.forked_from_iteration}` : `fork of run ${r.parent_run_id} at ${r.forked_from_iteration}`}
+                      </span>
+                    )}
                   </td>
                   <td>{envTitle(r.env)}</td>
                   <td>

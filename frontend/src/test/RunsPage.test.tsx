@@ -84,3 +84,18 @@ describe("RunsPage delete", () => {
     expect(screen.queryByRole("alert")).toBeNull();
   });
 });
+
+describe("RunsPage branches", () => {
+  it("says which runs are branches of which", async () => {
+    state.runs = [
+      { ...run, id: 1, name: "" },
+      { ...run, id: 2, name: "", parent_run_id: 1, forked_from_iteration: 3, branch_kind: "fork" },
+      { ...run, id: 3, name: "", parent_run_id: 1, forked_from_iteration: 2, branch_kind: "revert" },
+    ];
+    render(<RunsPage envs={[gridEnv]} showForm={false} />);
+    await screen.findByRole("link", { name: "Run 1" });
+    expect(within(rowOf(1)).queryByTestId("branch-of")).toBeNull();
+    expect(within(rowOf(2)).getByTestId("branch-of").textContent).toBe(" fork of run 1 at 3");
+    expect(within(rowOf(3)).getByTestId("branch-of").textContent).toBe(" kept by the revert of run 1 to 2");
+  });
+});
