@@ -1,17 +1,20 @@
 """Taking the agent home, end to end: a real worker trains a GridWorld run, the real API (uvicorn) lists and
 streams its artifacts, and the snippets of docs/artifacts.md download the agent, play an episode with it and
-score windows with the downloaded R_s."""
+score windows with the downloaded R_s; the run's TensorBoard tarball and feedback dataset load back."""
 from __future__ import annotations
 
 import ast
-import json
+import io
 import re
 import subprocess
 import sys
+import tarfile
 from pathlib import Path
 
 import httpx
+import pandas as pd
 import pytest
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from iters.client.rest import ItersClient
 
@@ -25,8 +28,9 @@ SMALL = {"k": 200, "n": 1, "m": 2, "l": 4, "p": 50, "lmbda": 0.1, "seed": 3, "b0
 
 
 def doc_snippets() -> list[str]:
-    """The python blocks of docs/artifacts.md, in order."""
-    return re.findall(r"```python\n(.*?)```", (ROOT / "docs" / "artifacts.md").read_text(), flags=re.S)
+    """The python blocks of docs/artifacts.md's section "Load the agent and run it", in order."""
+    text = (ROOT / "docs" / "artifacts.md").read_text().split("## Load the agent and run it", 1)[1].split("\n## ", 1)[0]
+    return re.findall(r"```python\n(.*?)```", text, flags=re.S)
 
 
 def test_download_the_agent_and_run_it_as_the_docs_say(store, tmp_path: Path) -> None:
@@ -61,6 +65,23 @@ def test_download_the_agent_and_run_it_as_the_docs_say(store, tmp_path: Path) ->
         scores = ast.literal_eval(re.search(r"^R_s (\[.*\])$", out.stdout, flags=re.M).group(1))
         assert len(scores) == 4 and all(isinstance(v, float) for v in scores)
         assert (work / "model.zip").read_bytes() == (rd / "ckpt/iter_1/model.zip").read_bytes()
+
+        tb = httpx.get(f"{api.url}/api/v1/runs/{rid}/tensorboard")
+        assert tb.status_code == 200
+        with tarfile.open(fileobj=io.BytesIO(tb.content), mode="r:gz") as tar:
+            tar.extractall(tmp_path / "tb", filter="data")
+        logs = tmp_path / "tb" / f"run-{rid}-tensorboard"
+        for sub, tags in (("dqn", {"train/loss"}), ("iters", {"eval/env_return", "feedback/marks", "rs/val_loss"})):
+            acc = EventAccumulator(str(logs / sub))
+            acc.Reload()
+            assert tags <= set(acc.Tags()["scalars"]), (sub, acc.Tags())
+
+        data = httpx.get(f"{api.url}/api/v1/runs/{rid}/export/dataset")
+        df = pd.read_parquet(io.BytesIO(data.content))
+        with ItersClient(api.url) as c:
+            marks = c.marks(rid, 1)
+        assert list(df["mark_id"]) == [m["id"] for m in marks] and set(df["explanation_kind"]) == {"action"}
+        assert all(len(s) == e - b + 2 for s, b, e in zip(df["marked_states"], df["start_step"], df["end_step"]))
     finally:
         w.stop()
         api.stop()

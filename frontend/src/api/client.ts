@@ -186,6 +186,16 @@ export const api = {
       filename: filenameFromDisposition(res.response.headers.get("Content-Disposition")) ?? fallback,
     };
   },
+  /** The run's feedback as a Parquet dataset: one row per mark with its explanation, marked steps and trajectory. */
+  exportDataset: async (id: number): Promise<DownloadedFile> => {
+    const res = await send(client.GET("/api/v1/runs/{run_id}/export/dataset", { params: runPath(id), parseAs: "blob" }));
+    return { blob: res.data as Blob, filename: filenameFromDisposition(res.response.headers.get("Content-Disposition")) ?? `run-${id}-feedback.parquet` };
+  },
+  /** The run's TensorBoard event files (tar.gz; open the unpacked folder with `tensorboard --logdir`). */
+  downloadTensorboard: async (id: number): Promise<DownloadedFile> => {
+    const res = await send(client.GET("/api/v1/runs/{run_id}/tensorboard", { params: runPath(id), parseAs: "blob" }));
+    return { blob: res.data as Blob, filename: filenameFromDisposition(res.response.headers.get("Content-Disposition")) ?? `run-${id}-tensorboard.tar.gz` };
+  },
   /** The iteration's downloadable files that exist now (agent, R_s and its layout, feedback buffer), with sizes. */
   listArtifacts: async (id: number, i: number): Promise<Artifact[]> =>
     (await call(client.GET("/api/v1/runs/{run_id}/iterations/{index}/artifacts", { params: itPath(id, i) }))).items,

@@ -1,5 +1,5 @@
 import { useState } from "react";
-import { api, type ExportFormat, type ExportTable } from "../api/client";
+import { api, type DownloadedFile } from "../api/client";
 import { errorText } from "../api/errors";
 import type { EnvInfo, Iteration } from "../api/types";
 import { BranchPanel } from "../components/BranchPanel";
@@ -77,12 +77,12 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
   };
 
   // fetched like every other call (with the bearer token in token mode), then saved from a Blob
-  const download = async (label: string, format: ExportFormat, table?: ExportTable) => {
+  const download = async (label: string, get: (runId: number) => Promise<DownloadedFile>) => {
     if (!r) return;
     setExporting(label);
     setExportError(null);
     try {
-      const file = await api.exportRun(r.id, format, table);
+      const file = await get(r.id);
       saveBlob(file.blob, file.filename);
     } catch (e) {
       setExportError(`The export failed: ${errorText(e)}`);
@@ -90,11 +90,13 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
       setExporting(null);
     }
   };
-  const exportButtons: { label: string; format: ExportFormat; table?: ExportTable }[] = [
-    { label: "Export JSON", format: "json" },
-    { label: "Marks CSV", format: "csv", table: "marks" },
-    { label: "Metrics CSV", format: "csv", table: "iterations" },
-    { label: "Parameters CSV", format: "csv", table: "params" },
+  const exportButtons: { label: string; get: (runId: number) => Promise<DownloadedFile> }[] = [
+    { label: "Export JSON", get: (id) => api.exportRun(id, "json") },
+    { label: "Marks CSV", get: (id) => api.exportRun(id, "csv", "marks") },
+    { label: "Metrics CSV", get: (id) => api.exportRun(id, "csv", "iterations") },
+    { label: "Parameters CSV", get: (id) => api.exportRun(id, "csv", "params") },
+    { label: "Feedback dataset", get: (id) => api.exportDataset(id) },
+    { label: "TensorBoard logs", get: (id) => api.downloadTensorboard(id) },
   ];
 
   if (!r) {
@@ -168,7 +170,7 @@ export function RunDashboard({ runId, envs }: { runId: number; envs: EnvInfo[] }
               key={b.label}
               type="button"
               className="btn ghost small"
-              onClick={() => void download(b.label, b.format, b.table)}
+              onClick={() => void download(b.label, b.get)}
               disabled={exporting !== null}
               aria-busy={exporting === b.label}
             >

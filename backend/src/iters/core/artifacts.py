@@ -11,10 +11,12 @@ from typing import Any, Callable
 
 from iters.core.run_dir import RunDir
 
-__all__ = ["IterationArtifact", "ITERATION_ARTIFACTS", "MANIFEST_FORMAT", "iteration_artifact_path",
+__all__ = ["IterationArtifact", "ITERATION_ARTIFACTS", "MANIFEST_FORMAT", "TENSORBOARD_DIR", "iteration_artifact_path",
            "reward_model_manifest"]
 
 MANIFEST_FORMAT = "iters.reward_model/1"
+#: TensorBoard event files of the run, under its directory (written by iters.core.run_tensorboard)
+TENSORBOARD_DIR = "tensorboard"
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,7 @@ from iters.core.reward_model import RefitPlan, RewardModel, configure_torch_thre
 from iters.core.run_dir import RunDir
 from iters.core.spec import MarkSpec, TaskSpec, Trajectory
 from iters.core.summary import random_act, policy_act, summarize as summarize_policy, unroll
-from iters.core import chunk_checkpoint, training
+from iters.core import chunk_checkpoint, run_tensorboard, training
 
 __all__ = ["RunConfig", "Mark", "init_run", "train_chunk", "summarize", "evaluate", "apply_feedback",
            "run_iters", "iteration_row"]
@@ -185,6 +185,7 @@ def train_chunk(cfg: RunConfig, i: int, progress_cb: ProgressFn | None = None,
     env = training.make_train_env(task, c.env_kwargs, codec, rs, c.lmbda, seed=_seed(c, i, 4), n_envs=n_envs)
     try:
         model, done, relabelled = _chunk_model(c, task, env, wd, i, rs)
+        run_tensorboard.attach_sb3_logger(model, wd)
         k = training.chunk_transitions(c.k, n_envs)
         start_steps = int(model.num_timesteps) - done
         cbs: list[Any] = [chunk_checkpoint.MidChunkCheckpoint(partial, c.checkpoint_every, start_steps, done,
@@ -192,6 +193,7 @@ def train_chunk(cfg: RunConfig, i: int, progress_cb: ProgressFn | None = None,
         if progress_cb:
             cbs.append(training.ProgressCallback(lambda d, _t: progress_cb(done + d, k), k - done, progress_every))
         training.train_chunk(model, k, i, CallbackList(cbs), done=done)
+        run_tensorboard.close_sb3_logger(model)
     finally:
         env.close()
     meta = {"iteration": i, "start_steps": start_steps, "relabelled": relabelled, "resumed_at": done,
@@ -264,6 +266,7 @@ def evaluate(cfg: RunConfig, i: int, progress: PhaseFn | None = None) -> dict[st
                                              progress=_phase(progress, "evaluating"))}
     res["eval_seconds"] = time.perf_counter() - t0
     _write_json(path, res)
+    run_tensorboard.log_evaluation(wd, i, res)
     return res
 
 
@@ -317,6 +320,7 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark], progress: Phas
                 "seconds": t_fit - t0})
     buf.save(out / "buffer.npz")
     _write_json(out / "result.json", res)
+    run_tensorboard.log_feedback(wd, i, res)
     if c.prune and i >= 3:  # the next feedback reads buffer i; B⁽⁰⁾ is kept
         (_fb(wd, i - 2) / "buffer.npz").unlink(missing_ok=True)
     return res

@@ -1,4 +1,5 @@
-"""Artifacts: the files of an iteration a person can take home (the agent, R_s and its layout, B/M).
+"""What a person takes home: an iteration's files (the agent, R_s and its layout, B/M), the run's TensorBoard
+event files, and its feedback as a Parquet dataset.
 
 Names come from a fixed allow-list (:data:`iters.core.artifacts.ITERATION_ARTIFACTS`); a name that is
 not on it, a file the worker has not written (or has pruned) and a path outside the artifacts directory
@@ -7,21 +8,27 @@ while it is sent is still sent whole.
 """
 from __future__ import annotations
 
+import io
 import os
+import tarfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, BinaryIO
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Response
 from fastapi import Path as PathParam
 from fastapi.responses import StreamingResponse
 from pydantic import BaseModel, Field
+from sqlalchemy import select
 
+from iters.api import dataset
 from iters.api.deps import ReadSession, State, UserDep
 from iters.api.errors import not_found, responses
-from iters.api.routers.common import IterIndex, RunId, owned_iteration
-from iters.core.artifacts import ITERATION_ARTIFACTS, iteration_artifact_path
+from iters.api.routers.common import IterIndex, RunId, owned_iteration, owned_run, run_out
+from iters.core.artifacts import ITERATION_ARTIFACTS, TENSORBOARD_DIR, iteration_artifact_path
 from iters.core.run_dir import RunDir
+from iters.store import marks as marks_repo
+from iters.store.models import TrajectoryRow
 
 router = APIRouter(tags=["artifacts"])
 CHUNK = 1 << 20
@@ -102,3 +109,56 @@ def download_artifact(run_id: RunId, index: IterIndex, name: ArtifactName, state
     filename = f"run-{run_id}-iteration-{index}-{name}"
     return StreamingResponse(_stream(f), media_type=ITERATION_ARTIFACTS[name].media_type, headers={
         "Content-Length": str(size), "Content-Disposition": f'attachment; filename="{filename}"'})
+
+
+def _inside(path: Path, root: Path) -> bool:
+    try:
+        real = path.resolve()
+        return real.is_file() and root in real.parents
+    except (OSError, ValueError):
+        return False
+
+
+@router.get("/runs/{run_id}/tensorboard", response_class=Response,
+            responses={**responses(), 200: {"content": {"application/gzip": {}},
+                                            "description": "tar.gz of the run's tensorboard/ directory"}})
+def download_tensorboard(run_id: RunId, state: State, session: ReadSession, user: UserDep) -> Response:
+    """The run's TensorBoard event files as a tar.gz (``dqn/``: SB3's training logs by transition; ``iters/``:
+    evaluation, marks and R_s fit per iteration). Unpack and open with ``tensorboard --logdir``."""
+    owned_run(session, run_id, user.id)
+    root = Path(state.settings.artifacts_dir).resolve()
+    tb = RunDir.of(root, run_id).root / TENSORBOARD_DIR
+    files = sorted(p for p in tb.rglob("*") if _inside(p, root)) if tb.is_dir() else []
+    if not files:
+        raise not_found(f"TensorBoard logs of run {run_id}")
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w:gz") as tar:
+        for p in files:
+            try:
+                tar.add(p.resolve(), arcname=f"run-{run_id}-tensorboard/{p.relative_to(tb).as_posix()}")
+            except OSError:  # removed while packing (the run was deleted)
+                continue
+    return Response(buf.getvalue(), media_type="application/gzip",
+                    headers={"Content-Disposition": f'attachment; filename="run-{run_id}-tensorboard.tar.gz"'})
+
+
+@router.get("/runs/{run_id}/export/dataset", response_class=Response,
+            responses={**responses(), 200: {"content": {dataset.MEDIA_TYPE: {}},
+                                            "description": "Parquet: one row per mark"}})
+def export_dataset(run_id: RunId, state: State, session: ReadSession, user: UserDep) -> Response:
+    """The run's feedback as a Parquet dataset: one row per mark with its explanation, the marked steps
+    (states and actions) and the whole trajectory they came from (columns: docs/artifacts.md)."""
+    run = owned_run(session, run_id, user.id)
+    params = run_out(run).params
+    marks = marks_repo.authored_marks_of_run(session, run.id)
+    ids = {m.trajectory_id for m, *_ in marks}
+    trajs = {t.id: t for t in session.scalars(select(TrajectoryRow).where(TrajectoryRow.id.in_(ids)))} if ids else {}
+    task = state.catalog.get_task(params.env)
+    if task is not None:
+        names, actions = list(task.feature_names), list(task.actions)
+    else:  # an environment this API no longer has: the names the stored steps carry
+        first = next((t.steps[0] for t in trajs.values() if t.steps), {})
+        names, actions = list((first.get("features") or {})), []
+    table = dataset.feedback_table(run.id, params.env, names, actions, marks, trajs, params.model_dump(mode="json"))
+    return Response(dataset.parquet_bytes(table), media_type=dataset.MEDIA_TYPE,
+                    headers={"Content-Disposition": f'attachment; filename="run-{run.id}-feedback.parquet"'})
