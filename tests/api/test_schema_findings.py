@@ -30,3 +30,23 @@ def test_a_trajectory_validated_against_another_run_is_a_404(world: World) -> No
     # the same answer as for a run that does not exist: nothing says where the trajectory is
     assert other.json()["detail"].replace(f"run {two['id']}", "run N") == \
         missing.json()["detail"].replace("run 2147483646", "run N")
+
+
+def test_an_integer_sent_as_a_float_without_fraction_is_that_integer(world: World) -> None:
+    """JSON Schema's "integer" admits 3.0 (so do JavaScript clients): taken as 3; 3.5, "3" and true stay 422."""
+    run = world.create_run()
+    world.worker_summary(run["id"], 1)
+    traj = world.trajectories(run["id"])[0]["id"]
+    path = f"{API}/runs/{run['id']}/iterations/1/marks"
+    ok = world.client.post(path, json={"trajectory_id": float(traj), "start_step": 0.0, "end_step": 1.0,
+                                       "explanation": {"kind": "action"}})
+    assert ok.status_code == 201, ok.text
+    assert (ok.json()["trajectory_id"], ok.json()["start_step"], ok.json()["end_step"]) == (traj, 0, 1)
+    for bad in (0.5, "0", True):
+        r = world.client.post(path, json={"trajectory_id": traj, "start_step": bad, "end_step": 1,
+                                          "explanation": {"kind": "action"}})
+        assert r.status_code == 422 and r.json()["field"] == "start_step", (bad, r.text)
+    moved = world.client.patch(f"{path}/{ok.json()['id']}", json={"end_step": 2.0})
+    assert moved.status_code == 200 and moved.json()["end_step"] == 2, moved.text
+    assert world.client.post(f"{API}/rules/validate", json={"rule": "COUNT(action > 0) > 0",
+                                                            "run_id": float(run["id"])}).status_code == 200

@@ -4,7 +4,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Generic, Literal, TypeVar, Union
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, GetJsonSchemaHandler
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, GetJsonSchemaHandler
 from pydantic.json_schema import JsonSchemaValue
 from pydantic_core import CoreSchema
 
@@ -16,6 +16,15 @@ T = TypeVar("T")
 NO_NUL_PATTERN = "^[^\\u0000]*$"
 # Request bodies take JSON types as they are: no "1000" or true for an integer, no 1 for a boolean.
 STRICT = ConfigDict(extra="forbid", strict=True)
+
+
+def _integral(value: Any) -> Any:
+    """1.0 is the integer 1 in JSON Schema (and in JavaScript): taken as one; 1.5, "1" and true stay errors."""
+    return int(value) if isinstance(value, float) and value.is_integer() else value
+
+
+# A request body's integer: an int, or a float with no fraction (what the schema's "integer" admits).
+JsonInt = Annotated[int, BeforeValidator(_integral)]
 
 
 def _no_nul(value: str) -> str:
@@ -198,7 +207,7 @@ class BranchIn(BaseModel):
     """Where a branch starts: an iteration whose agent is trained (awaiting feedback or done)."""
 
     model_config = STRICT
-    iteration: int = Field(..., ge=1, le=INT32_MAX, description="iteration index (1-based)")
+    iteration: JsonInt = Field(..., ge=1, le=INT32_MAX, description="iteration index (1-based)")
 
 
 class RevertOut(BaseModel):
@@ -310,9 +319,9 @@ class MarkIn(BaseModel):
     """A marked inclusive step range of one of the iteration's trajectories, with its explanation."""
 
     model_config = ConfigDict(strict=True)
-    trajectory_id: int = Field(..., ge=1, le=INT32_MAX)
-    start_step: int = Field(..., ge=0, le=1_000_000)
-    end_step: int = Field(..., ge=0, le=1_000_000)
+    trajectory_id: JsonInt = Field(..., ge=1, le=INT32_MAX)
+    start_step: JsonInt = Field(..., ge=0, le=1_000_000)
+    end_step: JsonInt = Field(..., ge=0, le=1_000_000)
     explanation: ExplanationIn
 
 
@@ -356,9 +365,9 @@ class MarkPatch(BaseModel):
     """Change a mark's trajectory, range and/or explanation (omitted fields stay)."""
 
     model_config = STRICT
-    trajectory_id: int | None = Field(None, ge=1, le=INT32_MAX, description="move the mark to another trajectory of its iteration")
-    start_step: int | None = Field(None, ge=0, le=1_000_000)
-    end_step: int | None = Field(None, ge=0, le=1_000_000)
+    trajectory_id: JsonInt | None = Field(None, ge=1, le=INT32_MAX, description="move the mark to another trajectory of its iteration")
+    start_step: JsonInt | None = Field(None, ge=0, le=1_000_000)
+    end_step: JsonInt | None = Field(None, ge=0, le=1_000_000)
     explanation: ExplanationIn | None = None
 
 
@@ -403,8 +412,8 @@ class RuleValidateIn(BaseModel):
     ]}]})
     env: SafeStr | None = Field(None, max_length=100, description="environment (or give run_id)")
     rule: str = Field(..., max_length=2000)
-    run_id: int | None = Field(None, ge=1, le=INT32_MAX)
-    trajectory_id: int | None = Field(None, ge=1, le=INT32_MAX)
+    run_id: JsonInt | None = Field(None, ge=1, le=INT32_MAX)
+    trajectory_id: JsonInt | None = Field(None, ge=1, le=INT32_MAX)
 
 
 class RuleValidateOut(BaseModel):
