@@ -163,7 +163,10 @@ def test_revert_keeps_the_later_iterations_as_a_branch(bworld: World) -> None:
                                                                            (3, "awaiting_feedback", 0)]
     # the kept branch has every file the run had; the run has its state at 2 (no feedback of 2, no chunk 3)
     dst = Path(bworld.settings.artifacts_dir) / f"run_{kept['id']}"
-    assert {str(p.relative_to(dst)): p.read_text() for p in dst.rglob("*") if p.is_file()} == before
+    kept_files = {str(p.relative_to(dst)): p.read_text() for p in dst.rglob("*") if p.is_file()}
+    assert json.loads(kept_files.pop("config.json"))["workdir"] == str(dst)
+    assert json.loads((src / "config.json").read_text())["workdir"] == str(src)
+    assert kept_files == {k: v for k, v in before.items() if k != "config.json"}
     assert (src / "ckpt/iter_2/model.zip").exists() and not (src / "ckpt/iter_3").exists()
     assert not (src / "feedback/iter_2").exists()
     # the family: the fork at 3 shares the kept history, the fork at 1 both

@@ -20,8 +20,10 @@ K = 200
 
 
 def digests(wd: Path) -> dict[str, str]:
+    """Every file's digest; config.json names its own directory (checked apart) and is left out."""
+    assert json.loads((wd / "config.json").read_text())["workdir"] == str(wd)
     return {str(p.relative_to(wd)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(wd.rglob("*")) if p.is_file() and not p.name.startswith(".")}
+            for p in sorted(wd.rglob("*")) if p.is_file() and not p.name.startswith(".") and p.name != "config.json"}
 
 
 def meta(wd: Path, i: int) -> dict:

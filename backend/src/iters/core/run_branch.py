@@ -17,7 +17,9 @@ import os
 import shutil
 from pathlib import Path
 
-__all__ = ["BranchUnavailable", "branch_problem", "copy_run_dir"]
+from iters.core.atomic import atomic_write
+
+__all__ = ["BranchUnavailable", "branch_problem", "copy_run_dir", "retarget_config"]
 
 
 class BranchUnavailable(Exception):
@@ -66,6 +68,15 @@ def _kept(rel: Path, i: int) -> bool:
     return False
 
 
+def retarget_config(wd: Path) -> None:
+    """Point ``wd/config.json`` (if any) at ``wd``: a branch's directory, or a run's moved to a branch's."""
+    path = Path(wd) / "config.json"
+    if path.is_file():
+        cfg = json.loads(path.read_text())
+        cfg["workdir"] = str(wd)
+        atomic_write(path, json.dumps(cfg, indent=1))
+
+
 def _link_or_copy(src: Path, dst: Path) -> None:
     dst.parent.mkdir(parents=True, exist_ok=True)
     try:
@@ -91,10 +102,9 @@ def copy_run_dir(src: Path, dst: Path, i: int) -> list[Path]:
             rel = path.relative_to(src)
             if path.is_file() and not path.is_symlink() and _kept(rel, i):
                 if rel == Path("config.json"):
-                    cfg = json.loads(path.read_text())
-                    cfg["workdir"] = str(dst)
                     dst.mkdir(parents=True, exist_ok=True)
-                    (dst / rel).write_text(json.dumps(cfg, indent=1))
+                    shutil.copy2(path, dst / rel)
+                    retarget_config(dst)
                 else:
                     _link_or_copy(path, dst / rel)
                 copied.append(rel)

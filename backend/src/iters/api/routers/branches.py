@@ -19,7 +19,7 @@ from iters.api.deps import DbSession, ReadSession, State, UserDep
 from iters.api.errors import ApiError, not_found, responses
 from iters.api.routers.common import RunId, iteration_out, mark_counts, owned_run, run_out
 from iters.api.schemas import BranchFamily, BranchIn, BranchRun, RevertOut, RunOut
-from iters.core.run_branch import BranchUnavailable, branch_problem, copy_run_dir
+from iters.core.run_branch import BranchUnavailable, branch_problem, copy_run_dir, retarget_config
 from iters.core.run_dir import RunDir
 from iters.settings import Settings
 from iters.store import branches
@@ -102,12 +102,14 @@ def revert_run(run_id: RunId, body: BranchIn, state: State, session: DbSession, 
     here, there = run_dir(state.settings, run.id), run_dir(state.settings, kept.id)
     os.rename(here, there)  # the whole directory, as it was, goes with the kept iterations
     try:
+        retarget_config(there)
         copy_run_dir(there, here, body.iteration)
         session.commit()
     except BaseException as exc:
         session.rollback()
         shutil.rmtree(here, ignore_errors=True)
         os.rename(there, here)
+        retarget_config(here)
         if isinstance(exc, BranchUnavailable):
             raise ApiError(409, "conflict", f"cannot revert run {run.id} to iteration {body.iteration}: "
                                             f"{exc}") from None
