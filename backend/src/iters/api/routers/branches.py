@@ -70,6 +70,10 @@ def fork_run(run_id: RunId, body: BranchIn, state: State, session: DbSession, us
     except BranchUnavailable as exc:
         session.rollback()
         raise ApiError(409, "conflict", f"cannot fork run {run.id} at iteration {body.iteration}: {exc}") from None
+    except FileNotFoundError:  # the run's directory moved meanwhile (a revert of it)
+        session.rollback()
+        raise ApiError(409, "conflict", f"run {run.id} changed while it was forked; retry",
+                       headers={"Retry-After": "1"}) from None
     try:
         session.commit()
     except BaseException:
