@@ -138,7 +138,7 @@ def _marks(task: Any, trajs: Sequence[Any], l: int) -> tuple[list[tuple[int, int
 
     specs = task.simulated_user(trajs, l) if task.simulated_user else []
     if specs:
-        return [(m.trajectory, m.start, m.end, m.explanation) for m in specs], False
+        return [(m.trajectory, m.start_step, m.end_step, m.explanation) for m in specs], False
     t = trajs[0]
     n = int(min(l, len(t.actions)))
     return [(0, 0, n - 1, ActionExplanation())], True

@@ -128,7 +128,7 @@ def drive(client: Any, env: str, params: dict[str, Any], timeout_s: float) -> di
         trajs = [trajectory_from_api(t, names) for t in trajs_json]
         marks = user(trajs, l)
         for mk in marks:
-            client.add_mark(run_id, i, int(trajs_json[mk.trajectory]["id"]), int(mk.start), int(mk.end),
+            client.add_mark(run_id, i, int(trajs_json[mk.trajectory]["id"]), mk.start_step, mk.end_step,
                             explanation_to_dict(mk.explanation))
         if i == n:
             client.submit(run_id, i)

@@ -149,7 +149,7 @@ def test_worker_reads_the_marks_as_core_specs(world: World) -> None:
 
     with world.sessions() as s:
         specs = it_repo.mark_specs_for_iteration(s, run_id, 1)
-    assert [(m.trajectory, m.start, m.end) for m in specs] == [(1, 2, 4), (0, 0, 0)]
+    assert [(m.trajectory, m.start_step, m.end_step) for m in specs] == [(1, 2, 4), (0, 0, 0)]
     assert specs[0].explanation == FeatureExplanation(("agent_y",))
     assert specs[1].explanation == RuleExplanation("COUNT(action == 0) >= 1")
 

@@ -37,7 +37,7 @@ def test_gridworld_marks_one_four_turn_window_of_best_ranked():
     trajs = [grid([0, 1, 1, 1, 0, 1]), grid([0, 0, 1, 1, 1, 1, 1]), grid([1, 1, 1, 1])]
     marks = gridworld_user(trajs, 5)
     assert marks == [MarkSpec(1, 2, 5, ActionExplanation())]
-    assert marks[0].end - marks[0].start + 1 == 4
+    assert marks[0].end_step - marks[0].start_step + 1 == 4
 
 
 def test_gridworld_no_marks_when_a_trajectory_reaches_the_goal():
@@ -100,7 +100,7 @@ def test_inventory_rule_parses_for_the_task_and_holds_on_the_week_it_marks():
     t = traj(np.zeros((len(BAD_WEEKS) + 1, d)), BAD_WEEKS)
     (mark,) = inventory_user([t], 7)
     rule = parse_rule(mark.explanation.rule, [f.name for f in task.features], task.actions)
-    s, e = mark.start, mark.end
+    s, e = mark.start_step, mark.end_step
     week = t.actions[s:e + 1][None]
     assert rule.evaluate(t.states[s:e + 1][None], week, np.array([7]))[0]
     # the rule is the mark's reason: one order fewer in that week and it no longer holds
@@ -126,7 +126,7 @@ def test_highway_marks_every_window_with_three_lane_changes_greedily():
 def test_highway_marks_are_non_overlapping():
     ys = np.array([0.0, 0.25] * 8)  # a change at every step
     marks = highway_user([hw(ys)], 5)
-    assert [(m.start, m.end) for m in marks] == [(0, 4), (5, 9), (10, 14)]
+    assert [(m.start_step, m.end_step) for m in marks] == [(0, 4), (5, 9), (10, 14)]
 
 
 def test_highway_two_changes_not_marked():
@@ -158,7 +158,7 @@ def test_highway_marks_valid_and_maximal(ys_list):
     marks = highway_user(trajs, 5)
     for i, t in enumerate(trajs):
         changes = np.abs(np.diff(t.states[:, 2])) > 0.1
-        mine = sorted((m.start, m.end) for m in marks if m.trajectory == i)
+        mine = sorted((m.start_step, m.end_step) for m in marks if m.trajectory == i)
         for (s, e), nxt in zip(mine, mine[1:] + [(10**9, None)]):
             assert e - s + 1 == min(5, t.length) and e < nxt[0]  # ≤ l steps, non-overlapping
             assert changes[s: e + 1].sum() >= 3
@@ -182,4 +182,4 @@ def test_inventory_mark_is_first_offending_week(action_lists):
             assert marks == []
         else:
             i, s = seen[0]
-            assert [(m.trajectory, m.start, m.end) for m in marks] == [(i, s, s + 6)]
+            assert [(m.trajectory, m.start_step, m.end_step) for m in marks] == [(i, s, s + 6)]

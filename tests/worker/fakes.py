@@ -15,7 +15,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from iters.core.envs.registry import get_task
-from iters.core.spec import MarkSpec, Trajectory
+from iters.core.spec import Trajectory
 from iters.store.models import Run
 
 
@@ -83,9 +83,6 @@ class FakeSteps:
         if progress is not None:
             progress("evaluating", 5, 5)
         return {"env_return": -10.0 + i, "true_return": -20.0 + i}
-
-    def make_marks(self, trajs: Sequence[Trajectory], specs: Sequence[MarkSpec]) -> list:
-        return [(trajs[s.trajectory], s.start, s.end, s.explanation) for s in specs]
 
     def apply_feedback(self, cfg: dict, i: int, marks: list, progress: Callable[[str, int, int], Any] | None = None) -> dict:
         from iters.core.augment import augment_marks

@@ -5,7 +5,7 @@ import { EventSource } from "eventsource";
 import createClient, { type Middleware } from "openapi-fetch";
 import { ApiError, messageFromBody } from "./errors";
 import type { components, paths } from "./schema";
-import type { Activity, Artifact, BranchFamily, EnvDefaults, EnvInfo, EnvSpeed, Explanation, Iteration, Mark, MarkPatch, MarkPreview, NewMark, NewRun, RevertResult, RuleValidateIn, RuleValidation, Run, Trajectory } from "./types";
+import type { Activity, Artifact, BranchFamily, EnvDefaults, EnvInfo, EnvSpeed, Iteration, Mark, MarkPatch, MarkPreview, NewMark, NewRun, RevertResult, RuleValidateIn, RuleValidation, Run, Trajectory } from "./types";
 
 type S = components["schemas"];
 export const API_BASE = "/api/v1";
@@ -99,7 +99,6 @@ export type ExportTable = "marks" | "iterations" | "params";
 const toEnv = (e: S["EnvOut"]): EnvInfo => ({ ...e, defaults: e.defaults as EnvDefaults });
 const toRun = (r: S["RunOut"]): Run => r;
 const toIteration = (i: S["IterationOut"]): Iteration => ({ ...i, marks_count: i.n_marks });
-const toMark = (m: S["MarkOut"]): Mark => ({ ...m, explanation: m.explanation as unknown as Explanation }); // MarkOut types it as a dict
 const toRule = (v: S["RuleValidateOut"]): RuleValidation => ({
   valid: v.valid,
   matching_steps: v.matching_steps ?? null,
@@ -131,17 +130,15 @@ export const api = {
   listTrajectories: async (id: number, i: number): Promise<Trajectory[]> =>
     (await call(client.GET("/api/v1/runs/{run_id}/iterations/{index}/trajectories", { params: itPath(id, i) }))).items,
   listMarks: async (id: number, i: number): Promise<Mark[]> =>
-    (await call(client.GET("/api/v1/runs/{run_id}/iterations/{index}/marks", { params: itPath(id, i) }))).items.map(toMark),
+    (await call(client.GET("/api/v1/runs/{run_id}/iterations/{index}/marks", { params: itPath(id, i) }))).items,
   addMark: async (id: number, i: number, mark: NewMark) =>
-    toMark(await call(client.POST("/api/v1/runs/{run_id}/iterations/{index}/marks", { params: itPath(id, i), body: mark }))),
-  updateMark: async (id: number, i: number, markId: number, patch: MarkPatch) =>
-    toMark(
-      await call(
-        client.PATCH("/api/v1/runs/{run_id}/iterations/{index}/marks/{mark_id}", {
-          params: { path: { run_id: id, index: i, mark_id: markId } },
-          body: patch,
-        }),
-      ),
+    call(client.POST("/api/v1/runs/{run_id}/iterations/{index}/marks", { params: itPath(id, i), body: mark })),
+  updateMark: async (id: number, i: number, markId: number, patch: MarkPatch): Promise<Mark> =>
+    call(
+      client.PATCH("/api/v1/runs/{run_id}/iterations/{index}/marks/{mark_id}", {
+        params: { path: { run_id: id, index: i, mark_id: markId } },
+        body: patch,
+      }),
     ),
   deleteMark: async (id: number, i: number, markId: number) =>
     call(client.DELETE("/api/v1/runs/{run_id}/iterations/{index}/marks/{mark_id}", { params: { path: { run_id: id, index: i, mark_id: markId } } })),

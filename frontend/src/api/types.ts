@@ -59,8 +59,8 @@ export type RunParams = S["RunParams"];
 /** An iteration as the API sends it; `marks_count` is the UI's name for `n_marks`. */
 export type Iteration = S["IterationOut"] & { marks_count: number };
 
-/** A mark as the API sends it, with the explanation (a free-form dict in MarkOut) read as the tagged union. */
-export type Mark = Omit<S["MarkOut"], "explanation"> & { explanation: Explanation };
+/** A mark as the API sends it; its explanation is the tagged union (`kind`) defined once in the core. */
+export type Mark = S["MarkOut"];
 
 // UI-only: the rule check's answer reshaped for display (from RuleValidateOut's error + location).
 export interface RuleError {

@@ -27,7 +27,7 @@ from typing import Any, Callable, Iterator, Protocol, Sequence
 from sqlalchemy.orm import Session, sessionmaker
 
 from iters.core.augment import MarkRejected
-from iters.core.explanations import explanation_to_dict
+from iters.core.marks import marks_on
 from iters.core.spec import MarkSpec, Trajectory
 from iters.store import baselines as baselines_repo
 from iters.store import iterations as its
@@ -58,7 +58,6 @@ class Steps(Protocol):
     def summarize(self, cfg: Any, i: int, progress: PhaseFn | None = None) -> list[Trajectory]: ...
     def evaluate(self, cfg: Any, i: int, progress: PhaseFn | None = None) -> dict[str, Any]: ...
     def apply_feedback(self, cfg: Any, i: int, marks: list[Any], progress: PhaseFn | None = None) -> dict[str, Any]: ...
-    def make_marks(self, trajs: Sequence[Trajectory], specs: Sequence[MarkSpec]) -> list[Any]: ...
     def task(self, env: str) -> Any: ...
 
 
@@ -330,12 +329,10 @@ def train_iteration(ctx: Context, run_id: int, i: int) -> list[NextTask]:
         timings = {"train_s": t_train - store_s[0], "train_cpu_s": c_train, "progress_writes_s": store_s[0],
                    "unroll_s": t_unroll, "evaluate_s": t_eval, "shaping_in_force_s": t_in_force,
                    "store_summary_s": time.perf_counter() - t0}
-        auto_marks: list[dict[str, Any]] | None = None
+        auto_marks: list[MarkSpec] | None = None
         if run.auto:
             t0 = time.perf_counter()
-            specs = task.user(run.simulated_user)(trajs, run.l)
-            auto_marks = [{"rank": m.trajectory, "start": int(m.start), "end": int(m.end),
-                           "explanation": explanation_to_dict(m.explanation)} for m in specs]
+            auto_marks = task.user(run.simulated_user)(trajs, run.l)
             timings["simulated_user_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         with _session(ctx) as s:
@@ -373,7 +370,7 @@ def apply_feedback(ctx: Context, run_id: int, i: int) -> list[NextTask]:
         cfg = ctx.steps.make_config(run, run_dir(ctx.settings, run_id))
         t0, c0 = time.perf_counter(), time.process_time()
         try:
-            stats = ctx.steps.apply_feedback(cfg, i, ctx.steps.make_marks(trajs, specs), _Activity(ctx, claim, hb)) or {}
+            stats = ctx.steps.apply_feedback(cfg, i, marks_on(trajs, specs), _Activity(ctx, claim, hb)) or {}
         except MarkRejected as exc:
             return _hand_back(ctx, claim, run, mark_ids, [exc, *exc.others])
         t_fb, c_fb = time.perf_counter() - t0, time.process_time() - c0
@@ -381,7 +378,7 @@ def apply_feedback(ctx: Context, run_id: int, i: int) -> list[NextTask]:
         shaping_fn = getattr(ctx.steps, "shaping", None)
         penalties = shaping_fn(cfg, i, trajs) if shaping_fn is not None else None
         before = _shaping_in_force(ctx, cfg, i, trajs)
-        ranges = [MarkedRange(mid, sp.trajectory, sp.start, sp.end) for mid, sp in zip(mark_ids, specs)]
+        ranges = [MarkedRange(mid, sp.trajectory, sp.start_step, sp.end_step) for mid, sp in zip(mark_ids, specs)]
         effect = {"mark_effects": mark_effects(ranges, before, penalties),
                   "effect": iteration_effect([t.env_rewards for t in trajs], ranges, before, penalties)}
         t_shaping = time.perf_counter() - t0

@@ -8,7 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from iters.core.spec import MarkSpec, TaskSpec, Trajectory
+from iters.core.spec import TaskSpec, Trajectory
 from iters.store.models import Run
 from iters_worker.config import get_worker_settings
 
@@ -72,9 +72,6 @@ class LoopSteps:
 
     def evaluate(self, cfg: Any, i: int, progress: Callable[[str, int, int], Any] | None = None) -> dict[str, Any]:
         return self.loop.evaluate(cfg, i, progress)
-
-    def make_marks(self, trajs: Sequence[Trajectory], specs: Sequence[MarkSpec]) -> list[Any]:
-        return [(trajs[s.trajectory], s.start, s.end, s.explanation) for s in specs]
 
     def apply_feedback(self, cfg: Any, i: int, marks: list[Any],
                        progress: Callable[[str, int, int], Any] | None = None) -> dict[str, Any]:

@@ -12,12 +12,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
-from typing import Any
+from typing import Any, Sequence
 
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from iters.core.explanations import MarkSpec, explanation_to_dict
 from iters.store import iterations as its
 from iters.store import marks as marks_repo
 from iters.store import runs as runs_repo
@@ -203,16 +204,16 @@ def simulated_user_id(session: Session) -> int:
     return int(uid)
 
 
-def add_auto_marks(session: Session, c: Claim, marks: list[dict[str, Any]]) -> int:
-    """Store the built-in user's marks (rank, start, end, explanation) once; a retry adds none."""
+def add_auto_marks(session: Session, c: Claim, marks: Sequence[MarkSpec]) -> int:
+    """Store the built-in user's marks once; a retry adds none."""
     it = _held(session, c)
     if marks_repo.list_marks(session, it.id):
         return 0
     author = simulated_user_id(session)
     by_rank = {t.rank: t.id for t in its.trajectories_of(session, it.id)}
     for m in marks:
-        marks_repo.add_mark(session, it.id, by_rank[m["rank"]], m["start"], m["end"], m["explanation"],
-                            author)
+        marks_repo.add_mark(session, it.id, by_rank[m.trajectory], m.start_step, m.end_step,
+                            explanation_to_dict(m.explanation), author)
     session.commit()
     return len(marks)
 

@@ -96,8 +96,8 @@ def simulate_run(
         posted = 0
         if not _already_marked(client, run_id, i):
             for mk in user(trajs, l):
-                client.add_mark(run_id, i, int(rows[mk.trajectory]["id"]), int(mk.start),
-                                int(mk.end), explanation_to_dict(mk.explanation))
+                client.add_mark(run_id, i, int(rows[mk.trajectory]["id"]), mk.start_step, mk.end_step,
+                                explanation_to_dict(mk.explanation))
                 posted += 1
         client.submit(run_id, i)
         log.info("run %s iteration %s: %d marks, submitted", run_id, i, posted)

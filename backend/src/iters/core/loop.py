@@ -37,6 +37,7 @@ from iters.core.atomic import atomic_write
 from iters.core.augment import augment_marks
 from iters.core.buffer import FeedbackBuffer
 from iters.core.encoding import WindowCodec
+from iters.core.marks import Mark, marks_on
 from iters.core.envs.registry import get_task
 from iters.core.evaluation import evaluate_policy
 from iters.core.params import RunParams, resolve_params
@@ -50,7 +51,6 @@ __all__ = ["RunConfig", "Mark", "init_run", "train_chunk", "summarize", "evaluat
            "run_iters", "iteration_row"]
 
 log = logging.getLogger("iters.core")
-Mark = tuple[Trajectory, int, int, Any]  # (trajectory, start, end inclusive, explanation)
 ProgressFn = Callable[[int, int], Any]
 
 
@@ -335,10 +335,6 @@ def iteration_row(i: int, ev: dict[str, Any], fb: dict[str, Any], chunk: dict[st
     return row
 
 
-def _marks_from(user_marks: Sequence[MarkSpec], trajs: Sequence[Trajectory]) -> list[Mark]:
-    return [(trajs[mk.trajectory], mk.start, mk.end, mk.explanation) for mk in user_marks]
-
-
 def run_iters(cfg: RunConfig, user: Callable[[Sequence[Trajectory], int], list[MarkSpec]] | None = None,
               progress: bool = True, on_iteration: Callable[[dict], Any] | None = None) -> list[dict[str, Any]]:
     """Run (or resume) all n iterations with a simulated user; returns one metrics row per iteration.
@@ -391,7 +387,7 @@ def _run_iters(cfg: RunConfig, user: Callable[[Sequence[Trajectory], int], list[
         if fb_path.exists():
             fb = json.loads(fb_path.read_text())
         else:
-            fb = apply_feedback(cfg, i, _marks_from(user(trajs, c.l), trajs))
+            fb = apply_feedback(cfg, i, marks_on(trajs, user(trajs, c.l)))
         total += int(fb.get("marks", 0))
         row = iteration_row(i, ev, fb, chunk, total)
         rows.append(row)

@@ -9,6 +9,10 @@ from typing import Any, Callable, Literal, Protocol, Sequence
 
 import numpy as np
 
+from .explanations import MarkSpec
+
+__all__ = ["FeatureSpec", "MarkSpec", "SimulatedUser", "TaskSpec", "Trajectory"]
+
 ExplanationKind = Literal["feature", "action", "rule"]
 FeatureKind = Literal["discrete", "continuous"]
 
@@ -49,16 +53,6 @@ class SimulatedUser(Protocol):
     """The paper's scripted users: given the summary trajectories, return marks."""
 
     def __call__(self, trajectories: Sequence[Trajectory], l: int) -> list["MarkSpec"]: ...
-
-
-@dataclass(frozen=True)
-class MarkSpec:
-    """A mark as a simulated user produces it: trajectory index, inclusive step range, explanation."""
-
-    trajectory: int
-    start: int
-    end: int
-    explanation: Any  # iters.core.explanations.Explanation
 
 
 @dataclass(frozen=True)

@@ -411,9 +411,9 @@ def usable_marks(session: Session, run_id: int, index: int) -> list[Mark]:
 def mark_spec(mark: Mark) -> Any:
     """A stored mark as core ``MarkSpec`` (trajectory = rank, explanation as core object)."""
     from iters.core.explanations import explanation_from_dict
-    from iters.core.spec import MarkSpec
+    from iters.core.explanations import MarkSpec
 
-    return MarkSpec(trajectory=mark.trajectory.rank, start=mark.start_step, end=mark.end_step,
+    return MarkSpec(trajectory=mark.trajectory.rank, start_step=mark.start_step, end_step=mark.end_step,
                     explanation=explanation_from_dict(mark.explanation))
 
 

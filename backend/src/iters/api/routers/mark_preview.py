@@ -18,6 +18,7 @@ from iters.api.routers.branches import run_dir
 from iters.api.routers.common import IterIndex, RunId, owned_iteration
 from iters.api.routers.marks import _require_open, _trajectory, check_explanation, check_range, check_rule_holds
 from iters.api.schemas import BufferPreview, MarkIn, MarkPreviewOut, PreviewWindow
+from iters.core.explanations import explanation_to_dict
 from iters.store.models import TrajectoryRow
 
 log = logging.getLogger("iters.api")
@@ -43,14 +44,13 @@ def preview_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, se
     from iters.core.augment import MarkRejected
     from iters.core.augment_preview import buffer_effect, preview_mark as augment_preview
     from iters.core.encoding import WindowCodec
-    from iters.core.explanations import explanation_from_dict
     from iters.core.rules import RuleError
 
     run, it = owned_iteration(session, run_id, index, user.id)
     _require_open(run, it)
     traj = _trajectory(session, it, body.trajectory_id)
     check_range(run, traj, body.start_step, body.end_step)
-    explanation = body.explanation.model_dump()
+    explanation = explanation_to_dict(body.explanation)
     task = state.catalog.get_task(run.env)
     if task is None:
         raise invalid(f"environment {run.env!r} is not available in the API, so its marks cannot be previewed",
@@ -61,7 +61,7 @@ def preview_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, se
                           .where(TrajectoryRow.id == traj.id)).one()
     params = run.params or {}
     codec = WindowCodec(task, run.l)
-    expl = explanation_from_dict(explanation)
+    expl = body.explanation
     scope = str(params.get("rule_scope") or task.defaults.get("rule_scope", "marked"))
     try:
         t = trajectory_from_api({"steps": row[0] or [], "final": row[1] or {}}, task.feature_names)

@@ -16,6 +16,7 @@ from iters.api.deps import DbSession, ReadSession, State, UserDep
 from iters.api.errors import conflict, invalid, not_found, responses
 from iters.api.routers.common import IterIndex, ObjId, RunId, mark_out, owned_iteration
 from iters.api.schemas import MarkIn, MarkList, MarkOut, MarkPatch
+from iters.core.explanations import explanation_to_dict
 from iters.core.spec import TaskSpec
 from iters.store import marks as marks_repo
 from iters.store.models import RUN_TERMINAL, Iteration, Mark, Run, TrajectoryRow
@@ -192,7 +193,7 @@ def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, sessio
         _trajectory(session, it, body.trajectory_id)  # raises the 422 listing the valid ids
     traj = TrajectoryRef(int(row[6]), int(row[7]), int(row[8]))
     check_range(run, traj, body.start_step, body.end_step)
-    explanation = body.explanation.model_dump()
+    explanation = explanation_to_dict(body.explanation)
     task = state.catalog.get_task(run.env)
     check_explanation(task, explanation)
     check_rule_holds(session, task, run.id, run.l, traj.id, body.start_step, body.end_step, explanation)
@@ -241,7 +242,7 @@ def edit_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, body: MarkPatch, 
     start = mark.start_step if body.start_step is None else body.start_step
     end = mark.end_step if body.end_step is None else body.end_step
     check_range(run, traj, start, end)
-    explanation = mark.explanation if body.explanation is None else body.explanation.model_dump()
+    explanation = mark.explanation if body.explanation is None else explanation_to_dict(body.explanation)
     task = state.catalog.get_task(run.env)
     check_explanation(task, explanation)
     check_rule_holds(session, task, run.id, run.l, traj.id, start, end, explanation)

@@ -17,6 +17,7 @@ from iters.api.deps import DbSession, ReadSession, State, UserDep, revoked
 from iters.api.errors import NOT_MODIFIED, ApiError, invalid, not_found, responses
 from iters.api.routers.common import RunId, iteration_out, mark_counts, owned_run, run_out
 from iters.api.schemas import ExportMark, Page, RunCreate, RunExport, RunOut
+from iters.core.explanations import explanation_to_dict
 from iters.core.params import ParamError, RunParams
 from iters.core.params import resolve_params as core_resolve
 from iters.core.spec import TaskSpec
@@ -207,7 +208,7 @@ def export_run(
         writer.writerow(["run", "iteration", "mark", "trajectory_id", "trajectory_rank", "start_step",
                          "end_step", "kind", "features", "rule", "author", "created_at"])
         for mk in marks:
-            e = mk.explanation
+            e = explanation_to_dict(mk.explanation)
             writer.writerow([run.id, mk.iteration, mk.id, mk.trajectory_id, mk.trajectory_rank, mk.start_step,
                              mk.end_step, e.get("kind"), " ".join(e.get("features") or []), e.get("rule", ""),
                              mk.author or "", mk.created_at.isoformat()])
