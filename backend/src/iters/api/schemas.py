@@ -4,11 +4,11 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Generic, Literal, TypeVar
 
-from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, GetJsonSchemaHandler
-from pydantic.json_schema import JsonSchemaValue
-from pydantic_core import CoreSchema
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field
 
+from iters.core.explanations import MAX_STEP, Explanation
 from iters.core.params import RunParams
+from iters.core.text import NoNulInSchema, SafeStr, json_no_nul
 
 INT32_MAX = 2_147_483_647
 T = TypeVar("T")
@@ -263,9 +263,9 @@ class MarkIn(BaseModel):
 
     model_config = ConfigDict(strict=True)
     trajectory_id: JsonInt = Field(..., ge=1, le=INT32_MAX)
-    start_step: JsonInt = Field(..., ge=0, le=1_000_000)
-    end_step: JsonInt = Field(..., ge=0, le=1_000_000)
-    explanation: ExplanationIn
+    start_step: JsonInt = Field(..., ge=0, le=MAX_STEP)
+    end_step: JsonInt = Field(..., ge=0, le=MAX_STEP)
+    explanation: Explanation
 
 
 class PreviewStep(BaseModel):
@@ -309,9 +309,9 @@ class MarkPatch(BaseModel):
 
     model_config = STRICT
     trajectory_id: JsonInt | None = Field(None, ge=1, le=INT32_MAX, description="move the mark to another trajectory of its iteration")
-    start_step: JsonInt | None = Field(None, ge=0, le=1_000_000)
-    end_step: JsonInt | None = Field(None, ge=0, le=1_000_000)
-    explanation: ExplanationIn | None = None
+    start_step: JsonInt | None = Field(None, ge=0, le=MAX_STEP)
+    end_step: JsonInt | None = Field(None, ge=0, le=MAX_STEP)
+    explanation: Explanation | None = None
 
 
 class MarkBase(BaseModel):
