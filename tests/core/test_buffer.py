@@ -192,7 +192,8 @@ def test_augment_mark_then_buffer():
     actions = np.array([1, 1, 1, 1, 0, 0])
     buf = FeedbackBuffer(codec)
     am = augment_mark(states, actions, 0, 3, ActionExplanation(), codec, 20, rng)
-    assert buf.add_iteration([am]) == {"matched": 0, "new": 20, "mark_counts": [1.0], "size": 20}
+    assert buf.add_iteration([am]) == {"matched": 0, "new": 20, "mark_counts": [1.0], "matched_per_mark": [0],
+                                       "size": 20}
 
 
 def test_last_changed_lists_the_appended_and_recounted_rows():
