@@ -31,6 +31,25 @@ def test_api_process_imports_no_training_stack(tmp_path) -> None:
         steps = [{{"features": {{"stock": 5.0}}, "action": a}} for a in (1, 0, 1)]
         assert "does not hold" in rule_mark_problem(get_task("inventory"), 7, 1, steps, {{"features": {{"stock": 5.0}}}},
                                                     0, 2, "COUNT(action > 0) > 2")
+        # a mark's augmentation preview and a fork run the core's numpy code in the API
+        import numpy as np
+        from iters.core.spec import Trajectory
+        from iters.store import iterations as its
+        from iters.store.db import make_engine, make_session_factory
+        inv = c.post("/api/v1/runs", json={{"env": "inventory", "l": 3}}).json()
+        T = 5
+        traj = Trajectory(states=np.full((T + 1, 1), 5.0, np.float32), actions=np.ones(T, np.int64),
+                          env_rewards=np.zeros(T), true_rewards=np.zeros(T), train_rewards=np.zeros(T),
+                          frames=[{{}}] * (T + 1))
+        with make_session_factory(make_engine(url))() as s:
+            its.ensure_iteration(s, inv["id"], 1)
+            its.save_summary(s, inv["id"], 1, [traj])
+            its.set_iteration_status(s, inv["id"], 1, "awaiting_feedback")
+        tid = c.get(f"/api/v1/runs/{{inv['id']}}/iterations/1/trajectories").json()["items"][0]["id"]
+        r = c.post(f"/api/v1/runs/{{inv['id']}}/iterations/1/marks/preview",
+                   json={{"trajectory_id": tid, "start_step": 0, "end_step": 2, "explanation": {{"kind": "action"}}}})
+        assert r.status_code == 200 and r.json()["sample"], r.text
+        assert c.post(f"/api/v1/runs/{{inv['id']}}/fork", json={{"iteration": 1}}).status_code == 409  # no files
         bad = [m for m in ("torch", "stable_baselines3", "highway_env") if m in sys.modules]
         print("LOADED", bad)
         sys.exit(1 if bad else 0)
