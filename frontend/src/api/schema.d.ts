@@ -564,8 +564,11 @@ export interface paths {
 export type webhooks = Record<string, never>;
 export interface components {
     schemas: {
-        /** ActionExplanationIn */
-        ActionExplanationIn: {
+        /**
+         * ActionExplanation
+         * @description The actions taken along the marked steps are why the behaviour is unwanted.
+         */
+        ActionExplanation: {
             /**
              * @description discriminator enum property added by openapi-typescript
              * @enum {string}
@@ -839,9 +842,7 @@ export interface components {
             /** End Step */
             end_step: number;
             /** Explanation */
-            explanation: {
-                [key: string]: unknown;
-            };
+            explanation: components["schemas"]["FeatureExplanation"] | components["schemas"]["ActionExplanation"] | components["schemas"]["RuleExplanation"];
             /** Author */
             author: string | null;
             /**
@@ -850,15 +851,18 @@ export interface components {
              */
             created_at: string;
         };
-        /** FeatureExplanationIn */
-        FeatureExplanationIn: {
+        /**
+         * FeatureExplanation
+         * @description The named state features, at every marked step, are why the behaviour is unwanted.
+         */
+        FeatureExplanation: {
+            /** Features */
+            features: string[];
             /**
              * @description discriminator enum property added by openapi-typescript
              * @enum {string}
              */
             kind: "feature";
-            /** Features */
-            features: string[];
         };
         /** FeatureOut */
         FeatureOut: {
@@ -967,7 +971,7 @@ export interface components {
             /** End Step */
             end_step: number;
             /** Explanation */
-            explanation: components["schemas"]["FeatureExplanationIn"] | components["schemas"]["ActionExplanationIn"] | components["schemas"]["RuleExplanationIn"];
+            explanation: components["schemas"]["FeatureExplanation"] | components["schemas"]["ActionExplanation"] | components["schemas"]["RuleExplanation"];
         };
         /** MarkList */
         MarkList: {
@@ -991,9 +995,7 @@ export interface components {
             /** End Step */
             end_step: number;
             /** Explanation */
-            explanation: {
-                [key: string]: unknown;
-            };
+            explanation: components["schemas"]["FeatureExplanation"] | components["schemas"]["ActionExplanation"] | components["schemas"]["RuleExplanation"];
             /** Author */
             author: string | null;
             /**
@@ -1034,7 +1036,7 @@ export interface components {
             /** End Step */
             end_step?: number | null;
             /** Explanation */
-            explanation?: (components["schemas"]["FeatureExplanationIn"] | components["schemas"]["ActionExplanationIn"] | components["schemas"]["RuleExplanationIn"]) | null;
+            explanation?: (components["schemas"]["FeatureExplanation"] | components["schemas"]["ActionExplanation"] | components["schemas"]["RuleExplanation"]) | null;
         };
         /**
          * MarkPreviewOut
@@ -1157,15 +1159,18 @@ export interface components {
             /** @description a branch holding the run's iterations as they were before */
             kept: components["schemas"]["RunOut"];
         };
-        /** RuleExplanationIn */
-        RuleExplanationIn: {
+        /**
+         * RuleExplanation
+         * @description A rule in the rule language (e.g. ``COUNT(action > 0) > 5``) that the marked steps satisfy.
+         */
+        RuleExplanation: {
+            /** Rule */
+            rule: string;
             /**
              * @description discriminator enum property added by openapi-typescript
              * @enum {string}
              */
             kind: "rule";
-            /** Rule */
-            rule: string;
         };
         /**
          * RuleValidateIn
