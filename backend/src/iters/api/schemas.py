@@ -2,18 +2,16 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any, Generic, Literal, TypeVar, Union
+from typing import Annotated, Any, Generic, Literal, TypeVar
 
-from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, GetJsonSchemaHandler
-from pydantic.json_schema import JsonSchemaValue
-from pydantic_core import CoreSchema
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field
 
+from iters.core.explanations import MAX_STEP, Explanation
 from iters.core.params import RunParams
+from iters.core.text import NoNulInSchema, SafeStr, json_no_nul
 
 INT32_MAX = 2_147_483_647
 T = TypeVar("T")
-# Text without NUL, as a JSON-schema pattern (the server rejects NUL: PostgreSQL cannot store it).
-NO_NUL_PATTERN = "^[^\\u0000]*$"
 # Request bodies take JSON types as they are: no "1000" or true for an integer, no 1 for a boolean.
 STRICT = ConfigDict(extra="forbid", strict=True)
 
@@ -27,40 +25,7 @@ def _integral(value: Any) -> Any:
 JsonInt = Annotated[int, BeforeValidator(_integral)]
 
 
-def _no_nul(value: str) -> str:
-    if "\x00" in value:
-        raise ValueError("text must not contain NUL (\\u0000) characters")
-    return value
-
-
-def _json_no_nul(value: Any) -> Any:
-    """Reject NUL characters anywhere in a JSON value (PostgreSQL cannot store them)."""
-    if isinstance(value, str):
-        _no_nul(value)
-    elif isinstance(value, dict):
-        for k, v in value.items():
-            _no_nul(str(k))
-            _json_no_nul(v)
-    elif isinstance(value, list):
-        for v in value:
-            _json_no_nul(v)
-    return value
-
-
-class _NoNulInSchema:
-    """Adds :data:`NO_NUL_PATTERN` to a string's JSON schema (``propertyNames`` for a dict's keys)."""
-
-    def __get_pydantic_json_schema__(self, core_schema: CoreSchema, handler: GetJsonSchemaHandler) -> JsonSchemaValue:
-        schema = handler(core_schema)
-        if schema.get("type") == "string":
-            schema.setdefault("pattern", NO_NUL_PATTERN)
-        elif schema.get("type") == "object":
-            schema.setdefault("propertyNames", {"pattern": NO_NUL_PATTERN})
-        return schema
-
-
-SafeStr = Annotated[str, AfterValidator(_no_nul), _NoNulInSchema()]
-JsonDict = Annotated[dict[str, Any], AfterValidator(_json_no_nul), _NoNulInSchema()]
+JsonDict = Annotated[dict[str, Any], AfterValidator(json_no_nul), NoNulInSchema()]
 
 
 class ErrorLocation(BaseModel):
@@ -293,36 +258,14 @@ class SubmitOut(BaseModel):
 
 
 # ---- marks -----------------------------------------------------------------------------------
-class FeatureExplanationIn(BaseModel):
-    model_config = STRICT
-    kind: Literal["feature"]
-    features: list[SafeStr] = Field(..., min_length=1, max_length=64)
-
-
-class ActionExplanationIn(BaseModel):
-    model_config = STRICT
-    kind: Literal["action"]
-
-
-class RuleExplanationIn(BaseModel):
-    model_config = STRICT
-    kind: Literal["rule"]
-    rule: SafeStr = Field(..., min_length=1, max_length=2000)
-
-
-ExplanationIn = Annotated[
-    Union[FeatureExplanationIn, ActionExplanationIn, RuleExplanationIn], Field(discriminator="kind")
-]
-
-
 class MarkIn(BaseModel):
     """A marked inclusive step range of one of the iteration's trajectories, with its explanation."""
 
     model_config = ConfigDict(strict=True)
     trajectory_id: JsonInt = Field(..., ge=1, le=INT32_MAX)
-    start_step: JsonInt = Field(..., ge=0, le=1_000_000)
-    end_step: JsonInt = Field(..., ge=0, le=1_000_000)
-    explanation: ExplanationIn
+    start_step: JsonInt = Field(..., ge=0, le=MAX_STEP)
+    end_step: JsonInt = Field(..., ge=0, le=MAX_STEP)
+    explanation: Explanation
 
 
 class PreviewStep(BaseModel):
@@ -366,9 +309,9 @@ class MarkPatch(BaseModel):
 
     model_config = STRICT
     trajectory_id: Annotated[int, Field(ge=1, le=INT32_MAX), BeforeValidator(_integral)] | None = Field(None, description="move the mark to another trajectory of its iteration")
-    start_step: Annotated[int, Field(ge=0, le=1_000_000), BeforeValidator(_integral)] | None = None
-    end_step: Annotated[int, Field(ge=0, le=1_000_000), BeforeValidator(_integral)] | None = None
-    explanation: ExplanationIn | None = None
+    start_step: Annotated[int, Field(ge=0, le=MAX_STEP), BeforeValidator(_integral)] | None = None
+    end_step: Annotated[int, Field(ge=0, le=MAX_STEP), BeforeValidator(_integral)] | None = None
+    explanation: Explanation | None = None
 
 
 class MarkBase(BaseModel):
@@ -378,7 +321,7 @@ class MarkBase(BaseModel):
     trajectory_rank: int
     start_step: int
     end_step: int
-    explanation: dict[str, Any]
+    explanation: Explanation
     author: str | None
     created_at: datetime
 
