@@ -73,27 +73,6 @@ def _proc_worker(steps: int, seed: int, barrier: Any, q: Any) -> None:
 CPU_SHARE: dict[int, list[float]] = {1: [], 2: []}
 
 
-def _burn_worker(seconds: float, barrier: Any, q: Any) -> None:
-    barrier.wait()
-    t0, x = time.perf_counter(), 0
-    while time.perf_counter() - t0 < seconds:
-        x += 1
-    q.put(x)
-
-
-def _burn(n: int, seconds: float) -> float:
-    """Control: loop iterations/s of n pure-Python busy loops at once (what the machine gives to n processes now)."""
-    ctx = mp.get_context("spawn")
-    barrier, q = ctx.Barrier(n), ctx.Queue()
-    ps = [ctx.Process(target=_burn_worker, args=(seconds, barrier, q)) for _ in range(n)]
-    for p in ps:
-        p.start()
-    total = sum(q.get(timeout=600) for _ in ps)
-    for p in ps:
-        p.join(timeout=60)
-    return total / seconds
-
-
 def _procs(n: int, steps: int, seed: int) -> float:
     """env steps/s of n processes stepping together (wall from the common start to the last finish).
 
@@ -187,7 +166,7 @@ def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR) -> dict[s
         two.append(got[2])
         ratios.append(got[2] / got[1])
         if cfg.get("burn_s"):  # the control right after, same order
-            b = {n: _burn(n, cfg["burn_s"]) for n in order}
+            b = {n: report.busy_loop_rate(n, cfg["burn_s"]) for n in order}
             burn_ratios.append(b[2] / b[1])
     vec1, vec2, vratios = [], [], []
     if cfg["vec"]:

@@ -78,6 +78,30 @@ def machine_info() -> dict[str, Any]:
             "platform": platform.platform(), "commit": commit, "versions": versions}
 
 
+def _busy_loop(seconds: float, barrier: Any, q: Any) -> None:
+    barrier.wait()
+    t0, x = time.perf_counter(), 0
+    while time.perf_counter() - t0 < seconds:
+        x += 1
+    q.put(x)
+
+
+def busy_loop_rate(n: int, seconds: float, start_method: str = "spawn") -> float:
+    """Control: loop iterations/s of n pure-Python busy loops at once (what the machine gives n processes
+    right now), to set a measured ratio of n processes to one beside."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context(start_method)
+    barrier, q = ctx.Barrier(n), ctx.Queue()
+    ps = [ctx.Process(target=_busy_loop, args=(seconds, barrier, q)) for _ in range(n)]
+    for p in ps:
+        p.start()
+    total = sum(q.get(timeout=600) for _ in ps)
+    for p in ps:
+        p.join(timeout=60)
+    return total / seconds
+
+
 def spread(values: Iterable[float]) -> dict[str, float]:
     """median, IQR (q1, q3), min, max and n of a sample."""
     xs = sorted(float(v) for v in values if v is not None and not math.isnan(float(v)))

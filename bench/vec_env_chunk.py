@@ -144,27 +144,6 @@ def _timed_chunk(cfg: loop.RunConfig) -> dict[str, float]:
             "other_s": wall - CLOCK.env - CLOCK.grad - CLOCK.procs}
 
 
-def _burn_worker(seconds: float, barrier: Any, q: Any) -> None:
-    barrier.wait()
-    t0, x = time.perf_counter(), 0
-    while time.perf_counter() - t0 < seconds:
-        x += 1
-    q.put(x)
-
-
-def _burn(n: int, seconds: float) -> float:
-    """Busy-loop iterations/s of n processes at once: what the machine gives n processes right now."""
-    ctx = mp.get_context("forkserver")
-    barrier, q = ctx.Barrier(n), ctx.Queue()
-    ps = [ctx.Process(target=_burn_worker, args=(seconds, barrier, q)) for _ in range(n)]
-    for p in ps:
-        p.start()
-    total = sum(q.get(timeout=600) for _ in ps)
-    for p in ps:
-        p.join(timeout=60)
-    return total / seconds
-
-
 def _step_loop(env: Any, steps: int, n_actions: int, rng: np.random.Generator) -> float:
     """Seconds per step (gym env) or per vec-step (VecEnv) with random actions."""
     vec = hasattr(env, "num_envs")
@@ -253,7 +232,7 @@ def bench_env(env: str, k: int, repeats: int, root: Path, burn_s: float, step_co
         a, b = runs[1][-1], runs[2][-1]
         ratios.append(b["steps_per_s"] / a["steps_per_s"])
         if burn_s:
-            burns.append(_burn(2, burn_s) / _burn(1, burn_s))
+            burns.append(report.busy_loop_rate(2, burn_s, "forkserver") / report.busy_loop_rate(1, burn_s, "forkserver"))
         print(f"{env} repeat {r}: n_envs=1 {a['wall_s']:.1f}s ({a['steps_per_s']:.1f}/s), n_envs=2 "
               f"{b['wall_s']:.1f}s ({b['steps_per_s']:.1f}/s), ratio {ratios[-1]:.2f}"
               + (f", busy-loop 2/1 {burns[-1]:.2f}" if burns else ""), flush=True)
