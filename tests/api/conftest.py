@@ -72,3 +72,12 @@ def sqlite_world(sqlite_url: str) -> Iterator[World]:
     w = World(sqlite_url)
     yield w
     w.close()
+
+
+@pytest.fixture
+def art_world(sqlite_url: str, tmp_path: Any) -> Iterator[World]:
+    """Token mode with the run files under ``tmp_path/artifacts`` (the artifact and export routes read them)."""
+    upgrade_db(sqlite_url)
+    w = World(sqlite_url, auth_required=True, artifacts_dir=str(tmp_path / "artifacts"))
+    yield w
+    w.close()

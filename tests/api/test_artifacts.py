@@ -8,21 +8,11 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import pytest
 from api_support import World
 
 from iters.core.run_dir import RunDir
-from iters.store.migrate import upgrade_db
 
 API = "/api/v1"
-
-
-@pytest.fixture
-def art_world(sqlite_url: str, tmp_path: Path):
-    upgrade_db(sqlite_url)
-    w = World(sqlite_url, auth_required=True, artifacts_dir=str(tmp_path / "artifacts"))
-    yield w
-    w.close()
 
 
 def _write(path: Path, data: bytes) -> bytes:

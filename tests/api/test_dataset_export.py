@@ -9,21 +9,11 @@ from pathlib import Path
 
 import pandas as pd
 import pyarrow.parquet as pq
-import pytest
 from api_support import World
 
 from iters.core.run_dir import RunDir
-from iters.store.migrate import upgrade_db
 
 API = "/api/v1"
-
-
-@pytest.fixture
-def art_world(sqlite_url: str, tmp_path: Path):
-    upgrade_db(sqlite_url)
-    w = World(sqlite_url, auth_required=True, artifacts_dir=str(tmp_path / "artifacts"))
-    yield w
-    w.close()
 
 
 def test_the_feedback_dataset_loads_back_with_its_marks_steps_and_trajectories(art_world: World) -> None:

@@ -3,6 +3,7 @@ import userEvent from "@testing-library/user-event";
 import { afterEach, beforeEach, describe, expect, it, vi } from "vitest";
 import { setToken } from "../api/client";
 import { IterationArtifacts, fmtBytes } from "../components/IterationArtifacts";
+import { recordDownloads } from "./downloads";
 import { json, stubFetch, type SeenRequest } from "./http";
 
 const LIST = "/api/v1/runs/7/iterations/2/artifacts";
@@ -14,11 +15,7 @@ const items = [
 let saved: { href: string; download: string }[] = [];
 
 beforeEach(() => {
-  saved = [];
-  Object.assign(URL, { createObjectURL: vi.fn(() => "blob:http://localhost/a"), revokeObjectURL: vi.fn() });
-  vi.spyOn(HTMLAnchorElement.prototype, "click").mockImplementation(function (this: HTMLAnchorElement) {
-    saved.push({ href: this.href, download: this.download });
-  });
+  saved = recordDownloads("blob:http://localhost/a");
 });
 
 afterEach(() => {

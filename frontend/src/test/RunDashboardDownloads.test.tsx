@@ -4,16 +4,13 @@ import { afterEach, beforeEach, describe, expect, it, vi } from "vitest";
 import { setToken } from "../api/client";
 import { RunDashboard } from "../pages/RunDashboard";
 import { gridEnv, iteration, run } from "./fixtures";
+import { recordDownloads } from "./downloads";
 import { json, sseStream, stubFetch, type SeenRequest } from "./http";
 
-let saved: { download: string }[] = [];
+let saved: { href: string; download: string }[] = [];
 
 beforeEach(() => {
-  saved = [];
-  Object.assign(URL, { createObjectURL: vi.fn(() => "blob:http://localhost/f"), revokeObjectURL: vi.fn() });
-  vi.spyOn(HTMLAnchorElement.prototype, "click").mockImplementation(function (this: HTMLAnchorElement) {
-    saved.push({ download: this.download });
-  });
+  saved = recordDownloads();
 });
 
 afterEach(() => {
@@ -39,7 +36,7 @@ describe("run downloads", () => {
     );
     render(<RunDashboard runId={7} envs={[gridEnv]} />);
     await userEvent.click(await screen.findByRole("button", { name: label }));
-    await waitFor(() => expect(saved).toEqual([{ download: name }]));
+    await waitFor(() => expect(saved.map((f) => f.download)).toEqual([name]));
     const req = requests.find((r: SeenRequest) => r.url.pathname === path)!;
     expect(req.headers.get("Authorization")).toBe("Bearer tok-9");
   });
