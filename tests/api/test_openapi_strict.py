@@ -82,3 +82,16 @@ def test_the_bearer_token_is_optional_in_the_schema_exactly_when_the_server_take
         ops = [op for path in doc["paths"].values() for op in path.values() if isinstance(op, dict) and "security" in op]
         assert ops and all(({} in op["security"]) is (not auth) for op in ops)
         assert client.get("/api/v1/runs").status_code == (401 if auth else 200)
+
+
+def test_simulated_users_are_an_enum_narrowed_per_environment() -> None:
+    from iters.api.openapi import schema
+    from iters.core.envs.registry import BUILTIN_TASKS, get_task
+
+    run_create = schema()["components"]["schemas"]["RunCreate"]
+    every = set(run_create["properties"]["simulated_user"]["enum"])
+    narrowed = {rule["if"]["properties"]["env"]["const"]: set(rule["then"]["properties"]["simulated_user"]["enum"])
+                for rule in run_create.get("allOf", []) if "if" in rule}
+    for name in BUILTIN_TASKS:
+        users = {"default", *get_task(name).user_variants}
+        assert users <= every and narrowed.get(name, every) == users, name

@@ -103,16 +103,34 @@ def _openapi_names_envs(app: FastAPI, catalog: TaskCatalog, auth_required: bool 
                     for op in path.values():
                         if isinstance(op, dict) and op.get("security") and {} not in op["security"]:
                             op["security"].append({})
-            names = [t.name for t in catalog.list_tasks()]
+            tasks = catalog.list_tasks()
+            names = [t.name for t in tasks]
             models = schema.get("components", {}).get("schemas", {})
             for model in ("RunCreate", "RuleValidateIn"):
                 env = models.get(model, {}).get("properties", {}).get("env")
                 for option in (env.get("anyOf", [env]) if env else []):
                     if option.get("type") == "string":
                         option["enum"] = names
+            _simulated_users_per_env(models.get("RunCreate"), tasks)
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]
+
+
+def _simulated_users_per_env(run_create: dict[str, Any] | None, tasks: list[Any]) -> None:
+    """``simulated_user`` is one of the users of the run's environment ("default" or one of its variants,
+    as ``resolve_params`` checks): an enum of them all, narrowed per environment with if/then."""
+    prop = (run_create or {}).get("properties", {}).get("simulated_user")
+    if prop is None:
+        return
+    allowed = {t.name: ["default", *sorted(t.user_variants or {})] for t in tasks}
+    every = sorted({u for users in allowed.values() for u in users})
+    prop["enum"] = every
+    narrower = [{"if": {"properties": {"env": {"const": name}}, "required": ["env"]},
+                 "then": {"properties": {"simulated_user": {"enum": users}}}}
+                for name, users in allowed.items() if len(users) < len(every)]
+    if narrower:
+        run_create.setdefault("allOf", []).extend(narrower)  # type: ignore[union-attr]
 
 
 def _mount_ui(app: FastAPI, root: Path) -> None:
