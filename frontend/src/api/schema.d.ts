@@ -1276,8 +1276,9 @@ export interface components {
             /**
              * Simulated User
              * @description which of the env's simulated users answers an auto run (GET /envs lists them)
+             * @enum {string}
              */
-            simulated_user?: string;
+            simulated_user?: "default" | "summary";
             /**
              * B0 Episodes
              * @description episodes of the B⁽⁰⁾ policy whose windows fill the initial buffer
@@ -1361,7 +1362,7 @@ export interface components {
              * @default false
              */
             evaluate_baselines: boolean;
-        };
+        } & (unknown & unknown & unknown);
         /** RunExport */
         RunExport: {
             run: components["schemas"]["RunOut"];
