@@ -102,9 +102,9 @@ def refit_threads(requested: int | None = None) -> int:
     were idle just before the fit (sampled for 0.1 s; at least 1).
 
     The fit's result does not depend on the thread count (tests/core/test_reward_model.py), only its
-    speed: two threads on an idle second core are ≈ 1.4× faster, but spin against a busy one and were
-    up to 17× slower than one, hence the check right before the fit (a 1-minute load average lags
-    too much).
+    speed: two threads are faster on an idle second core but much slower than one when they spin against a
+    busy one (an outlier of that kind is noted in bench/results/turnaround.json), hence the check right
+    before the fit rather than the lagging 1-minute load.
     """
     if requested is not None:
         return max(1, int(requested))
