@@ -28,7 +28,6 @@ import os
 import pickle
 import random
 import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,6 +38,7 @@ from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
+from iters.core.atomic import atomic_dir
 from iters.core.reward_model import configure_torch_threads
 
 __all__ = ["DEFAULT_EVERY", "MidChunkCheckpoint", "Resumed", "partial_path", "save_partial", "resume",
@@ -75,9 +75,7 @@ def _env_states(env: VecEnv) -> list[bytes]:
 def save_partial(model: DQN, path: str | os.PathLike, chunk_start: int, meta: dict[str, Any] | None = None) -> Path:
     """Write the mid-chunk checkpoint of ``model`` (its chunk began at step ``chunk_start``) atomically."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}-"))
-    try:
+    with atomic_dir(path) as tmp:
         model.save(tmp / "model.zip")
         model.save_replay_buffer(tmp / "replay_buffer.pkl")
         assert model.env is not None
@@ -86,14 +84,6 @@ def save_partial(model: DQN, path: str | os.PathLike, chunk_start: int, meta: di
         info = {**(meta or {}), "chunk_start": int(chunk_start), "done": int(model.num_timesteps) - int(chunk_start),
                 "num_timesteps": int(model.num_timesteps), "n_envs": int(model.n_envs)}
         (tmp / "meta.json").write_text(json.dumps(info, indent=1))
-        old = path.with_name(f".{path.name}-old-{os.getpid()}")
-        if path.exists():
-            os.replace(path, old)
-        os.replace(tmp, path)
-        shutil.rmtree(old, ignore_errors=True)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
     return path
 
 
