@@ -27,7 +27,7 @@ def test_a_run_writes_dqn_and_iteration_scalars(tmp_path: Path) -> None:
     rows = loop.run_iters(cfg, lambda trajs, l: [MarkSpec(0, 0, 3, ActionExplanation())], progress=False)
     tb = tmp_path / "run" / "tensorboard"
     dqn = _scalars(tb / "dqn")
-    assert {"train/loss", "rollout/exploration_rate"} <= set(dqn)
+    assert {"train/loss", "rollout/exploration_rate", "rollout/ep_rew_mean", "rollout/ep_len_mean"} <= set(dqn)
     steps = [s for s, _ in dqn["train/loss"]]
     assert max(steps) > 150 and min(steps) <= 150  # both chunks, stepped by transitions
 

@@ -25,8 +25,14 @@ def attach_sb3_logger(model: Any, workdir: str | Path) -> None:
 
 
 def close_sb3_logger(model: Any) -> None:
-    """Write what the chunk recorded since SB3's last dump (it dumps every few episodes only), at the chunk's
-    last transition, and close the event file."""
+    """Write what the chunk recorded since SB3's last dump (it dumps every few episodes only) with the mean
+    episode return and length of its recent episodes, at the chunk's last transition; close the event file."""
+    from stable_baselines3.common.utils import safe_mean
+
+    episodes = list(model.ep_info_buffer or [])
+    if episodes:
+        model.logger.record("rollout/ep_rew_mean", safe_mean([ep["r"] for ep in episodes]))
+        model.logger.record("rollout/ep_len_mean", safe_mean([ep["l"] for ep in episodes]))
     model.logger.dump(step=int(model.num_timesteps))
     model.logger.close()
 
