@@ -83,3 +83,19 @@ def test_foreach_adam_gives_bitwise_the_same_dqn(tmp_path) -> None:
     save_checkpoint(models[1], tmp_path / "ck")  # saved with foreach off
     loaded = load_checkpoint(tmp_path / "ck", make_shaped_env(task, {}, 5, None, 0.0, 1))
     assert all(g["foreach"] for g in loaded.policy.optimizer.param_groups)
+
+
+def test_a_chunk_leaves_no_logger_directory_behind(tmp_path, monkeypatch) -> None:
+    """SB3 makes a directory for its default logger on every learn(); a chunk brings its own, silent one."""
+    from stable_baselines3.common.monitor import Monitor
+
+    from iters.core import training
+    from iters.core.envs.registry import get_task
+
+    monkeypatch.setattr("tempfile.tempdir", str(tmp_path))
+    task = get_task("gridworld")
+    model = training.build_model(task, Monitor(task.make_env()), seed=0,
+                                 dqn_kwargs={"learning_starts": 10, "buffer_size": 200}, relabelling=False)
+    training.train_chunk(model, 50, 1)
+    training.train_chunk(model, 50, 2)
+    assert list(tmp_path.glob("SB3-*")) == []

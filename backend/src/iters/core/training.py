@@ -52,6 +52,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
@@ -298,6 +299,8 @@ def train_chunk(model: DQN, k: int, iteration: int, callback: BaseCallback | Non
     model.exploration_fraction = frac
     model.exploration_schedule = ChunkEpsilon(model.num_timesteps - int(done), k, frac,
                                               model.exploration_initial_eps, model.exploration_final_eps)
+    if not getattr(model, "_custom_logger", False):  # else SB3 makes an empty /tmp/SB3-<time> dir per learn
+        model.set_logger(Logger(folder=None, output_formats=[]))
     with deferred_shaping(model):
         model.learn(int(k) - int(done), reset_num_timesteps=False, callback=callback, progress_bar=False)
     return model
