@@ -105,6 +105,22 @@ try {
   await page.mouse.move(...(await centre(3)));
   const hover = await page.getByTestId("tl-hover").textContent();
   check("hovering a step tells its λ·R_s", hover.includes("step 3") && /λ·R_s [−-]\d/.test(hover), hover);
+  // playback speed: the same second of play goes further at 4× than at 1×
+  const played = async (speed) => {
+    await page.getByLabel("Playback speed").selectOption(String(speed));
+    await bodyFocus();
+    await page.keyboard.press("Home");
+    await page.keyboard.press(" ");
+    await page.waitForTimeout(1500);
+    await page.keyboard.press(" ");
+    return Number((await page.getByTestId("step-counter").textContent()).match(/step (\d+)/)[1]);
+  };
+  const at1 = await played(1);
+  const at4 = await played(4);
+  check("playback speed: 4× plays further than 1× in the same time", at4 > 2 * at1 && at1 > 0, `1×: step ${at1}, 4×: step ${at4}`);
+  await page.getByLabel("Playback speed").selectOption("1");
+  await bodyFocus();
+  await page.keyboard.press("Home");
   check("the timeline, the player and the hover count steps from 0", (await page.locator(".timeline-ticks span").first().textContent()) === "0" &&
     (await page.getByTestId("step-counter").textContent()).startsWith("step 0 "));
 
@@ -158,7 +174,11 @@ try {
   // ---- the dashboard charts what the feedback did; the form estimates a run ----------------------
   await page.goto(`${BASE}/#/runs/${a.id}`);
   await page.getByTestId("feedback-chart").waitFor();
-  const charted = Number(await page.getByTestId("feedback-chart").getAttribute("data-iterations"));
+  // the chart fills once the iterations are read
+  const charted = (await until(async () => {
+    const n = Number(await page.getByTestId("feedback-chart").getAttribute("data-iterations"));
+    return n >= 2 ? n : 0;
+  }, 15_000)) ?? 0;
   check("the dashboard charts the feedback of each refitted iteration", charted === 2 && (await page.locator('[data-testid="feedback-chart"] svg').count()) >= 2, `${charted} iterations`);
   await page.getByTestId("feedback-chart").scrollIntoViewIfNeeded();
   await shot("34-dashboard-feedback-chart");

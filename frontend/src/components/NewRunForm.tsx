@@ -261,8 +261,10 @@ export function NewRunForm({ envs, onCreate, onCreated, onCancel, speedOf }: New
             </select>
             <small className="muted">{users.find((u) => u.name === values.user)?.description}</small>
           </label>
-        ) : (
+        ) : values.auto ? (
           env?.simulated_user_description && <small className="muted">{env.simulated_user_description}</small>
+        ) : (
+          <small className="muted" data-testid="feedback-help">You review each iteration in the browser: mark the steps you do not want, explain why, then submit.</small>
         )}
       </fieldset>
       {advanced.length > 0 && (

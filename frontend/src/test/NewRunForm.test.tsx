@@ -65,6 +65,14 @@ describe("NewRunForm", () => {
     await user.click(screen.getByLabelText(/GridWorld/)); // one user only: no choice shown
     expect(screen.queryByRole("combobox", { name: /Which simulated user/ })).toBeNull();
   });
+
+  it("with Me selected, the help says what a person does, not what the simulated user does", async () => {
+    const user = userEvent.setup({ delay: null });
+    render(<NewRunForm envs={[gridEnv]} onCreate={vi.fn()} onCreated={vi.fn()} />);
+    expect(screen.getByTestId("feedback-help")).toHaveTextContent("You review each iteration in the browser");
+    await user.click(screen.getByLabelText(/Simulated user/));
+    expect(screen.queryByTestId("feedback-help")).toBeNull();
+  });
 });
 
 describe("NewRunForm's Advanced section", () => {
