@@ -137,14 +137,15 @@ def set_progress(session: Session, c: Claim, steps_done: int, total: int) -> boo
 
 def set_activity(session: Session, c: Claim, phase: str, done: int, total: int) -> None:
     """What the claimed phase is doing now, in ``timings["activity"]`` (phase, done, total, when the phase
-    began, when this was written); fenced, commits. The API shows it while the claim is held."""
+    began, when this was written, and the claim: its phase and attempt); fenced, commits. The API shows it
+    while that claim is held."""
     it = _held(session, c)
     t = dict(it.timings or {})
     now = utcnow().isoformat()
     prev = t.get("activity") or {}
-    since = prev.get("since") if prev.get("phase") == phase and prev.get("claim") == c.attempt else now
-    t["activity"] = {"phase": phase, "done": int(done), "total": int(total), "since": since, "at": now,
-                     "claim": c.attempt}
+    same = (prev.get("phase"), prev.get("claim"), prev.get("of")) == (phase, c.attempt, c.phase)
+    t["activity"] = {"phase": phase, "done": int(done), "total": int(total), "since": prev.get("since") if same else now,
+                     "at": now, "claim": c.attempt, "of": c.phase}
     it.timings = t
     session.commit()
 

@@ -78,8 +78,8 @@ def run_activity(session: Session, run: Run) -> Activity:
     a = (last.timings or {}).get("activity") or {}
     phase = a.get("phase")
     claims = [c for c in (last.timings or {}).get("claims", []) if c.get("phase") == last.claim_phase]
-    if not phase or a.get("claim") != (claims[-1].get("attempt") if claims else None):
-        # claimed, nothing reported yet by this claim: the phase is starting
+    if not phase or (a.get("of"), a.get("claim")) != (last.claim_phase, claims[-1].get("attempt") if claims else None):
+        # claimed, nothing reported yet by this claim (what is there is an earlier claim's): starting
         label = {"init": "starting the run", "train": "starting to train", "feedback": "starting to learn from the feedback"}
         return Activity(last.claim_phase or "starting", label.get(last.claim_phase or "", "starting"), last.index)
     done, total = int(a.get("done", 0)), int(a.get("total", 0))
