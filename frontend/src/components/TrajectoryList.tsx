@@ -46,7 +46,7 @@ export function TrajectoryList({ trajectories, active, marks, onPick, primaryMet
                     {t.length} steps{typeof t.true_return === "number" ? ` · R_true ${fmtNum(t.true_return)}` : ""}
                   </span>
                   {tm.main && (
-                    <span className="small muted" data-testid="traj-metric">
+                    <span className="small muted" data-testid="trajectory-metric">
                       {tm.main}
                     </span>
                   )}

@@ -8,7 +8,7 @@ describe("TrajectoryList", () => {
     const a = { ...makeTrajectory(1, 0, 51), metrics: { goal: 0, turns: 40, steps: 51 } };
     const b = { ...makeTrajectory(2, 1, 51), metrics: { goal: 0, turns: 2, steps: 51 } };
     render(<TrajectoryList trajectories={[a, b]} active={0} marks={[]} onPick={vi.fn()} primaryMetric="turns" />);
-    const shown = screen.getAllByTestId("traj-metric").map((e) => e.textContent);
+    const shown = screen.getAllByTestId("trajectory-metric").map((e) => e.textContent);
     expect(shown).toEqual(["Turns 40", "Turns 2"]);
     expect(screen.getByTestId("traj-0").getAttribute("title")).toContain("Goal reached (share of episodes; higher is better): 0");
   });
