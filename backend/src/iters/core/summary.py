@@ -47,6 +47,7 @@ def unroll(task: TaskSpec, env_kwargs: dict[str, Any] | None, act: ActFn, episod
     recs: list[dict[str, Any] | None] = [None] * n_envs
     obs: list[Any] = [None] * n_envs
     next_ep = 0
+    finished = 0
 
     def start(i: int) -> None:
         nonlocal next_ep
@@ -78,8 +79,9 @@ def unroll(task: TaskSpec, env_kwargs: dict[str, Any] | None, act: ActFn, episod
             obs[i] = o
             if term or trunc or len(rec["actions"]) >= max_steps:
                 out[rec["ep"]] = _to_traj(rec, seed)
+                finished += 1
                 if progress is not None:
-                    progress(sum(t is not None for t in out), episodes)
+                    progress(finished, episodes)
                 if next_ep < episodes:
                     start(i)
                     still.append(i)
