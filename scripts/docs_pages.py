@@ -8,7 +8,8 @@ mkdocs.yml names this file under ``hooks``; at build time it adds:
   ``concepts/run-parameters.md`` where it says ``<!-- run-params -->``, from ``RunParams`` and each
   environment's defaults (``iters.core.params.describe_params``);
 - ``results/...``: the committed results files (``bench/results``), so that a figure in the docs links to
-  the file it comes from and ``mkdocs build --strict`` fails when that file is missing.
+  the file it comes from and ``mkdocs build --strict`` fails when that file is missing;
+- ``screenshots/...``: the browser end-to-end test's screenshots (``frontend/e2e/screenshots``).
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results"
+SCREENSHOTS = ROOT / "frontend" / "e2e" / "screenshots"  # taken by the browser end-to-end test
 PARAMS_MARKER = "<!-- run-params -->"
 METHODS = ("get", "post", "put", "patch", "delete")
 
@@ -145,11 +147,12 @@ def on_files(files: Any, config: Any) -> Any:
     from iters.api.openapi import schema
 
     files.append(File.generated(config, "reference/rest-api.md", content=rest_api_page(schema())))
-    for path in sorted(RESULTS.rglob("*")):
-        if path.is_file() and path.suffix in (".json", ".csv", ".png") and "logs" not in path.parts:
-            uri = "results/" + path.relative_to(RESULTS).as_posix()
-            if files.get_file_from_path(uri) is None:
-                files.append(File.generated(config, uri, abs_src_path=str(path)))
+    for root, prefix, suffixes in ((RESULTS, "results/", (".json", ".csv", ".png")), (SCREENSHOTS, "screenshots/", (".png",))):
+        for path in sorted(root.rglob("*")):
+            if path.is_file() and path.suffix in suffixes and "logs" not in path.parts:
+                uri = prefix + path.relative_to(root).as_posix()
+                if files.get_file_from_path(uri) is None:
+                    files.append(File.generated(config, uri, abs_src_path=str(path)))
     return files
 
 
