@@ -50,3 +50,19 @@ def test_an_integer_sent_as_a_float_without_fraction_is_that_integer(world: Worl
     assert moved.status_code == 200 and moved.json()["end_step"] == 2, moved.text
     assert world.client.post(f"{API}/rules/validate", json={"rule": "COUNT(action > 0) > 0",
                                                             "run_id": float(run["id"])}).status_code == 200
+
+
+def test_dqn_overrides_are_typed_in_the_schema_as_the_server_checks_them(world: World) -> None:
+    from iters.core.params import DQN_PARAMS
+
+    dqn = world.client.get(f"{API}/openapi.json").json()["components"]["schemas"]["RunCreate"]["properties"]["dqn"]
+    assert dqn["additionalProperties"] is False
+    assert set(dqn["properties"]) == {*DQN_PARAMS, "net_arch", "policy_kwargs"}
+    for key, (kind, low, high) in DQN_PARAMS.items():
+        prop = dqn["properties"][key]
+        assert (prop["type"], prop["minimum"], prop["maximum"]) == ("integer" if kind is int else "number", low, high)
+    body = {"env": "gridworld", "k": 100}
+    assert world.client.post(f"{API}/runs", json={**body, "dqn": {"batch_size": 64}}).status_code == 201
+    for bad in ({"batch_size": 0}, {"nope": 1}, {"policy_kwargs": {}}):  # {} was a KeyError (500)
+        r = world.client.post(f"{API}/runs", json={**body, "dqn": bad})
+        assert r.status_code == 422 and r.json()["field"].startswith("dqn"), (bad, r.text)

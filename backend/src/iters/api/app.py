@@ -112,6 +112,7 @@ def _openapi_names_envs(app: FastAPI, catalog: TaskCatalog, auth_required: bool 
                     if option.get("type") == "string":
                         option["enum"] = names
             _simulated_users_per_env(models.get("RunCreate"), tasks)
+            _dqn_overrides(models.get("RunCreate"))
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]
@@ -131,6 +132,24 @@ def _simulated_users_per_env(run_create: dict[str, Any] | None, tasks: list[Any]
                 for name, users in allowed.items() if len(users) < len(every)]
     if narrower:
         run_create.setdefault("allOf", []).extend(narrower)  # type: ignore[union-attr]
+
+
+def _dqn_overrides(run_create: dict[str, Any] | None) -> None:
+    """``RunCreate.dqn`` names the DQN parameters a run may override, each with the type and bounds
+    ``resolve_params`` checks (``iters.core.params.DQN_PARAMS``), plus ``net_arch``/``policy_kwargs``."""
+    from iters.core.params import DQN_PARAMS
+
+    props = (run_create or {}).get("properties", {})
+    if "dqn" not in props:
+        return
+    arch = {"type": "array", "minItems": 1, "maxItems": 8, "items": {"type": "integer", "minimum": 1, "maximum": 4096}}
+    typed: dict[str, Any] = {
+        key: {"type": "integer" if kind is int else "number", "minimum": low, "maximum": high}
+        for key, (kind, low, high) in DQN_PARAMS.items()}
+    typed["net_arch"] = arch
+    typed["policy_kwargs"] = {"type": "object", "properties": {"net_arch": arch}, "required": ["net_arch"],
+                              "additionalProperties": False}
+    props["dqn"] = {**props["dqn"], "type": "object", "properties": typed, "additionalProperties": False}
 
 
 def _mount_ui(app: FastAPI, root: Path) -> None:

@@ -228,7 +228,7 @@ def _check_dqn(dqn: dict[str, Any], given: dict[str, Any]) -> dict[str, Any]:
         if key in dqn and dqn[key] == value:  # the environment's own value (a resolved run, resolved again)
             continue
         if key in ("net_arch", "policy_kwargs"):
-            if key == "policy_kwargs" and (not isinstance(value, dict) or set(value) - {"net_arch"}):
+            if key == "policy_kwargs" and (not isinstance(value, dict) or set(value) != {"net_arch"}):
                 raise ParamError("dqn.policy_kwargs",
                                  "dqn.policy_kwargs may only set net_arch, e.g. {\"net_arch\": [256, 256]}")
             arch = _check_arch(f"dqn.{key}", value["net_arch"] if key == "policy_kwargs" else value)
