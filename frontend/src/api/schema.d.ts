@@ -1271,7 +1271,23 @@ export interface components {
              * @description DQN parameters overriding the defaults
              */
             dqn?: {
-                [key: string]: unknown;
+                learning_rate?: number;
+                buffer_size?: number;
+                learning_starts?: number;
+                batch_size?: number;
+                train_freq?: number;
+                gradient_steps?: number;
+                target_update_interval?: number;
+                gamma?: number;
+                tau?: number;
+                exploration_fraction?: number;
+                exploration_initial_eps?: number;
+                exploration_final_eps?: number;
+                max_grad_norm?: number;
+                net_arch?: number[];
+                policy_kwargs?: {
+                    net_arch: number[];
+                };
             };
             /**
              * Simulated User

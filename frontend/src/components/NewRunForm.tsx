@@ -117,7 +117,7 @@ export function toNewRun(v: Values, env?: EnvInfo): NewRun {
     lmbda: Number(v.lmbda),
     seed: Number(v.seed),
     auto: v.auto,
-    simulated_user: v.auto ? v.user : "default",
+    simulated_user: (v.auto ? v.user : "default") as NewRun["simulated_user"], // one of the env's users (GET /envs)
     evaluate_baselines: v.baselines,
   };
 }
