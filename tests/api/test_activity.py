@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from api_support import World
 
+from iters.store import claims
 from iters.store import iterations as it_repo
 from iters.store.models import Iteration
 from iters_worker import store_ops as ops
@@ -49,7 +50,7 @@ def test_queue_position_phase_progress_and_time_left(world: World) -> None:
     # the next phase's first claim (attempt 1 too) does not show the init's figure either
     with world.sessions() as s:
         ops.set_activity(s, c2, "b0", 100, 100)
-        it_repo.release_claim(s, a["id"], 1, "w2")
+        claims.release_claim(s, a["id"], 1, "w2")
         c3 = ops.claim(s, a["id"], 1, "train", "w1", stale_after_s=30, max_attempts=3)
         assert isinstance(c3, ops.Claim) and c3.attempt == 1
     assert _activity(world, a["id"])["phase"] == "train"
@@ -57,7 +58,7 @@ def test_queue_position_phase_progress_and_time_left(world: World) -> None:
         ops.set_activity(s, c3, "training", 50, 600)
     assert (_activity(world, a["id"])["phase"], _activity(world, a["id"])["done"]) == ("training", 50)
     with world.sessions() as s:
-        it_repo.release_claim(s, a["id"], 1, "w1")
+        claims.release_claim(s, a["id"], 1, "w1")
         it_repo.set_iteration_status(s, a["id"], 1, "awaiting_feedback")
     assert _activity(world, a["id"])["phase"] == "awaiting_feedback"
     assert world.client.post(f"{API}/runs/{a['id']}/stop").status_code == 200

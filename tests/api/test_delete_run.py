@@ -8,6 +8,7 @@ from sqlalchemy import func, select, update
 
 from iters.queue import DELETE_RUN_FILES
 from iters.store import baselines as bl_repo
+from iters.store import claims
 from iters.store import iterations as it_repo
 from iters.store.models import Baseline, Iteration, Mark, Run, TrajectoryRow, utcnow
 
@@ -95,7 +96,7 @@ def test_a_stopped_run_with_a_live_worker_claim_is_409_until_the_claim_goes_stal
     run_id = world.create_run()["id"]
     with world.sessions() as s:
         it_repo.ensure_iteration(s, run_id, 1)
-        assert it_repo.claim_iteration(s, run_id, 1, "train", "w1", stale_after_s=60)
+        assert claims.claim_iteration(s, run_id, 1, "train", "w1", stale_after_s=60)
     assert world.client.post(f"{API}/runs/{run_id}/stop").json()["status"] == "stopped"
 
     r = world.client.delete(f"{API}/runs/{run_id}")
@@ -117,8 +118,8 @@ def test_a_released_claim_does_not_block(world: World) -> None:
     run_id = world.create_run()["id"]
     with world.sessions() as s:
         it_repo.ensure_iteration(s, run_id, 1)
-        assert it_repo.claim_iteration(s, run_id, 1, "train", "w1", stale_after_s=60)
-        assert it_repo.release_claim(s, run_id, 1, "w1")
+        assert claims.claim_iteration(s, run_id, 1, "train", "w1", stale_after_s=60)
+        assert claims.release_claim(s, run_id, 1, "w1")
     world.client.post(f"{API}/runs/{run_id}/stop")
     assert world.client.delete(f"{API}/runs/{run_id}").status_code == 204
 

@@ -21,8 +21,8 @@ def _fail(world: World, run_id: int, index: int, phase: str) -> None:
     """What the worker does when a phase used up its attempts."""
     with world.sessions() as s:
         it = it_repo.ensure_iteration(s, run_id, index)
-        it.timings = {**(it.timings or {}), "phases_done": ["init"] if index == 1 else [], "claims": [
-            {"phase": phase, "worker": "w", "attempt": n} for n in (1, 2, 3)]}
+        it.phases_done = ["init"] if index == 1 else []
+        it.claims = [{"phase": phase, "worker": "w", "attempt": n} for n in (1, 2, 3)]
         s.commit()
         it_repo.set_iteration_status(s, run_id, index, "failed", error=f"{phase} attempt 3 of 3 failed")
 

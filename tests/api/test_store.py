@@ -16,6 +16,7 @@ from sqlalchemy import text
 
 from iters.core.spec import Trajectory
 from iters.store import baselines as bl_repo
+from iters.store import claims
 from iters.store import iterations as it_repo
 from iters.store.db import make_engine, make_session_factory
 from iters.store.migrate import alembic_config
@@ -59,7 +60,7 @@ def test_claim_is_exclusive_under_concurrency_and_stale_claims_are_taken_over(wo
         factory = make_session_factory(world.engine)
         barrier.wait()
         with factory() as s:
-            if it_repo.claim_iteration(s, run["id"], 1, "train", worker, stale_after_s=60):
+            if claims.claim_iteration(s, run["id"], 1, "train", worker, stale_after_s=60):
                 wins.append(worker)
 
     threads = [threading.Thread(target=claim, args=(f"w{i}",)) for i in range(6)]
@@ -70,23 +71,23 @@ def test_claim_is_exclusive_under_concurrency_and_stale_claims_are_taken_over(wo
     assert len(wins) == 1
     holder = wins[0]
     with world.sessions() as s:
-        assert it_repo.claim_iteration(s, run["id"], 1, "train", holder)  # a redelivery to the holder resumes
-        assert not it_repo.claim_iteration(s, run["id"], 1, "train", "other", stale_after_s=60)
+        assert claims.claim_iteration(s, run["id"], 1, "train", holder)  # a redelivery to the holder resumes
+        assert not claims.claim_iteration(s, run["id"], 1, "train", "other", stale_after_s=60)
         assert it_repo.set_progress(s, run["id"], 1, 0.3, 30, worker_id=holder)
         assert not it_repo.set_progress(s, run["id"], 1, 0.9, 90, worker_id="other")
         # the holder dies: its heartbeat gets old, another worker takes over
-        assert it_repo.claim_iteration(s, run["id"], 1, "train", "other", stale_after_s=0)
-        assert not it_repo.heartbeat(s, run["id"], 1, holder)
-        assert it_repo.heartbeat(s, run["id"], 1, "other")
+        assert claims.claim_iteration(s, run["id"], 1, "train", "other", stale_after_s=0)
+        assert not claims.heartbeat(s, run["id"], 1, holder)
+        assert claims.heartbeat(s, run["id"], 1, "other")
         it = s.get(Iteration, it_repo.get_iteration(s, run["id"], 1).id)
         s.refresh(it)
         assert it.claimed_by == "other" and it.attempts == 3 and it.progress == 0.3
         # the feedback phase needs status shaping; training status refuses it
-        assert not it_repo.claim_iteration(s, run["id"], 1, "feedback", "other")
-        assert it_repo.release_claim(s, run["id"], 1, "other")
+        assert not claims.claim_iteration(s, run["id"], 1, "feedback", "other")
+        assert claims.release_claim(s, run["id"], 1, "other")
         # a stopped run cannot be claimed
         world.client.post(f"{API}/runs/{run['id']}/stop")
-        assert not it_repo.claim_iteration(s, run["id"], 1, "train", "late")
+        assert not claims.claim_iteration(s, run["id"], 1, "train", "late")
 
 
 def test_save_summary_is_idempotent_and_keeps_marks(world: World) -> None:
@@ -190,3 +191,45 @@ def test_migration_0007_gives_existing_runs_the_parameters_they_ran_with(sqlite_
         from iters.store.models import Run
 
         assert run_out(s.get(Run, grid["id"])).params.rs_fit == "full"
+
+def test_migration_0009_moves_the_claim_control_state_out_of_timings(db_url: str) -> None:
+    """Down to 0008, an iteration holds its claim log, phases done and re-enqueues in ``timings`` (and a
+    ``claim_token``); up again they are in their own columns with the same values and timings keeps only
+    the measured times; down again puts them back. On SQLite and PostgreSQL."""
+    import json
+
+    from iters.store.migrate import downgrade_db, upgrade_db
+
+    world = World(db_url)
+    run = world.create_run()
+    world.close()
+    downgrade_db(db_url, "0008")
+    control = {"claims": [{"phase": "init", "worker": "w:1", "attempt": 1, "at": "2027-01-01T00:00:00",
+                           "steps_done": 0}],
+               "phases_done": ["init"], "requeued": {"train_iteration": {"at": "2027-01-01T00:01:00", "claims": 1}}}
+    old_timings = {"init": {"buffer0_s": 1.5}, "enqueue_failed_at": "2027-01-01T00:02:00", **control}
+    engine = make_engine(db_url)
+    with engine.begin() as c:
+        c.execute(text("INSERT INTO iterations (run_id, \"index\", status, progress, steps_done, metrics, timings, "
+                       "summary_version, claim_token, attempts, created_at, updated_at) VALUES (:r, 1, 'training', 0, 0, "
+                       ":m, :t, 0, 'abc', 1, :now, :now)"),
+                  {"r": run["id"], "m": json.dumps({}), "t": json.dumps(old_timings), "now": "2027-01-01 00:00:00"})
+    engine.dispose()
+    upgrade_db(db_url)
+    engine = make_engine(db_url)
+    with make_session_factory(engine)() as s:
+        it = it_repo.get_iteration(s, run["id"], 1)
+        assert (it.claims, it.phases_done, it.requeued) == (control["claims"], ["init"], control["requeued"])
+        assert it.timings == {"init": {"buffer0_s": 1.5}, "enqueue_failed_at": "2027-01-01T00:02:00"}
+        assert claims.phases_done(it) == ["init"] and claims.last_claimed_phase(it) == "init"
+    with engine.connect() as c:
+        cols = set(c.execute(text("SELECT * FROM iterations")).keys())
+    assert {"claims", "phases_done", "requeued"} <= cols and "claim_token" not in cols
+    engine.dispose()
+    downgrade_db(db_url, "0008")
+    engine = make_engine(db_url)
+    with engine.connect() as c:
+        t = c.execute(text("SELECT timings FROM iterations")).scalar()
+    engine.dispose()
+    assert (json.loads(t) if isinstance(t, str) else t) == old_timings
+    upgrade_db(db_url)

@@ -77,11 +77,11 @@ def test_workers_killed_mid_chunk_then_mid_shaping(pg_store, tmp_path: Path):
             assert it1.status == "done" and it1.metrics["feedback"]["marks"] == 3  # no mark lost
             assert [m.id for m in its.marks_for_iteration(s, rid, 1)] == posted
             assert {s.get(Mark, m).status for m in posted} == {"applied"}
-            claims = {ph: [x["worker"] for x in it1.timings["claims"] if x["phase"] == ph] for ph in ("train", "feedback")}
+            claims = {ph: [x["worker"] for x in it1.claims if x["phase"] == ph] for ph in ("train", "feedback")}
             assert len(claims["train"]) == 2 and len(set(claims["train"])) == 2  # a's, then b's
             assert len(claims["feedback"]) == 2 and len(set(claims["feedback"])) == 2  # b's, then c's
             it2 = its.get_iteration(s, rid, 2)
-            assert len([x for x in it2.timings["claims"] if x["phase"] == "train"]) == 1
+            assert len([x for x in it2.claims if x["phase"] == "train"]) == 1
         # no double training: each chunk and the feedback finished exactly once
         assert sorted(_calls(calls)) == [("feedback", 1), ("train", 1), ("train", 2)]
         assert chunk_recovered_s < RECOVERY_TARGET_S and feedback_recovered_s < RECOVERY_TARGET_S
@@ -217,7 +217,7 @@ def test_a_worker_killed_mid_chunk_redoes_at_most_2000_steps(store, tmp_path: Pa
         with factory() as s:
             it1 = its.get_iteration(s, rid, 1)
             assert it1.steps_done == k and it1.status == "awaiting_feedback"
-            assert len([x for x in it1.timings["claims"] if x["phase"] == "train"]) == 2
+            assert len([x for x in it1.claims if x["phase"] == "train"]) == 2
         assert resumed_s < RECOVERY_TARGET_S
         print(f"\nkilled at step {at_kill}, resumed at {meta['resumed_at']}: {redone} steps redone; "
               f"training again {resumed_s:.1f}s after the kill")

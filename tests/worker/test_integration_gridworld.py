@@ -183,7 +183,7 @@ def test_sigkill_mid_chunk_resumes_from_checkpoint(store, tmp_path: Path):
                 assert [r.status for r in rows] == ["done", "done"]
                 # no mark lost
                 assert [(m.id, m.start_step, m.end_step) for m in its.marks_for_iteration(s, rid, 1)] == marks1
-                train_claims = {r.index: [c for c in r.timings["claims"] if c["phase"] == "train"] for r in rows}
+                train_claims = {r.index: [c for c in r.claims if c["phase"] == "train"] for r in rows}
                 # chunk 1 trained once; chunk 2 claimed twice (killed, then resumed by the rescuer)
                 assert len(train_claims[1]) == 1
                 assert [c["worker"].split(":")[0] != "" for c in train_claims[2]] == [True, True]
@@ -224,10 +224,10 @@ def test_two_runs_on_two_workers(any_store, tmp_path: Path):
                 rows = its.list_iterations(s, rid)
                 assert [r.status for r in rows] == ["done", "done"]
                 for r in rows:  # each chunk trained exactly once, by one worker
-                    assert len([c for c in r.timings["claims"] if c["phase"] == "train"]) == 1
+                    assert len([c for c in r.claims if c["phase"] == "train"]) == 1
                     # the feedback learned from the marks its simulated user stored, no more, no fewer
                     assert r.metrics["feedback"]["marks"] == len(its.marks_for_iteration(s, rid, r.index))
-                spans[rid] = [(c["at"], c["worker"]) for r in rows for c in r.timings["claims"]]
+                spans[rid] = [(c["at"], c["worker"]) for r in rows for c in r.claims]
         for rid in ids:
             meta = _checkpoint_meta(art, rid)
             assert {i: m["num_timesteps"] for i, m in meta.items()} == {1: 400, 2: 800}

@@ -133,7 +133,7 @@ def test_retry_then_success(any_store, settings):
     with factory() as s:
         it = its.get_iteration(s, run_id, 1)
         assert it.status == "done" and s.get(Run, run_id).status == "done"
-        claims = [c["phase"] for c in it.timings["claims"]]
+        claims = [c["phase"] for c in it.claims]
         assert claims == ["init", "train", "feedback", "feedback"]
 
 
@@ -213,7 +213,7 @@ def test_recover_finds_abandoned_work(any_store, settings):
     with factory() as s:
         it = its.get_iteration(s, run_id, 1)
         assert it.status == "awaiting_feedback"
-        assert [c["attempt"] for c in it.timings["claims"] if c["phase"] == "train"] == [1, 2]
+        assert [c["attempt"] for c in it.claims if c["phase"] == "train"] == [1, 2]
     assert pipeline.recover(ctx) == []  # waiting for the user is not abandoned
 
 

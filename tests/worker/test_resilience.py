@@ -6,6 +6,7 @@ import socket
 
 import pytest
 
+from iters.store import claims
 from iters.store import iterations as its
 from iters.store import runs as runs_repo
 from iters.store.marks import add_mark
@@ -193,7 +194,7 @@ def test_stopped_run_resumes_where_it_stood(any_store, settings):
         it = its.get_iteration(s, run_id, 1)
         it.status = "training"
         s.commit()
-        assert its.claim_iteration(s, run_id, 1, "train", "busy-worker")
+        assert claims.claim_iteration(s, run_id, 1, "train", "busy-worker")
         runs_repo.stop_run(s, run_id)
         with pytest.raises(runs_repo.RunNotResumable) as e:
             runs_repo.resume_run(s, run_id, stale_after_s=60)

@@ -48,7 +48,7 @@ def test_celery_retry_records_reason_then_succeeds(store, tmp_path: Path):
             _, it = c.wait_for(run["id"], ["awaiting_feedback", "failed"], timeout_s=60, poll_s=0.2)
             assert it is not None and it["status"] == "awaiting_feedback", w.log()[-3000:]
             assert "train attempt 2" in it["last_error"] and "injected train failure" in it["last_error"]
-            claims = [x for x in it["timings"]["claims"] if x["phase"] == "train"]
+            claims = [x for x in it["claims"] if x["phase"] == "train"]
             assert [x["attempt"] for x in claims] == [1, 2, 3]
     finally:
         w.stop()

@@ -938,6 +938,13 @@ export interface components {
                 [key: string]: unknown;
             };
             /**
+             * Claims
+             * @description every claim of a phase by a worker (phase, worker, attempt, at, steps_done; void: not counted)
+             */
+            claims?: {
+                [key: string]: unknown;
+            }[];
+            /**
              * N Marks
              * @default 0
              */

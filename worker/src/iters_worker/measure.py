@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         wall[name] = time.perf_counter() - t0
     with factory() as s:
         it = its.get_iteration(s, run_id, 1)
-        t = {k: v for k, v in it.timings.items() if k not in ("claims", "phases_done")}
+        t = dict(it.timings)
         fb = it.metrics.get("feedback", {})
     tr, fe = t.get("train", {}), t.get("feedback", {})
     store = (tr.get("progress_writes_s", 0) + tr.get("store_summary_s", 0) + tr.get("store_status_s", 0)

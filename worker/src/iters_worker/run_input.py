@@ -9,7 +9,7 @@ from typing import Any
 from sqlalchemy.orm import Session
 
 from iters.core.envs.check import env_kwargs_problem
-from iters.store import iterations as its
+from iters.store import claims
 from iters.store import runs as runs_repo
 from iters.store.models import Run
 
@@ -28,4 +28,4 @@ def stop_unstartable(session: Session, run_id: int, index: int, worker: str, pro
     log.warning("run %s not started: %s", run_id, problem)
     runs_repo.set_run_status(session, run_id, "stopped",
                              error=f"not started: {problem}. Start a new run with other env_kwargs")
-    its.release_claim(session, run_id, index, worker)
+    claims.release_claim(session, run_id, index, worker)

@@ -5,13 +5,13 @@ A claim on (run, iteration, phase) lives in the iteration row (``iters.store.ite
 writes made under it check that this worker still holds it, so a worker declared dead that wakes up
 cannot overwrite its successor's work. Phases: ``init`` (B⁽⁰⁾ + baselines, on iteration 1),
 ``train`` (chunk + summary; iteration in ``training``), ``feedback`` (iteration in ``shaping``).
-Per phase, every claim is logged in ``timings["claims"]``; the attempt count comes from that log
-(claims voided by a resume or by feedback handed back for rejected marks do not count).
+The claim itself and its control state (the claim log, from which the attempt count comes; the
+phases done; the sweep's re-enqueues) are :mod:`iters.store.claims`'.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from datetime import datetime, timedelta, timezone
+from datetime import timedelta, timezone
 from typing import Any, Sequence
 
 from sqlalchemy import select
@@ -19,6 +19,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from iters.core.explanations import MarkSpec, explanation_to_dict
+from iters.store import claims
 from iters.store import iterations as its
 from iters.store import marks as marks_repo
 from iters.store import runs as runs_repo
@@ -54,9 +55,6 @@ def _aware(t: Any) -> Any:
     return t
 
 
-_phases_done = its.phases_done
-
-
 def claim(
     session: Session, run_id: int, index: int, phase: str, worker: str, *,
     stale_after_s: float, max_attempts: int,
@@ -81,34 +79,28 @@ def claim(
     except LookupError:  # deleted since the check above
         session.rollback()
         return ClaimRefused("stopped", f"run {run_id} is missing")
-    if phase in _phases_done(it) or it.status in ("done", "failed"):
+    if phase in claims.phases_done(it) or it.status in ("done", "failed"):
         return ClaimRefused("done", f"iteration {index} is {it.status}; {phase} done")
     if phase == "init" and it.status != "training":
         return ClaimRefused("done", f"iteration {index} is {it.status}")
-    if not its.claim_iteration(session, run_id, index, phase, worker, stale_after_s=stale_after_s):
+    if not claims.claim_iteration(session, run_id, index, phase, worker, stale_after_s=stale_after_s):
         session.expire_all()
         run, it = session.get(Run, run_id), its.get_iteration(session, run_id, index)
         if run is None or run.status in RUN_TERMINAL:
             return ClaimRefused("stopped", f"run {run_id} is {run.status if run else 'missing'}")
-        if it is not None and it.status != its.PHASE_STATUS.get(phase, it.status):
+        if it is not None and it.status != (claims.PHASES[phase].status or it.status):
             return ClaimRefused("done", f"iteration {index} is {it.status}")
         return ClaimRefused("busy", f"held by {it.claimed_by if it else '?'} ({it.claim_phase if it else ''})")
     session.expire_all()
     it = its.get_iteration(session, run_id, index)
     assert it is not None
-    timings = dict(it.timings or {})
-    log = list(timings.get("claims", []))
-    attempt = 1 + sum(1 for c in log if c.get("phase") == phase and not c.get("void"))
-    log.append({"phase": phase, "worker": worker, "attempt": attempt, "at": utcnow().isoformat(),
-                "steps_done": it.steps_done})
-    timings["claims"] = log
-    it.timings = timings
+    attempt = claims.log_claim(it, phase, worker)
     session.commit()
     c = Claim(run_id, index, phase, worker, attempt)
     if attempt > max_attempts:
         msg = f"{phase} gave up after {max_attempts} attempts; last error: {it.last_error or 'worker lost'}"
         its.set_iteration_status(session, run_id, index, "failed", error=msg)
-        its.release_claim(session, run_id, index, worker)
+        claims.release_claim(session, run_id, index, worker)
         return ClaimRefused("failed", msg)
     return c
 
@@ -127,7 +119,7 @@ def ensure_held(session: Session, c: Claim) -> None:
 
 
 def heartbeat(session: Session, c: Claim) -> bool:
-    return its.heartbeat(session, c.run_id, c.index, c.worker)
+    return claims.heartbeat(session, c.run_id, c.index, c.worker)
 
 
 def set_progress(session: Session, c: Claim, steps_done: int, total: int) -> bool:
@@ -158,13 +150,13 @@ def record(session: Session, c: Claim, *, metrics: dict | None = None, timings: 
     if timings:
         t[c.phase] = {**t.get(c.phase, {}), **timings}
     if phase_done:
-        t["phases_done"] = sorted(set(t.get("phases_done", [])) | {c.phase})
+        claims.finish_phase(it, c.phase)
     its.record_metrics(session, c.run_id, c.index, metrics=metrics, timings=t, commit=False)
     if status is not None:
         its.set_iteration_status(session, c.run_id, c.index, status, commit=False)
     session.commit()
     if release:
-        its.release_claim(session, c.run_id, c.index, c.worker)
+        claims.release_claim(session, c.run_id, c.index, c.worker)
 
 
 def release_with_error(session: Session, c: Claim, error: str) -> None:
@@ -173,13 +165,13 @@ def release_with_error(session: Session, c: Claim, error: str) -> None:
     if it is not None and it.claimed_by == c.worker:
         it.last_error = error[:10_000]
         session.commit()
-        its.release_claim(session, c.run_id, c.index, c.worker)
+        claims.release_claim(session, c.run_id, c.index, c.worker)
 
 
 def fail(session: Session, c: Claim, error: str) -> None:
     """The phase gave up: iteration and run ``failed`` with the reason."""
     its.set_iteration_status(session, c.run_id, c.index, "failed", error=error)
-    its.release_claim(session, c.run_id, c.index, c.worker)
+    claims.release_claim(session, c.run_id, c.index, c.worker)
 
 
 def hand_back(session: Session, c: Claim, rejected: dict[int, str]) -> None:
@@ -188,7 +180,7 @@ def hand_back(session: Session, c: Claim, rejected: dict[int, str]) -> None:
     _held(session, c)
     its.hand_back_feedback(session, c.run_id, c.index, rejected, commit=False)
     session.commit()
-    its.release_claim(session, c.run_id, c.index, c.worker)
+    claims.release_claim(session, c.run_id, c.index, c.worker)
 
 
 def simulated_user_id(session: Session) -> int:
@@ -229,7 +221,7 @@ def abandoned_work(session: Session, stale_after_s: float, requeue_after_s: floa
     - unclaimed work that did not move for ``requeue_after_s``: a follow-up task lost between a commit
       and its enqueue (or still waiting behind long chunks in the queue: then the copy is a no-op).
     Each (iteration, task) is re-enqueued at most once per ``requeue_after_s`` and claim (noted by
-    :func:`mark_requeued` in ``timings.requeued``), so busy workers do not collect duplicates while a
+    :func:`mark_requeued` in the iteration's ``requeued``), so busy workers do not collect duplicates while a
     second death in another phase, or of the next claimer, is found at once. Iterations awaiting
     feedback are left alone. The caller marks each item once it was sent.
     """
@@ -254,15 +246,13 @@ def abandoned_work(session: Session, stale_after_s: float, requeue_after_s: floa
                 continue  # a live worker is on it
         elif (_aware(last.updated_at) or now) >= quiet_cut and not send_failed:
             continue
-        step = its.next_step(run, rows)
+        step = claims.next_step(run, rows)
         if step is None:
             if last.status == "done":  # the last iteration is done: the run is finished
                 runs_repo.set_run_status(session, run.id, "done")
             continue
         name, index = step
-        prev = (t.get("requeued") or {}).get(name)
-        if (prev and prev.get("claims") == len(t.get("claims", [])) and not send_failed
-                and datetime.fromisoformat(prev["at"]) >= quiet_cut):
+        if not send_failed and claims.requeued_since_last_claim(last, name, quiet_cut):
             continue
         out.append((name, run.id, index))
     return out
@@ -279,10 +269,6 @@ def mark_requeued(session: Session, name: str, run_id: int) -> None:
             session.commit()
         return
     last = rows[-1]
-    t = dict(last.timings or {})
-    requeued = dict(t.get("requeued") or {})
-    requeued[name] = {"at": utcnow().isoformat(), "claims": len(t.get("claims", []))}
-    t["requeued"] = requeued
-    t.pop("enqueue_failed_at", None)
-    last.timings = t
+    claims.note_requeued(last, name)
+    last.timings = {k: v for k, v in (last.timings or {}).items() if k != "enqueue_failed_at"}
     session.commit()

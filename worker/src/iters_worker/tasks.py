@@ -19,6 +19,7 @@ from celery import Task
 from sqlalchemy.exc import OperationalError
 
 from iters.queue import APPLY_FEEDBACK, DELETE_RUN_FILES, START_RUN, TRAIN_ITERATION, TRAINING_QUEUE
+from iters.store.claims import PHASE_OF_TASK
 from iters_worker import pipeline
 from iters_worker.app import app
 from iters_worker.config import get_worker_settings, worker_id
@@ -26,7 +27,6 @@ from iters_worker.store_ops import ClaimLost
 
 log = logging.getLogger("iters_worker")
 
-TASK_NAMES = {"start_run": START_RUN, "train_iteration": TRAIN_ITERATION, "apply_feedback": APPLY_FEEDBACK}
 
 
 @lru_cache
@@ -61,7 +61,7 @@ def enqueue(follow_ups: list[pipeline.NextTask], note_failures: bool = True) -> 
     unsent: list[pipeline.NextTask] = []
     for name, kwargs in follow_ups:
         try:
-            app.send_task(TASK_NAMES[name], kwargs=kwargs, queue=TRAINING_QUEUE, retry=True,
+            app.send_task(PHASE_OF_TASK[name].queue_task, kwargs=kwargs, queue=TRAINING_QUEUE, retry=True,
                           retry_policy=policy)
         except Exception as exc:  # kombu's OperationalError, a Redis connection error...
             log.error("could not enqueue %s%s (the recovery sweep will): %s", name, kwargs, exc)

@@ -192,6 +192,8 @@ class IterationOut(BaseModel):
     steps_done: int
     metrics: dict[str, Any]
     timings: dict[str, Any]
+    claims: list[dict[str, Any]] = Field(default_factory=list, description="every claim of a phase by a worker "
+                                         "(phase, worker, attempt, at, steps_done; void: not counted)")
     n_marks: int = 0
     attempts: int
     last_error: str | None

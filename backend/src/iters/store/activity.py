@@ -14,6 +14,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from iters.core import activity as phases
+from iters.store.claims import claims_of
 from iters.store.models import RUN_TERMINAL, Iteration, Run, utcnow
 
 
@@ -77,7 +78,7 @@ def run_activity(session: Session, run: Run) -> Activity:
         return Activity("waiting", "waiting for a worker", last.index if last else None, queue_position=pos, busy=busy)
     a = (last.timings or {}).get("activity") or {}
     phase = a.get("phase")
-    claims = [c for c in (last.timings or {}).get("claims", []) if c.get("phase") == last.claim_phase]
+    claims = claims_of(last, last.claim_phase)
     if not phase or (a.get("of"), a.get("claim")) != (last.claim_phase, claims[-1].get("attempt") if claims else None):
         # claimed, nothing reported yet by this claim (what is there is an earlier claim's): starting
         label = {"init": "starting the run", "train": "starting to train", "feedback": "starting to learn from the feedback"}

@@ -52,13 +52,14 @@ def check_branch_point(session: Session, run: Run, index: int) -> Iteration:
 
 
 def _copy_iteration(session: Session, src: Iteration, dst_run: Run, branch_point: bool) -> Iteration:
-    timings = {k: v for k, v in (src.timings or {}).items() if k not in ("claims", "enqueue_failed_at")}
+    timings = {k: v for k, v in (src.timings or {}).items() if k != "enqueue_failed_at"}
     metrics = dict(src.metrics or {})
+    done = list(src.phases_done or [])
     if branch_point:
-        timings["phases_done"] = [p for p in timings.get("phases_done", []) if p != "feedback"]
+        done = [p for p in done if p != "feedback"]
         metrics = {k: v for k, v in metrics.items() if k not in FEEDBACK_METRICS}
     it = Iteration(run_id=dst_run.id, index=src.index, status="awaiting_feedback" if branch_point else src.status,
-                   progress=src.progress, steps_done=src.steps_done, metrics=metrics, timings=timings,
+                   progress=src.progress, steps_done=src.steps_done, metrics=metrics, timings=timings, phases_done=done,
                    summary_version=src.summary_version, attempts=0,
                    submitted_at=None if branch_point else src.submitted_at)
     session.add(it)

@@ -1,4 +1,4 @@
-"""Iterations as the worker drives them: claim, heartbeat, progress, summary, metrics, status.
+"""Iterations as the worker drives them: progress, summary, metrics, status (claims: :mod:`iters.store.claims`).
 
 Worker-facing functions commit by default (``commit=True``) so that a claim or a progress update is
 visible to other processes at once; call them with a short-lived session.
@@ -6,15 +6,14 @@ visible to other processes at once; call them with a short-lived session.
 from __future__ import annotations
 
 import math
-import uuid
 from collections.abc import Sequence
-from datetime import timedelta
 from typing import Any
 
-from sqlalchemy import func, or_, select, update
+from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, selectinload
 
+from iters.store import claims
 from iters.store.models import (
     ITERATION_STATUSES,
     MARK_STATUSES,
@@ -25,13 +24,6 @@ from iters.store.models import (
     TrajectoryRow,
     utcnow,
 )
-
-# A claim for one of these phases needs the iteration to be in the given status.
-PHASE_STATUS = {"train": "training", "feedback": "shaping"}
-# The worker task of each phase, and back.
-PHASE_TASK = {"init": "start_run", "train": "train_iteration", "feedback": "apply_feedback"}
-TASK_PHASE = {task: phase for phase, task in PHASE_TASK.items()}
-
 
 def get_iteration(session: Session, run_id: int, index: int) -> Iteration | None:
     """The iteration ``index`` (1-based) of a run, or None."""
@@ -65,83 +57,6 @@ def ensure_iteration(session: Session, run_id: int, index: int, commit: bool = T
     if commit:
         session.commit()
     return it
-
-
-def claim_iteration(
-    session: Session,
-    run_id: int,
-    index: int,
-    phase: str,
-    worker_id: str,
-    stale_after_s: float = 300.0,
-) -> bool:
-    """Atomically claim (run, iteration, phase) for ``worker_id``; True if this worker now holds it.
-
-    One conditional UPDATE, so two workers never both succeed. It succeeds when the iteration is
-    unclaimed, already held by ``worker_id`` (a redelivered task resumes), claimed for another phase,
-    or held by a worker whose heartbeat is older than ``stale_after_s`` (a dead worker's claim is
-    taken over). For phases ``train``/``feedback`` the iteration must be in status
-    ``training``/``shaping``. The run must not be stopped/done/failed. Increments ``attempts``. Commits.
-    """
-    now = utcnow()
-    cutoff = now - timedelta(seconds=stale_after_s)
-    active_run = select(Run.id).where(Run.id == run_id, Run.status.not_in(RUN_TERMINAL))
-    cond = [
-        Iteration.run_id == run_id,
-        Iteration.index == index,
-        Iteration.run_id.in_(active_run),
-        or_(
-            Iteration.claimed_by.is_(None),
-            Iteration.claimed_by == worker_id,
-            Iteration.claim_phase.is_(None),
-            Iteration.claim_phase != phase,
-            Iteration.heartbeat_at.is_(None),
-            Iteration.heartbeat_at < cutoff,
-        ),
-    ]
-    if phase in PHASE_STATUS:
-        cond.append(Iteration.status == PHASE_STATUS[phase])
-    res = session.execute(
-        update(Iteration)
-        .where(*cond)
-        .values(
-            claim_phase=phase,
-            claimed_by=worker_id,
-            claim_token=uuid.uuid4().hex,
-            claimed_at=now,
-            heartbeat_at=now,
-            attempts=Iteration.attempts + 1,
-            updated_at=now,
-        )
-        .execution_options(synchronize_session=False)
-    )
-    session.commit()
-    return res.rowcount == 1
-
-
-def heartbeat(session: Session, run_id: int, index: int, worker_id: str) -> bool:
-    """Refresh the claim's heartbeat; False if ``worker_id`` no longer holds the claim. Commits."""
-    now = utcnow()
-    res = session.execute(
-        update(Iteration)
-        .where(Iteration.run_id == run_id, Iteration.index == index, Iteration.claimed_by == worker_id)
-        .values(heartbeat_at=now)
-        .execution_options(synchronize_session=False)
-    )
-    session.commit()
-    return res.rowcount == 1
-
-
-def release_claim(session: Session, run_id: int, index: int, worker_id: str) -> bool:
-    """Give up the claim held by ``worker_id`` (end of a phase). Commits."""
-    res = session.execute(
-        update(Iteration)
-        .where(Iteration.run_id == run_id, Iteration.index == index, Iteration.claimed_by == worker_id)
-        .values(claimed_by=None, claim_token=None, claim_phase=None, heartbeat_at=None)
-        .execution_options(synchronize_session=False)
-    )
-    session.commit()
-    return res.rowcount == 1
 
 
 def set_progress(
@@ -435,44 +350,6 @@ def set_mark_status(session: Session, mark_ids: Sequence[int], status: str, reas
         session.commit()
 
 
-def phases_done(it: Iteration) -> list[str]:
-    """The phases of an iteration that completed (``timings.phases_done``)."""
-    return list((it.timings or {}).get("phases_done", []))
-
-
-def restart_attempts(it: Iteration, phase: str) -> None:
-    """Void the claims logged for ``phase`` (``timings.claims``): the next claim is attempt 1 again.
-
-    For a resumed run, and for feedback handed back because of rejected marks: neither is a failed attempt.
-    """
-    t = dict(it.timings or {})
-    t["claims"] = [{**c, "void": True} if c.get("phase") == phase else c for c in t.get("claims", [])]
-    it.timings = t
-
-
-def last_claimed_phase(it: Iteration) -> str | None:
-    """The phase of the latest counted claim of the iteration, if any."""
-    counted = [c for c in (it.timings or {}).get("claims", []) if not c.get("void")]
-    return counted[-1].get("phase") if counted else None
-
-
-def next_step(run: Run, rows: Sequence[Iteration]) -> tuple[str, int] | None:
-    """The phase task a run needs next, from its iterations: ``("start_run", 0)``,
-    ``("train_iteration", i)`` or ``("apply_feedback", i)``; None while it awaits feedback, once its
-    last iteration failed, or when all n iterations are done."""
-    if not rows:
-        return ("start_run", 0)
-    last = rows[-1]
-    if last.status == "training":
-        init_done = "init" in phases_done(rows[0])
-        return ("train_iteration", last.index) if init_done or last.index > 1 else ("start_run", 0)
-    if last.status == "shaping":
-        return ("apply_feedback", last.index)
-    if last.status == "done" and last.index < run.n:
-        return ("train_iteration", last.index + 1)
-    return None
-
-
 def note_enqueue_failed(session: Session, run_id: int, index: int) -> None:
     """A phase task for iteration ``index`` could not be sent (the broker was down): the worker's
     recovery sweep sends it as soon as it can, without waiting for the work to look abandoned. Commits."""
@@ -486,7 +363,7 @@ def hand_back_feedback(session: Session, run_id: int, index: int, rejected: dict
     set_mark_status(session, list(rejected), "rejected", rejected, commit=False)
     it = get_iteration(session, run_id, index)
     if it is not None:
-        restart_attempts(it, "feedback")
+        claims.restart_attempts(it, "feedback")
     set_iteration_status(session, run_id, index, "awaiting_feedback", commit=False)
     if commit:
         session.commit()

@@ -142,10 +142,13 @@ class Iteration(Base):
     timings: Mapped[dict[str, Any]] = mapped_column(default=lambda: {})
     # Bumped whenever the stored trajectories change (summary saved, shaping added): cache key.
     summary_version: Mapped[int] = mapped_column(Integer, default=0)
-    # Worker claim on (run, iteration, phase).
+    # Worker claim on (run, iteration, phase) and the protocol's control state (iters.store.claims): the
+    # log of every claim, the phases that finished, the recovery sweep's re-enqueues by task.
     claim_phase: Mapped[str | None] = mapped_column(String(32), nullable=True)
     claimed_by: Mapped[str | None] = mapped_column(String(200), nullable=True)
-    claim_token: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    claims: Mapped[list[Any]] = mapped_column(default=lambda: [])
+    phases_done: Mapped[list[Any]] = mapped_column(default=lambda: [])
+    requeued: Mapped[dict[str, Any]] = mapped_column(default=lambda: {})
     claimed_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     heartbeat_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     attempts: Mapped[int] = mapped_column(Integer, default=0)

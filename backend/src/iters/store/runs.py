@@ -7,6 +7,7 @@ from typing import Any, Literal
 from sqlalchemy import delete, exists, func, select, update
 from sqlalchemy.orm import Session
 
+from iters.store import claims
 from iters.store.models import RUN_STATUSES, RUN_TERMINAL, Iteration, Run, utcnow
 
 
@@ -175,13 +176,13 @@ def resume_run(session: Session, run_id: int, *, stale_after_s: float = 60.0,
     rows = its.list_iterations(session, run_id)
     now = utcnow()
     if rows and rows[-1].status == "failed":
-        failed = its.last_claimed_phase(rows[-1]) or "train"
+        failed = claims.last_claimed_phase(rows[-1]) or "train"
         rows[-1].status = "shaping" if failed == "feedback" else "training"
-    step = its.next_step(run, rows)
+    step = claims.next_step(run, rows)
     if step is not None and rows:
         name, index = step
         it = its.ensure_iteration(session, run_id, index, commit=False) if index else rows[0]
-        its.restart_attempts(it, its.TASK_PHASE[name])
+        claims.restart_attempts(it, claims.PHASE_OF_TASK[name].name)
         it.updated_at = now
     last = rows[-1].status if rows else None
     run.status = ("queued" if not rows else "awaiting_feedback" if last == "awaiting_feedback"

@@ -21,7 +21,8 @@ from iters.core.explanations import explanation_to_dict
 from iters.core.params import ParamError, RunParams
 from iters.core.params import resolve_params as core_resolve
 from iters.core.spec import TaskSpec
-from iters.queue import APPLY_FEEDBACK, DELETE_RUN_FILES, START_RUN, TRAIN_ITERATION
+from iters.queue import DELETE_RUN_FILES, START_RUN
+from iters.store.claims import PHASE_OF_TASK
 from iters.store import iterations as it_repo
 from iters.store import marks as marks_repo
 from iters.store import runs as runs_repo
@@ -117,7 +118,6 @@ def stop_run(run_id: RunId, session: DbSession, user: UserDep) -> RunOut:
     return run_out(run)
 
 
-PHASE_TASKS = {"start_run": START_RUN, "train_iteration": TRAIN_ITERATION, "apply_feedback": APPLY_FEEDBACK}
 
 
 @router.post("/runs/{run_id}/resume", response_model=RunOut, responses=responses(409))
@@ -139,7 +139,7 @@ def resume_run(run_id: RunId, state: State, session: DbSession, user: UserDep) -
         name, index = step
         kwargs = {"run_id": run.id} if name == "start_run" else {"run_id": run.id, "iteration": index}
         try:
-            state.queue.enqueue(PHASE_TASKS[name], **kwargs)
+            state.queue.enqueue(PHASE_OF_TASK[name].queue_task, **kwargs)
         except Exception:  # the run stays resumed: the worker's recovery sweep sends the task later
             log.exception("enqueue %s after resuming run %s failed", name, run.id)
             if index:

@@ -13,23 +13,19 @@ from __future__ import annotations
 import sqlalchemy as sa
 from alembic import op
 
+from iters.store.migrations.batch import batch_kwargs
+
 revision = '0004'
 down_revision = '0003'
 branch_labels = None
 depends_on = None
 
 
-def _batch() -> dict:
-    if op.get_bind().dialect.name == "sqlite":  # the rebuilt table must keep AUTOINCREMENT (migration 0002)
-        return {"table_kwargs": {"sqlite_autoincrement": True}}
-    return {}
-
-
 def upgrade() -> None:
-    with op.batch_alter_table("runs", **_batch()) as batch:
+    with op.batch_alter_table("runs", **batch_kwargs()) as batch:
         batch.add_column(sa.Column("simulated_user", sa.String(100), nullable=False, server_default="default"))
 
 
 def downgrade() -> None:
-    with op.batch_alter_table("runs", **_batch()) as batch:
+    with op.batch_alter_table("runs", **batch_kwargs()) as batch:
         batch.drop_column("simulated_user")

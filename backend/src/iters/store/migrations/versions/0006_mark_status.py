@@ -13,20 +13,16 @@ from __future__ import annotations
 import sqlalchemy as sa
 from alembic import op
 
+from iters.store.migrations.batch import batch_kwargs
+
 revision = '0006'
 down_revision = '0005'
 branch_labels = None
 depends_on = None
 
 
-def _batch() -> dict:
-    if op.get_bind().dialect.name == "sqlite":  # the rebuilt table must keep AUTOINCREMENT (migration 0002)
-        return {"table_kwargs": {"sqlite_autoincrement": True}}
-    return {}
-
-
 def upgrade() -> None:
-    with op.batch_alter_table("marks", **_batch()) as batch:
+    with op.batch_alter_table("marks", **batch_kwargs()) as batch:
         batch.add_column(sa.Column("status", sa.String(16), nullable=False, server_default="pending"))
         batch.add_column(sa.Column("reason", sa.Text(), nullable=True))
     op.execute("UPDATE marks SET status = 'applied' WHERE iteration_id IN "
@@ -34,6 +30,6 @@ def upgrade() -> None:
 
 
 def downgrade() -> None:
-    with op.batch_alter_table("marks", **_batch()) as batch:
+    with op.batch_alter_table("marks", **batch_kwargs()) as batch:
         batch.drop_column("reason")
         batch.drop_column("status")

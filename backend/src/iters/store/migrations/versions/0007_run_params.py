@@ -18,6 +18,8 @@ import json
 
 import sqlalchemy as sa
 from alembic import op
+
+from iters.store.migrations.batch import batch_kwargs
 from sqlalchemy.dialects import postgresql
 
 revision = '0007'
@@ -41,12 +43,6 @@ ENV_VALUES = {
 OTHER_ENV = {"b0_episodes": 100, "b0_policy": "random", "rule_scope": "marked", "noise_std": 0.001, "n_envs": 1}
 
 
-def _batch() -> dict:
-    if op.get_bind().dialect.name == "sqlite":  # the rebuilt table must keep AUTOINCREMENT (migration 0002)
-        return {"table_kwargs": {"sqlite_autoincrement": True}}
-    return {}
-
-
 def _json(value: object) -> object:
     return json.loads(value) if isinstance(value, str) else value
 
@@ -59,7 +55,7 @@ def params_of(row: sa.Row) -> dict:
 
 
 def upgrade() -> None:
-    with op.batch_alter_table("runs", **_batch()) as batch:
+    with op.batch_alter_table("runs", **batch_kwargs()) as batch:
         batch.add_column(sa.Column("params", JSON, nullable=True))
     bind = op.get_bind()
     runs = sa.table("runs", sa.column("id", sa.Integer), sa.column("params", JSON))
@@ -67,10 +63,10 @@ def upgrade() -> None:
                                 "FROM runs")).all()
     for row in rows:
         bind.execute(runs.update().where(runs.c.id == row.id).values(params=params_of(row)))
-    with op.batch_alter_table("runs", **_batch()) as batch:
+    with op.batch_alter_table("runs", **batch_kwargs()) as batch:
         batch.alter_column("params", existing_type=JSON, nullable=False)
 
 
 def downgrade() -> None:
-    with op.batch_alter_table("runs", **_batch()) as batch:
+    with op.batch_alter_table("runs", **batch_kwargs()) as batch:
         batch.drop_column("params")

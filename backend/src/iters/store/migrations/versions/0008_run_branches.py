@@ -14,20 +14,16 @@ from __future__ import annotations
 import sqlalchemy as sa
 from alembic import op
 
+from iters.store.migrations.batch import batch_kwargs
+
 revision = '0008'
 down_revision = '0007'
 branch_labels = None
 depends_on = None
 
 
-def _batch() -> dict:
-    if op.get_bind().dialect.name == "sqlite":  # the rebuilt table must keep AUTOINCREMENT (migration 0002)
-        return {"table_kwargs": {"sqlite_autoincrement": True}}
-    return {}
-
-
 def upgrade() -> None:
-    with op.batch_alter_table("runs", **_batch()) as batch:
+    with op.batch_alter_table("runs", **batch_kwargs()) as batch:
         batch.add_column(sa.Column("parent_run_id", sa.Integer(), nullable=True))
         batch.add_column(sa.Column("forked_from_iteration", sa.Integer(), nullable=True))
         batch.add_column(sa.Column("branch_kind", sa.String(16), nullable=True))
@@ -37,7 +33,7 @@ def upgrade() -> None:
 
 
 def downgrade() -> None:
-    with op.batch_alter_table("runs", **_batch()) as batch:
+    with op.batch_alter_table("runs", **batch_kwargs()) as batch:
         batch.drop_index("ix_runs_parent_run_id")
         batch.drop_constraint("fk_runs_parent_run_id_runs", type_="foreignkey")
         batch.drop_column("branch_kind")
