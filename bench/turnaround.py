@@ -110,7 +110,7 @@ def wait_iteration(client: Any, run_id: int, i: int, until: str, timeout_s: floa
 def drive(client: Any, env: str, params: dict[str, Any], timeout_s: float) -> dict[str, Any]:
     """One run played by the env's simulated user over REST; per-submit timings, each with a plain chunk
     timed just before the submit."""
-    from iters.client.simulate import trajectory_from_api
+    from iters.core.trajectory_record import trajectory_from_record
     from iters.core.envs.registry import get_task
     from iters.core.explanations import explanation_to_dict
 
@@ -125,7 +125,7 @@ def drive(client: Any, env: str, params: dict[str, Any], timeout_s: float) -> di
     first_review_s = time.monotonic() - t_start
     for i in range(1, n + 1):
         trajs_json = client.trajectories(run_id, i)
-        trajs = [trajectory_from_api(t, names) for t in trajs_json]
+        trajs = [trajectory_from_record(t, names) for t in trajs_json]
         marks = user(trajs, l)
         for mk in marks:
             client.add_mark(run_id, i, int(trajs_json[mk.trajectory]["id"]), mk.start_step, mk.end_step,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from api_support import World
 
-from iters.client.simulate import trajectory_from_api
+from iters.core.trajectory_record import trajectory_from_record
 from iters.core.augment import augment_marks
 from iters.core.buffer import FeedbackBuffer
 from iters.core.encoding import WindowCodec
@@ -67,7 +67,7 @@ def test_preview_shows_the_windows_and_the_recount_the_worker_makes(pworld: Worl
     assert len({tuple(w["steps"][0]["features"].values()) for w in out["sample"]}) > 1  # the rest is random
     # Algorithm 1 as the worker runs it on the same buffer: the same re-count, the same M_A
     codec = WindowCodec(get_task("gridworld"), L_RUN)
-    t = trajectory_from_api(traj, codec.feature_names)
+    t = trajectory_from_record(traj, codec.feature_names)
     aug = augment_marks([(t, 2, 3, explanation_from_dict({"kind": "action"}))], codec, 50, np.random.default_rng(0))
     stats = buf.add_iteration(aug)
     assert out["buffer"] == {"buffer_size": 300, "matched": stats["matched_per_mark"][0],

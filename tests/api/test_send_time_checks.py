@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from api_support import World, inventory_summary
 
-from iters.client.simulate import trajectory_from_api
+from iters.core.trajectory_record import trajectory_from_record
 from iters.core.augment import MarkRejected, augment_mark
 from iters.core.encoding import WindowCodec
 from iters.core.envs.registry import get_task
@@ -49,7 +49,7 @@ def test_the_api_and_the_worker_agree_on_which_rule_marks_hold(world: World) -> 
     """The worker's augmentation rejects exactly the marks the API answers 422 for."""
     run_id, traj = _inventory(world)
     task = get_task("inventory")
-    t = trajectory_from_api(traj, task.feature_names)
+    t = trajectory_from_record(traj, task.feature_names)
     codec = WindowCodec(task, 7)
     rule = "COUNT(action > 0) >= 4"  # steps 0–6 and 1–7 have 3 orders
     for start in range(0, 9):

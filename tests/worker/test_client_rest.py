@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from iters.client.rest import ApiError, ItersClient
-from iters.client.simulate import trajectory_from_api
+from iters.core.trajectory_record import trajectory_from_record
 
 
 def client_with(handler) -> ItersClient:
@@ -49,7 +49,7 @@ def test_4xx_message_is_kept():
     assert e.value.status_code == 409
 
 
-def test_trajectory_from_api_roundtrip():
+def test_trajectory_from_record_roundtrip():
     names = ["agent_x", "agent_y"]
     js = {"id": 3, "rank": 0,
           "steps": [{"features": {"agent_x": 1, "agent_y": 2}, "action": 1, "env_reward": 0.0,
@@ -57,7 +57,7 @@ def test_trajectory_from_api_roundtrip():
                     {"features": {"agent_x": 1, "agent_y": 3}, "action": 0, "env_reward": -1.0,
                      "true_reward": -1.0, "train_reward": -1.0, "frame": None}],
           "final": {"features": {"agent_x": 2, "agent_y": 3}, "frame": None}}
-    t = trajectory_from_api(js, names)
+    t = trajectory_from_record(js, names)
     assert t.states.shape == (3, 2) and t.states.dtype == np.float32
     assert t.states[-1].tolist() == [2.0, 3.0] and t.actions.tolist() == [1, 0]
     assert np.isnan(t.true_rewards[0]) and t.train_rewards.tolist() == [-0.5, -1.0]

@@ -29,6 +29,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from iters.core.augment import MarkRejected
 from iters.core.marks import marks_on
 from iters.core.spec import MarkSpec, Trajectory
+from iters.core.trajectory_record import trajectory_from_record
 from iters.store import baselines as baselines_repo
 from iters.store import iterations as its
 from iters.store import runs as runs_repo
@@ -481,11 +482,8 @@ def _shaping_in_force(ctx: Context, cfg: Any, i: int, trajs: Sequence[Trajectory
 
 def row_to_trajectory(row: Any, feature_names: Sequence[str]) -> Trajectory:
     """A stored TrajectoryRow back to spec.Trajectory (what the user saw is what is learned from)."""
-    from iters.client.simulate import trajectory_from_api
-
-    t = trajectory_from_api({"id": row.id, "rank": row.rank, "steps": row.steps, "final": row.final},
-                            feature_names)
-    return t
+    return trajectory_from_record({"id": row.id, "rank": row.rank, "steps": row.steps, "final": row.final},
+                                  feature_names)
 
 
 def _jsonable(d: Any) -> Any:

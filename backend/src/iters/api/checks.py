@@ -33,9 +33,9 @@ def rule_mark_problem(task: TaskSpec, l: int, trajectory_id: int, steps: list[An
     """Why the worker could not learn from a rule mark on steps start..end of a stored trajectory.
 
     Runs :func:`iters.core.augment.check_mark` on the trajectory rebuilt as the worker rebuilds it
-    (``trajectory_from_api``), in the run's rule scope (None: the environment's).
+    (``trajectory_from_record``), in the run's rule scope (None: the environment's).
     """
-    from iters.client.simulate import trajectory_from_api
+    from iters.core.trajectory_record import trajectory_from_record
     from iters.core.augment import MarkRejected, check_mark
     from iters.core.encoding import WindowCodec
     from iters.core.explanations import RuleExplanation
@@ -43,7 +43,7 @@ def rule_mark_problem(task: TaskSpec, l: int, trajectory_id: int, steps: list[An
     from iters.core.rules.evaluate import condition_values
 
     try:
-        traj = trajectory_from_api({"steps": steps, "final": final}, task.feature_names)
+        traj = trajectory_from_record({"steps": steps, "final": final}, task.feature_names)
     except (TypeError, ValueError, KeyError):  # e.g. an undefined feature value: the worker decides
         log.warning("trajectory %s: cannot rebuild it to check a rule mark", trajectory_id, exc_info=True)
         return None

@@ -35,17 +35,6 @@ class Feature:
     kind: str
 
 
-def _items(payload: Any) -> list[dict[str, Any]]:
-    """A list endpoint's items, whether the API answers a bare list or a page ``{"items": [...]}``."""
-    if isinstance(payload, list):
-        return payload
-    if isinstance(payload, dict):
-        for key in ("items", "data", "results"):
-            if isinstance(payload.get(key), list):
-                return payload[key]
-    raise ValueError(f"not a list answer: {str(payload)[:200]}")
-
-
 class ItersClient:
     """Typed access to runs, iterations, trajectories and marks of an ITERS Studio server."""
 
@@ -108,7 +97,7 @@ class ItersClient:
 
     # ---- environments and runs -------------------------------------------------------------
     def envs(self) -> list[dict[str, Any]]:
-        return _items(self.request("GET", "/envs"))
+        return self.request("GET", "/envs")
 
     def env(self, name: str) -> dict[str, Any]:
         for e in self.envs():
@@ -121,7 +110,7 @@ class ItersClient:
         return self.request("POST", "/runs", json={"env": env, **params}, idempotent=False)
 
     def runs(self) -> list[dict[str, Any]]:
-        return _items(self.request("GET", "/runs"))
+        return self.request("GET", "/runs")["items"]
 
     def run(self, run_id: int) -> dict[str, Any]:
         return self.request("GET", f"/runs/{run_id}")
@@ -139,16 +128,16 @@ class ItersClient:
 
     # ---- iterations ------------------------------------------------------------------------
     def iterations(self, run_id: int) -> list[dict[str, Any]]:
-        return _items(self.request("GET", f"/runs/{run_id}/iterations"))
+        return self.request("GET", f"/runs/{run_id}/iterations")["items"]
 
     def iteration(self, run_id: int, i: int) -> dict[str, Any]:
         return self.request("GET", f"/runs/{run_id}/iterations/{i}")
 
     def trajectories(self, run_id: int, i: int) -> list[dict[str, Any]]:
-        return _items(self.request("GET", f"/runs/{run_id}/iterations/{i}/trajectories"))
+        return self.request("GET", f"/runs/{run_id}/iterations/{i}/trajectories")["items"]
 
     def marks(self, run_id: int, i: int) -> list[dict[str, Any]]:
-        return _items(self.request("GET", f"/runs/{run_id}/iterations/{i}/marks"))
+        return self.request("GET", f"/runs/{run_id}/iterations/{i}/marks")["items"]
 
     def add_mark(
         self, run_id: int, i: int, trajectory: int, start_step: int, end_step: int,

@@ -1,8 +1,9 @@
 """``iters simulate``: play an environment's built-in simulated user against a run, over REST only.
 
 For every iteration the run reaches: wait until its summary awaits feedback, fetch the trajectories,
-turn them back into :class:`iters.core.spec.Trajectory`, ask the task's simulated user for marks,
-post them with their explanations, submit, and repeat until the run is done (or stopped/failed).
+turn them back into :class:`iters.core.spec.Trajectory` (:mod:`iters.core.trajectory_record`), ask
+the task's simulated user for marks, post them with their explanations, submit, and repeat until the
+run is done (or stopped/failed).
 Restartable: marks already posted by this client for an iteration are not posted again.
 """
 from __future__ import annotations
@@ -13,44 +14,14 @@ import sys
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
-import numpy as np
-
 from iters.client.rest import ItersClient
 from iters.core.explanations import explanation_to_dict
 from iters.core.spec import MarkSpec, Trajectory
+from iters.core.trajectory_record import trajectory_from_record
 
 log = logging.getLogger("iters.simulate")
 
 UserFn = Callable[[Sequence[Trajectory], int], list[MarkSpec]]
-
-
-def _feature_vector(features: Any, names: Sequence[str]) -> list[float]:
-    if isinstance(features, dict):
-        return [float(features[n]) for n in names]
-    return [float(v) for v in features]
-
-
-def _num(v: Any) -> float:
-    return float("nan") if v is None else float(v)
-
-
-def trajectory_from_api(t: dict[str, Any], feature_names: Sequence[str]) -> Trajectory:
-    """Rebuild a spec.Trajectory from ``GET .../trajectories`` JSON (steps + final state)."""
-    steps = t.get("steps") or []
-    final = t.get("final") or {}
-    states = [_feature_vector(s["features"], feature_names) for s in steps]
-    states.append(_feature_vector(final.get("features", {}), feature_names) if final
-                  else states[-1] if states else [0.0] * len(feature_names))
-    frames = [s.get("frame") or {} for s in steps] + [final.get("frame") or {}]
-    return Trajectory(
-        states=np.asarray(states, dtype=np.float32).reshape(len(states), len(feature_names)),
-        actions=np.asarray([int(s["action"]) for s in steps], dtype=np.int64),
-        env_rewards=np.asarray([_num(s.get("env_reward")) for s in steps], dtype=np.float64),
-        true_rewards=np.asarray([_num(s.get("true_reward")) for s in steps], dtype=np.float64),
-        train_rewards=np.asarray([_num(s.get("train_reward")) for s in steps], dtype=np.float64),
-        frames=frames,
-        info={"id": t.get("id"), "rank": t.get("rank")},
-    )
 
 
 @dataclass
@@ -75,7 +46,7 @@ def simulate_run(
     run = client.run(run_id)
     env = client.env(run["env"])
     names = [f["name"] for f in env["features"]]
-    l = int(run.get("l") or run.get("params", {}).get("l"))  # noqa: E741
+    l = int(run["l"])  # noqa: E741
     if user is None:
         from iters.core.envs.registry import get_task
 
@@ -92,9 +63,9 @@ def simulate_run(
             break
         i = int(it["index"])
         rows = client.trajectories(run_id, i)
-        trajs = [trajectory_from_api(t, names) for t in rows]
+        trajs = [trajectory_from_record(t, names) for t in rows]
         posted = 0
-        if not _already_marked(client, run_id, i):
+        if not client.marks(run_id, i):
             for mk in user(trajs, l):
                 client.add_mark(run_id, i, int(rows[mk.trajectory]["id"]), mk.start_step, mk.end_step,
                                 explanation_to_dict(mk.explanation))
@@ -106,13 +77,6 @@ def simulate_run(
         done_upto = i
     result.final_status = str(client.run(run_id).get("status"))
     return result
-
-
-def _already_marked(client: ItersClient, run_id: int, i: int) -> bool:
-    try:
-        return bool(client.marks(run_id, i))
-    except Exception:  # an API without GET marks: post anyway
-        return False
 
 
 def _cmd(args: argparse.Namespace) -> int:

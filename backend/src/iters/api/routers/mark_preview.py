@@ -40,7 +40,7 @@ def preview_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, se
 
     The same checks as adding the mark (422 saying what to fix); 409 unless the iteration awaits feedback.
     """
-    from iters.client.simulate import trajectory_from_api
+    from iters.core.trajectory_record import trajectory_from_record
     from iters.core.augment import MarkRejected
     from iters.core.augment_preview import buffer_effect, preview_mark as augment_preview
     from iters.core.encoding import WindowCodec
@@ -64,7 +64,7 @@ def preview_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, se
     expl = body.explanation
     scope = str(params.get("rule_scope") or task.defaults.get("rule_scope", "marked"))
     try:
-        t = trajectory_from_api({"steps": row[0] or [], "final": row[1] or {}}, task.feature_names)
+        t = trajectory_from_record({"steps": row[0] or [], "final": row[1] or {}}, task.feature_names)
         aug, sample = augment_preview(t.states, t.actions, body.start_step, body.end_step, expl, codec, run.p,
                                       float(params.get("noise_std", 0.001)), scope, tuple(task.actions))
     except (MarkRejected, RuleError) as exc:
