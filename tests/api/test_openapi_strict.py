@@ -1,11 +1,15 @@
 """The OpenAPI schema is as strict as the server: what it allows, the server takes (no NUL in text,
-registered env names only, a validate body with its context), and the Idempotency-Key header is in it."""
+registered env names only (the committed schema names the built-in ones), a validate body with its context), and the Idempotency-Key header is in it."""
 from __future__ import annotations
 
 import re
 
+from api_support import RecordingQueue
+
+from iters.api.app import create_app
 from iters.api.openapi import schema
-from iters.core.envs.registry import task_names
+from iters.core.envs.registry import BUILTIN_TASKS, task_names
+from iters.settings import Settings
 
 DOC = schema()
 SCHEMAS = DOC["components"]["schemas"]
@@ -31,12 +35,21 @@ def test_request_strings_the_server_rejects_nul_in_say_so() -> None:
             assert "pattern" in s and re.fullmatch(s["pattern"], "abc") and not re.search(s["pattern"], "a\x00b"), where
 
 
-def test_env_names_are_an_enum_of_the_registered_envs() -> None:
+def _env_enums(schemas: dict) -> list[set[str]]:
+    env = schemas["RuleValidateIn"]["properties"]["env"]
+    return [set(schemas["RunCreate"]["properties"]["env"]["enum"])] + \
+        [set(s["enum"]) for s in env.get("anyOf", [env]) if s.get("type") == "string"]
+
+
+def test_env_names_are_an_enum_of_the_built_in_envs() -> None:
+    """The committed schema (the client's) names the package's own environments, whatever is installed."""
+    assert _env_enums(SCHEMAS) == [set(BUILTIN_TASKS)] * 2
+
+
+def test_a_servers_own_schema_names_its_plug_ins_too() -> None:
+    app = create_app(Settings(database_url="sqlite://"), queue=RecordingQueue())
     names = set(task_names())
-    assert set(SCHEMAS["RunCreate"]["properties"]["env"]["enum"]) == names
-    env = SCHEMAS["RuleValidateIn"]["properties"]["env"]
-    enums = [s.get("enum") for s in env.get("anyOf", [env]) if s.get("type") == "string"]
-    assert enums and set(enums[0]) == names
+    assert "mountaincar" in names and _env_enums(app.openapi()["components"]["schemas"]) == [names] * 2
 
 
 def test_a_validate_body_needs_env_run_or_trajectory() -> None:

@@ -112,7 +112,7 @@ def test_the_mountaincar_user_marks_rocking_back_and_forth() -> None:
 
     steady, rocking = traj([2, 2, 2, 0, 0, 0, 1, 2]), traj([2, 2, 0, 2, 0, 2, 2, 1])
     marks = rocking_user([steady, rocking], l=4)
-    assert [(m.trajectory, m.start, m.end, type(m.explanation).__name__) for m in marks] == \
+    assert [(m.trajectory, m.start_step, m.end_step, type(m.explanation).__name__) for m in marks] == \
         [(1, 1, 4, "ActionExplanation")]
     assert metrics(rocking)["rocking"] == pytest.approx(4 / 7) and metrics(steady)["rocking"] == pytest.approx(1 / 7)
 
