@@ -97,7 +97,7 @@ def test_a_nul_byte_in_a_ui_path_is_404_not_500(tmp_path: Path) -> None:
 
 # ---- strict types ----------------------------------------------------------------------------
 @pytest.mark.parametrize("field, value", [
-    ("k", "1000"), ("k", True), ("n", "3"), ("m", False), ("l", 4.0), ("seed", "1"), ("lmbda", True),
+    ("k", "1000"), ("k", True), ("n", "3"), ("m", False), ("l", 4.5), ("seed", "1"), ("lmbda", True),
     ("lmbda", "0.5"), ("auto", 1), ("auto", "true"), ("evaluate_baselines", 0),
 ])
 def test_run_parameters_are_strictly_typed(world: World, field: str, value: object) -> None:

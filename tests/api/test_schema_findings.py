@@ -66,3 +66,12 @@ def test_dqn_overrides_are_typed_in_the_schema_as_the_server_checks_them(world: 
     for bad in ({"batch_size": 0}, {"nope": 1}, {"policy_kwargs": {}}):  # {} was a KeyError (500)
         r = world.client.post(f"{API}/runs", json={**body, "dqn": bad})
         assert r.status_code == 422 and r.json()["field"].startswith("dqn"), (bad, r.text)
+
+
+def test_run_parameters_sent_as_floats_without_fraction_are_integers(world: World) -> None:
+    r = world.client.post(f"{API}/runs", json={"env": "gridworld", "k": 100.0, "m": 2.0, "lmbda": 1.0})
+    assert r.status_code == 201, r.text
+    assert (r.json()["k"], r.json()["m"], r.json()["lmbda"]) == (100, 2, 1.0)
+    for bad in (2.5, "2", True):
+        r = world.client.post(f"{API}/runs", json={"env": "gridworld", "k": 100, "m": bad})
+        assert r.status_code == 422 and r.json()["field"] == "m", (bad, r.text)

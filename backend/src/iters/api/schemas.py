@@ -2,9 +2,9 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any, Generic, Literal, TypeVar
+from typing import Annotated, Any, Generic, Literal, TypeVar, get_args
 
-from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, field_validator, ValidationInfo
 
 from iters.core.explanations import MAX_STEP, Explanation
 from iters.core.params import RunParams
@@ -135,6 +135,16 @@ class RunCreate(RunParams):
                                                 "(GET /envs lists them)")
     auto: bool = Field(False, description="answer with the built-in simulated user inside the worker")
     evaluate_baselines: bool = Field(False, description="also train/evaluate M_env and M_true")
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _integral_ints(cls, value: Any, info: ValidationInfo) -> Any:
+        """An integer parameter sent as 3.0 is 3 (as JsonInt); 3.5, "3" and true stay errors."""
+        if isinstance(value, float) and value.is_integer() and info.field_name is not None:
+            annotation = cls.model_fields[info.field_name].annotation
+            if annotation is int or int in get_args(annotation):
+                return int(value)
+        return value
 
 
 class RunOut(BaseModel):
