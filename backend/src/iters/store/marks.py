@@ -5,12 +5,66 @@ The API checks the rules of the game before calling these, under a row lock on t
 """
 from __future__ import annotations
 
-from typing import Any
+from datetime import datetime
+from typing import Any, NamedTuple
 
-from sqlalchemy import func, select
+from sqlalchemy import and_, bindparam, func, insert, select
 from sqlalchemy.orm import Session
 
-from iters.store.models import Iteration, Mark, TrajectoryRow, User
+from iters.store.models import Iteration, Mark, Run, TrajectoryRow, User
+
+
+class MarkContext(NamedTuple):
+    """What adding a mark checks, read in one query: the run, its iteration, the named trajectory if it
+    belongs to that iteration (else None) and the iteration's number of marks."""
+
+    run_id: int
+    run_status: str
+    l: int  # noqa: E741
+    env: str
+    iteration_id: int
+    iteration_status: str
+    trajectory_id: int | None
+    trajectory_rank: int | None
+    trajectory_length: int | None
+    marks: int
+
+
+# Built once (the API's hot path): the iteration row-locked against a concurrent submit.
+_MARK_COUNT = (select(func.count()).select_from(Mark).where(Mark.iteration_id == Iteration.id)
+               .correlate(Iteration).scalar_subquery())
+_MARK_CONTEXT = (
+    select(Run.id.label("run_id"), Run.status.label("run_status"), Run.l, Run.env,
+           Iteration.id.label("iteration_id"), Iteration.status.label("iteration_status"),
+           TrajectoryRow.id.label("trajectory_id"), TrajectoryRow.rank.label("trajectory_rank"),
+           TrajectoryRow.length.label("trajectory_length"), _MARK_COUNT.label("marks"))
+    .join(Iteration, Iteration.run_id == Run.id)
+    .outerjoin(TrajectoryRow, and_(TrajectoryRow.iteration_id == Iteration.id,
+                                   TrajectoryRow.id == bindparam("trajectory_id")))
+    .where(Run.id == bindparam("run_id"), Run.owner_id == bindparam("owner_id"),
+           Iteration.index == bindparam("index"))
+    .with_for_update(of=Iteration)
+)
+_MARK_INSERT = insert(Mark).returning(Mark.id, Mark.created_at, Mark.updated_at)
+
+
+def mark_context(session: Session, run_id: int, owner_id: int, index: int, trajectory_id: int) -> MarkContext | None:
+    """The :class:`MarkContext` of a mark on ``owner_id``'s run ``run_id``, iteration ``index`` (None if
+    there is no such iteration of theirs); locks the iteration row until the transaction ends."""
+    row = session.connection().execute(_MARK_CONTEXT, {"run_id": run_id, "owner_id": owner_id, "index": index,
+                                                       "trajectory_id": trajectory_id}).first()
+    return None if row is None else MarkContext(**row._mapping)
+
+
+def insert_mark(session: Session, *, iteration_id: int, trajectory_id: int, start_step: int, end_step: int,
+                explanation: dict[str, Any], author_id: int | None, idempotency_key: str | None = None,
+                idempotency_hash: str | None = None) -> tuple[int, datetime, datetime]:
+    """Insert a mark (already validated) with one INSERT ... RETURNING: its id, created_at, updated_at."""
+    mark_id, created, updated = session.connection().execute(_MARK_INSERT, {
+        "iteration_id": iteration_id, "trajectory_id": trajectory_id, "start_step": start_step,
+        "end_step": end_step, "explanation": explanation, "author_id": author_id,
+        "idempotency_key": idempotency_key, "idempotency_hash": idempotency_hash}).one()
+    return int(mark_id), created, updated
 
 
 def add_mark(

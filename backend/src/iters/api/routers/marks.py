@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Header, Response
-from sqlalchemy import and_, bindparam, func, insert, select
+from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -136,23 +136,6 @@ def list_marks(run_id: RunId, index: IterIndex, session: ReadSession, user: User
     return MarkList(items=items, total=len(items))
 
 
-# Built once (hot path): the run, its iteration (row-locked against a concurrent submit), its number
-# of marks and the named trajectory if it belongs to that iteration; then INSERT ... RETURNING.
-_MARK_COUNT = (select(func.count()).select_from(Mark).where(Mark.iteration_id == Iteration.id)
-               .correlate(Iteration).scalar_subquery())
-_MARK_CONTEXT = (
-    select(Run.id, Run.status, Run.l, Run.env, Iteration.id, Iteration.status,
-           TrajectoryRow.id, TrajectoryRow.rank, TrajectoryRow.length, _MARK_COUNT)
-    .join(Iteration, Iteration.run_id == Run.id)
-    .outerjoin(TrajectoryRow, and_(TrajectoryRow.iteration_id == Iteration.id,
-                                   TrajectoryRow.id == bindparam("trajectory_id")))
-    .where(Run.id == bindparam("run_id"), Run.owner_id == bindparam("owner_id"),
-           Iteration.index == bindparam("index"))
-    .with_for_update(of=Iteration)
-)
-_MARK_INSERT = insert(Mark).returning(Mark.id, Mark.created_at, Mark.updated_at)
-
-
 # Typed ``str`` (not ``str | None``): the schema of a header that may be left out is a plain string.
 IdempotencyKey = Annotated[str, Header(
     alias="Idempotency-Key", min_length=1, max_length=200, pattern=r"^[\x21-\x7e]+$",
@@ -171,14 +154,12 @@ def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, sessio
     ``Idempotency-Key``, a repeat of the request answers the mark it made (as it is now), also after
     the submit; the same key with another body is a 422.
     """
-    conn = session.connection()
-    row = conn.execute(_MARK_CONTEXT, {"run_id": run_id, "owner_id": user.id, "index": index,
-                                       "trajectory_id": body.trajectory_id}).first()
-    if row is None:
+    ctx = marks_repo.mark_context(session, run_id, user.id, index, body.trajectory_id)
+    if ctx is None:
         owned_iteration(session, run_id, index, user.id)
         raise not_found(f"iteration {index} of run {run_id}")  # pragma: no cover - raised above
-    run = RunRef(int(row[0]), row[1], int(row[2]), row[3])
-    it = IterRef(int(row[4]), row[5], index)
+    run = RunRef(ctx.run_id, ctx.run_status, ctx.l, ctx.env)
+    it = IterRef(ctx.iteration_id, ctx.iteration_status, index)
     digest = _body_digest(body) if idempotency_key is not None else None
     if idempotency_key is not None:
         replay = _replay(session, it, index, idempotency_key, digest, response)
@@ -186,22 +167,22 @@ def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, sessio
             return replay
     _require_open(run, it)
     limit = state.settings.max_marks_per_iteration
-    if int(row[9]) >= limit:
-        raise conflict(f"iteration {index} already has {int(row[9])} marks, and one iteration takes at most "
+    if ctx.marks >= limit:
+        raise conflict(f"iteration {index} already has {ctx.marks} marks, and one iteration takes at most "
                        f"{limit}: edit or delete marks, or submit the feedback")
-    if row[6] is None:
+    if ctx.trajectory_id is None:
         _trajectory(session, it, body.trajectory_id)  # raises the 422 listing the valid ids
-    traj = TrajectoryRef(int(row[6]), int(row[7]), int(row[8]))
+    traj = TrajectoryRef(ctx.trajectory_id, int(ctx.trajectory_rank), int(ctx.trajectory_length))
     check_range(run, traj, body.start_step, body.end_step)
     explanation = explanation_to_dict(body.explanation)
     task = state.catalog.get_task(run.env)
     check_explanation(task, explanation)
     check_rule_holds(session, task, run.id, run.l, traj.id, body.start_step, body.end_step, explanation)
     try:
-        mark_id, created, updated = conn.execute(_MARK_INSERT, {
-            "iteration_id": it.id, "trajectory_id": traj.id, "start_step": body.start_step,
-            "end_step": body.end_step, "explanation": explanation, "author_id": user.id,
-            "idempotency_key": idempotency_key, "idempotency_hash": digest}).one()
+        mark_id, created, updated = marks_repo.insert_mark(
+            session, iteration_id=it.id, trajectory_id=traj.id, start_step=body.start_step,
+            end_step=body.end_step, explanation=explanation, author_id=user.id,
+            idempotency_key=idempotency_key, idempotency_hash=digest)
         session.commit()
     except IntegrityError:
         session.rollback()
@@ -210,7 +191,7 @@ def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, sessio
             if replay is not None:
                 return replay
         raise
-    return MarkOut(id=int(mark_id), iteration=index, trajectory_id=traj.id, trajectory_rank=traj.rank,
+    return MarkOut(id=mark_id, iteration=index, trajectory_id=traj.id, trajectory_rank=traj.rank,
                    start_step=body.start_step, end_step=body.end_step, explanation=explanation,
                    author=user.name, created_at=created, updated_at=updated)
 
