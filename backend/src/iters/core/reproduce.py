@@ -6,7 +6,8 @@ Example::
 
 writes ``metrics.csv`` / ``metrics.json`` (one row per method, λ, seed and iteration), ``summary.json``
 (final figures per method) and ``convergence.png`` (ITERS vs M_env vs M_true, plus the published
-reference curves from ``data/reference/original-eval/<env>/``, see data/reference/README.md).
+reference curves from ``data/reference/original-eval/<env>/``, see data/reference/README.md). Results
+written into ``bench/results/`` also regenerate the reproduction report (``iters reproduce-report``).
 Runs resume: run directories (``--workdir``) and baselines (``--artifacts``) are reused.
 """
 from __future__ import annotations
@@ -361,6 +362,12 @@ def main(args: argparse.Namespace) -> int:
     summary = write_results(rows, out, args.env, meta)
     print(json.dumps({k: v for k, v in summary.items() if k != "meta"}, indent=1, default=float))
     print(f"wrote {out}/metrics.csv, metrics.json, summary.json, convergence.png")
+    if out.resolve().parent == (REPO_ROOT / "bench" / "results").resolve():
+        # a committed results directory: the reproduction report and README's table follow it
+        from iters.core import reproduce_report
+
+        reproduce_report.main(argparse.Namespace(results=str(out.resolve().parent), docs=str(reproduce_report.DOCS),
+                                                 readme=str(reproduce_report.README), check=False))
     return 0
 
 
