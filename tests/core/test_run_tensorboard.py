@@ -17,7 +17,8 @@ from iters.core.spec import MarkSpec  # noqa: E402
 def _scalars(logdir: Path) -> dict[str, list[tuple[int, float]]]:
     acc = EventAccumulator(str(logdir))
     acc.Reload()
-    return {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
+    # by step: each iteration's scalars come from their own event file, read in file-name order
+    return {tag: sorted((e.step, e.value) for e in acc.Scalars(tag)) for tag in acc.Tags()["scalars"]}
 
 
 def test_a_run_writes_dqn_and_iteration_scalars(tmp_path: Path) -> None:

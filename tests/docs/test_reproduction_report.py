@@ -41,3 +41,16 @@ def test_command_keeps_what_reruns_the_result() -> None:
     assert rr.command_of(meta) == "iters reproduce --env inventory --lmbda 0.5 --out bench/results/x --seeds 0 1 2"
     assert rr.command_of({"command": "iters reproduce --user summary --jobs 3"}) == \
         "iters reproduce --user summary --jobs 3"
+
+
+def test_iters_reproduce_into_bench_results_regenerates_the_report(tmp_path, monkeypatch) -> None:
+    """The report follows a results directory written under bench/results, and only there."""
+    from iters.core import reproduce
+
+    assert rr.regenerate_after in reproduce.RESULTS_WRITTEN
+    calls = []
+    monkeypatch.setattr(rr, "main", lambda args: calls.append(args.results))
+    rr.regenerate_after(tmp_path / "repro-x")
+    assert calls == []
+    rr.regenerate_after(rr.RESULTS / "repro-x")
+    assert calls == [str(rr.RESULTS)]

@@ -19,7 +19,7 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -337,6 +337,11 @@ def _plot_metric(ax: Any, df: Any, metric: str, env: str, meta: dict[str, Any]) 
     ax.legend(fontsize=8)
 
 
+#: called with each results directory ``main`` has written (``reproduce_report`` adds itself here, so this
+#: module does not import it)
+RESULTS_WRITTEN: list[Callable[[Path], Any]] = []
+
+
 def main(args: argparse.Namespace) -> int:
     jobs, meta = plan(args)
     out = Path(args.out or REPO_ROOT / "bench" / "results" / f"repro-{args.env}")
@@ -362,12 +367,8 @@ def main(args: argparse.Namespace) -> int:
     summary = write_results(rows, out, args.env, meta)
     print(json.dumps({k: v for k, v in summary.items() if k != "meta"}, indent=1, default=float))
     print(f"wrote {out}/metrics.csv, metrics.json, summary.json, convergence.png")
-    if out.resolve().parent == (REPO_ROOT / "bench" / "results").resolve():
-        # a committed results directory: the reproduction report and README's table follow it
-        from iters.core import reproduce_report
-
-        reproduce_report.main(argparse.Namespace(results=str(out.resolve().parent), docs=str(reproduce_report.DOCS),
-                                                 readme=str(reproduce_report.README), check=False))
+    for hook in RESULTS_WRITTEN:  # e.g. the reproduction report, which follows bench/results
+        hook(out)
     return 0
 
 

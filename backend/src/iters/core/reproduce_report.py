@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from iters.core import reproduce
 from iters.core.reproduce import METRIC_REFERENCE_COLUMNS, REPO_ROOT
 
 RESULTS = REPO_ROOT / "bench" / "results"
@@ -39,6 +40,16 @@ METRIC_LABEL = {"goal": "goal rate", "frequent_orders": "frequent-order days",
 # less output, where run directories lived) or repeat a default: left out of the command shown.
 BOOKKEEPING = {"--collect": 0, "--quiet": 0, "--workdir": 1, "--artifacts": 1}
 DEFAULT_FLAGS = {("--jobs", "1"), ("--budget-scale", "1.0"), ("--user", "default")}
+
+
+def regenerate_after(out: Path) -> None:
+    """After ``iters reproduce`` wrote ``out``: a directory of the committed bench/results is followed by
+    the reproduction report and README's table."""
+    if Path(out).resolve().parent == RESULTS.resolve():
+        main(argparse.Namespace(results=str(RESULTS), docs=str(DOCS), readme=str(README), check=False))
+
+
+reproduce.RESULTS_WRITTEN.append(regenerate_after)
 
 
 def register(subparsers: Any) -> None:
