@@ -8,6 +8,7 @@
 // form estimates a run from the speed this machine measured. Screenshots: e2e/screenshots/3x-*.png.
 import { api, BASE, openBrowser, post, TIMEOUT, until } from "./harness.mjs";
 
+const K_A = 3000;
 const SMALL_DQN = { policy_kwargs: { net_arch: [32, 32] }, learning_starts: 50, buffer_size: 5000 };
 const runBody = (name, k, n, seed) => ({
   name, env: "gridworld", k, n, m: 3, l: 5, p: 200, lmbda: 0.1, seed, dqn: SMALL_DQN,
@@ -43,7 +44,8 @@ const bodyFocus = () => page.locator("body").click({ position: { x: 5, y: 300 } 
 
 try {
   // ---- a run that works, a second that waits behind it -------------------------------------------
-  const a = await post("/runs", runBody("e2e R_s where you mark", 600, 3, 5));
+  // k long enough that the first chunk is still training when the dashboards below are opened
+  const a = await post("/runs", runBody("e2e R_s where you mark", K_A, 3, 5));
   const b = await post("/runs", runBody("e2e queued behind it", 200, 1, 6));
   log(`runs ${a.id} (working) and ${b.id} (queued)`);
   const poll = (async () => {
@@ -68,11 +70,12 @@ try {
   const working = page.locator('[data-testid="activity"]').filter({ hasText: / \/ \d/ });
   await working.first().waitFor({ timeout: 60_000 }).catch(() => {});
   const workingText = (await working.count()) ? await working.first().textContent() : "";
-  check("the dashboard names the phase with its own progress figure", /(Building B⁽⁰⁾|Training|Unrolling the summary|Evaluating): [\d.k]+ \/ [\d.k]+ (episodes|steps)/.test(workingText), workingText);
+  check("the dashboard names the phase with its own progress figure", /(Building B⁽⁰⁾|Training|Unrolling the summary|Evaluating): [\d.,k]+ \/ [\d.,k]+ (episodes|steps)/.test(workingText), workingText);
   await shot("31-dashboard-phase");
   await until(async () => (await api(`/runs/${a.id}/iterations/1`).catch(() => ({}))).status === "awaiting_feedback", TIMEOUT);
-  check("the worker reported B⁽⁰⁾ in episodes, the chunk in steps and the evaluation in episodes",
-    phases.has("b0") && phases.get("training")?.endsWith("/600 steps") && (phases.has("evaluating") || phases.has("summary")),
+  // (the summary and evaluation of 5 episodes are over between two polls: their reports are unit-tested)
+  check("the worker reported B⁽⁰⁾ in episodes and the chunk in steps",
+    phases.get("b0")?.endsWith("/100 episodes") && phases.get("training")?.endsWith(`/${K_A} steps`),
     JSON.stringify(Object.fromEntries(phases)));
 
   // ---- iteration 1: nothing learned yet; one mark, submit, stay ---------------------------------
