@@ -55,10 +55,9 @@ def configure_torch_threads(n: int | None = None) -> int:
     """Set the compute threads of this process to ``n`` (default 1, or $ITERS_TORCH_THREADS): torch's
     intra-op threads and numpy's BLAS threads alike.
 
-    Both pools spin-wait: on a busy core a second thread costs far more than it gives, and for the
-    per-step R_s forward (a few rows) numpy's BLAS threads cost more than the work itself even on a quiet
-    machine (bench/results/shaping_overhead.json). The refit raises torch's count to the idle cores for
-    its duration (:func:`refit_threads`).
+    Both pools spin-wait: on a busy core a second thread costs far more than it gives, and for a forward
+    of a few rows (the wrapper's per-step R_s) handing the work to BLAS threads costs more than the work.
+    The refit raises torch's count to the idle cores for its duration (:func:`refit_threads`).
     """
     if n is None:
         n = int(os.environ.get("ITERS_TORCH_THREADS", "1"))
