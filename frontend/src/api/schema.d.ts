@@ -403,7 +403,8 @@ export interface paths {
         put?: never;
         /**
          * Validate Rule
-         * @description ``valid`` with the error and its position, or the steps of ``trajectory_id`` the rule matches.
+         * @description ``valid`` with the error and its position, or a sentence of what the rule matches and the steps
+         *     of ``trajectory_id`` it matches.
          *
          *     The environment comes from ``env``, from ``run_id`` or from the trajectory's run. Matching uses
          *     windows of the run's l steps (the longest mark), as the marking UI highlights them.
@@ -1218,6 +1219,11 @@ export interface components {
              * @description steps t of the trajectory whose window ending at t satisfies the rule
              */
             matching_steps?: number[] | null;
+            /**
+             * Description
+             * @description what a valid rule matches, in one plain sentence (action names for action ids; windows of the run's l steps, else the environment's default l)
+             */
+            description?: string | null;
         };
         /**
          * RunCreate

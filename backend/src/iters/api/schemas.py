@@ -379,6 +379,10 @@ class RuleValidateOut(BaseModel):
     matching_steps: list[int] | None = Field(
         None, description="steps t of the trajectory whose window ending at t satisfies the rule"
     )
+    description: str | None = Field(
+        None, description="what a valid rule matches, in one plain sentence (action names for action ids; "
+                          "windows of the run's l steps, else the environment's default l)"
+    )
 
 
 # ---- events and export -------------------------------------------------------------------------

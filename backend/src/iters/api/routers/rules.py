@@ -16,12 +16,14 @@ router = APIRouter(tags=["rules"])
 
 @router.post("/rules/validate", response_model=RuleValidateOut, responses=responses())
 def validate_rule(body: RuleValidateIn, state: State, session: ReadSession, user: UserDep) -> RuleValidateOut:
-    """``valid`` with the error and its position, or the steps of ``trajectory_id`` the rule matches.
+    """``valid`` with the error and its position, or a sentence of what the rule matches and the steps
+    of ``trajectory_id`` it matches.
 
     The environment comes from ``env``, from ``run_id`` or from the trajectory's run. Matching uses
     windows of the run's l steps (the longest mark), as the marking UI highlights them.
     """
     from iters.core.rules import RuleError, parse_rule
+    from iters.core.rules.describe import describe_rule
 
     run = None
     traj = None
@@ -64,4 +66,6 @@ def validate_rule(body: RuleValidateIn, state: State, session: ReadSession, user
         actions = np.array([int(s["action"]) for s in steps], dtype=np.int64)
         mask = rule.matching_steps(states, actions, run.l) if len(steps) else np.zeros(0, bool)
         matching = [int(t) for t in np.flatnonzero(mask)]
-    return RuleValidateOut(valid=True, fields=fields, matching_steps=matching)
+    window = run.l if run is not None else task.defaults.get("l")
+    description = describe_rule(rule, task.actions, window if isinstance(window, int) else None)
+    return RuleValidateOut(valid=True, fields=fields, matching_steps=matching, description=description)
