@@ -120,7 +120,7 @@ def test_every_run_parameter_is_set_by_post_runs_stored_and_returned_resolved(wo
     body = {"env": "gridworld", "k": 100, "b0_windows": "all", "rule_scope": "window", "rs_fit": "full",
             "rs_scale_inputs": True, "b0_episodes": 7, "b0_policy": "m_env", "eval_episodes": 3,
             "summary_episodes": 4, "noise_std": 0.01, "relabel": False, "deterministic_summary": False, "n_envs": 2,
-            "rs_max_epochs": 5}
+            "rs_max_epochs": 5, "rs_rehearsal": 0.25}
     r = world.client.post(f"{API}/runs", json=body)
     assert r.status_code == 201, r.text
     params = r.json()["params"]
@@ -146,7 +146,9 @@ def test_a_bad_run_parameter_is_a_422_that_names_it_and_says_what_to_fix(world: 
              ({"relabel": 1}, "relabel", "valid boolean"),
              ({"n_envs": 65}, "n_envs", "less than or equal to 64"),
              ({"noise_std": -1}, "noise_std", "greater than or equal to 0"),
-             ({"rs_max_epochs": 0}, "rs_max_epochs", "greater than or equal to 1")]
+             ({"rs_max_epochs": 0}, "rs_max_epochs", "greater than or equal to 1"),
+             ({"rs_rehearsal": -0.5}, "rs_rehearsal", "greater than or equal to 0"),
+             ({"rs_rehearsal": "lots"}, "rs_rehearsal", "valid number")]
     for extra, field, says in cases:
         r = world.client.post(f"{API}/runs", json={"env": "gridworld", **extra})
         assert r.status_code == 422, (extra, r.text)

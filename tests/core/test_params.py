@@ -78,6 +78,40 @@ def test_rs_max_epochs_is_described_and_is_an_iters_reproduce_flag() -> None:
     assert capped["workdir"] == plain["workdir"] + "-rs_max_epochs3"
 
 
+# ---- rs_rehearsal: added the same way (its field in RunParams, the one argument in loop.apply_feedback)
+def test_rs_rehearsal_reaches_the_refit_plan_through_run_params(tmp_path: Path, monkeypatch) -> None:
+    from iters.core import loop
+    from iters.core.explanations import ActionExplanation
+    from iters.core.reward_model import RewardModel
+    from iters.core.spec import Trajectory
+
+    plans = []
+    fit = RewardModel.fit
+
+    def spy(self, buf, changed=None, plan=None, on_epoch=None):
+        plans.append(plan)
+        return fit(self, buf, changed=changed, plan=plan, on_epoch=on_epoch)
+
+    monkeypatch.setattr(RewardModel, "fit", spy)
+    t = Trajectory(states=np.zeros((9, 5), np.float32), actions=np.ones(8, np.int64), env_rewards=np.zeros(8),
+                   true_rewards=np.zeros(8), train_rewards=np.zeros(8))
+    cfg = loop.RunConfig(env="gridworld", workdir=str(tmp_path / "r"), p=200, b0_episodes=3, rs_rehearsal=2.5)
+    loop.init_run(cfg)
+    loop.apply_feedback(cfg, 1, [(t, 0, 3, ActionExplanation())])
+    assert [p.rehearsal for p in plans] == [2.5]
+    assert json.loads((tmp_path / "r" / "config.json").read_text())["rs_rehearsal"] == 2.5
+    parser = argparse.ArgumentParser()
+    from iters.core import reproduce
+
+    reproduce.register(parser.add_subparsers())
+    args = parser.parse_args(["reproduce", "--env", "gridworld", "--seeds", "0", "--no-baselines", "--workdir", "/r",
+                              "--rs-rehearsal", "0.5"])
+    assert reproduce.plan(args)[0][0]["cfg"]["rs_rehearsal"] == 0.5
+    described = {p["name"]: p for p in describe_params(get_task("inventory"))}["rs_rehearsal"]
+    assert (described["kind"], described["minimum"], described["maximum"], described["default"]) == (
+        "number", 0, 100, 1.0)
+
+
 def test_resolving_a_resolved_run_changes_nothing_in_any_environment() -> None:
     """The worker resolves the stored (already resolved) parameters again: the same values come back."""
     from iters.core.envs.registry import list_tasks

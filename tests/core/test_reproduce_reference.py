@@ -10,9 +10,11 @@ from iters.core import reproduce
 def test_reference_summary_reads_each_env(env: str) -> None:
     assert (reproduce.reference_dir() / env / "best_summary_expl" / "IRS.csv").exists()  # in the repository
     summary = reproduce.reference_summary(env)
-    assert "IRS" in summary and "M_env" in summary
+    assert {"IRS", "M_env", "M_true"} <= set(summary)  # Highway's M_true file is ``expert`` (no suffix)
     if env == "highway":
         assert summary["M_env"]["lane_changes_per_window"] == pytest.approx(1.49)
+        assert summary["M_true"]["lane_changes_per_window"] == pytest.approx(2.17)  # its iteration 21
+        assert summary["M_true"]["true_return"] == pytest.approx(24.02, abs=0.01)
     if env == "gridworld":
         assert summary["M_env"]["true_return"] == pytest.approx(-51.0)
         assert summary["IRS"]["λ=0.1"]["marks_per_seed"] == pytest.approx(3.0)

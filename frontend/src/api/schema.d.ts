@@ -1345,6 +1345,11 @@ export interface components {
              */
             rs_max_epochs?: number;
             /**
+             * Rs Rehearsal
+             * @description unchanged rows an incremental R_s refit rehearses per epoch, relative to the rows that changed (at least 4,096; higher keeps the old fit closer and costs more); the full refit trains on all of B
+             */
+            rs_rehearsal?: number;
+            /**
              * Rs Scale Inputs
              * @description R_s sees window elements scaled to [0, 1] by their bounds (default: the environment's, else on with the incremental refit and off with the full one, which feeds raw values as the reference does)
              */
@@ -1578,6 +1583,12 @@ export interface components {
              * @default 20
              */
             rs_max_epochs: number;
+            /**
+             * Rs Rehearsal
+             * @description unchanged rows an incremental R_s refit rehearses per epoch, relative to the rows that changed (at least 4,096; higher keeps the old fit closer and costs more); the full refit trains on all of B
+             * @default 1
+             */
+            rs_rehearsal: number;
             /**
              * Rs Scale Inputs
              * @description R_s sees window elements scaled to [0, 1] by their bounds (default: the environment's, else on with the incremental refit and off with the full one, which feeds raw values as the reference does)

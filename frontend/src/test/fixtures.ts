@@ -81,7 +81,7 @@ export const run: Run = {
     env: "gridworld", env_kwargs: {}, k: 200, n: 3, m: 2, l: 5, p: 100, lmbda: 0.1, seed: 0, dqn: {},
     simulated_user: "default", b0_episodes: 100, b0_policy: "random", b0_windows: "full", rule_scope: "marked",
     noise_std: 0.001, rs_fit: "incremental", rs_scale_inputs: true, relabel: true, summary_episodes: 50,
-    deterministic_summary: true, eval_episodes: 100, n_envs: 1, rs_max_epochs: 20,
+    deterministic_summary: true, eval_episodes: 100, n_envs: 1, rs_max_epochs: 20, rs_rehearsal: 1,
   },
   error: null,
   created_at: T0,

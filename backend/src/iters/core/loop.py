@@ -300,7 +300,8 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark], progress: Phas
         res["fit_threads"] = configure_torch_threads(refit_threads(c.fit_threads))
         try:
             fit = rs.fit(buf, changed=buf.last_changed if c.rs_fit == "incremental" else None,
-                         plan=RefitPlan(max_epochs=c.rs_max_epochs), on_epoch=_phase(progress, "fitting"))
+                         plan=RefitPlan(max_epochs=c.rs_max_epochs, rehearsal=c.rs_rehearsal),
+                         on_epoch=_phase(progress, "fitting"))
         finally:
             configure_torch_threads(c.threads)
         res.update({k: v for k, v in fit.items() if k != "val_history"})

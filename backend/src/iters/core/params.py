@@ -108,6 +108,10 @@ class RunParams(BaseModel):
     rs_max_epochs: int = Field(20, ge=1, le=1000,
                                description="most epochs of an incremental R_s refit (it stops sooner once the "
                                            "validation loss stalls); the full refit always trains 20")
+    rs_rehearsal: float = Field(1.0, ge=0, le=100,
+                                description="unchanged rows an incremental R_s refit rehearses per epoch, relative "
+                                            "to the rows that changed (at least 4,096; higher keeps the old fit "
+                                            "closer and costs more); the full refit trains on all of B")
     rs_scale_inputs: bool | None = Field(
         None, description="R_s sees window elements scaled to [0, 1] by their bounds (default: the "
                           "environment's, else on with the incremental refit and off with the full one, "

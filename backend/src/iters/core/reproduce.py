@@ -263,9 +263,11 @@ def reference_frames(env: str) -> dict[str, Any]:
 
     root = reference_dir() / env
     out: dict[str, Any] = {}
-    for name, rel in (("IRS", "best_summary_expl/IRS.csv"), ("M_env", "model_env.csv"), ("M_true", "expert.csv")):
-        path = root / rel
-        if path.exists():
+    # the published files: Highway's M_true curve is a CSV named ``expert`` (no suffix)
+    for name, rels in (("IRS", ("best_summary_expl/IRS.csv",)), ("M_env", ("model_env.csv",)),
+                       ("M_true", ("expert.csv", "expert"))):
+        path = next((root / rel for rel in rels if (root / rel).is_file()), None)
+        if path is not None:
             # the published CSVs name the same columns differently per env (GridWorld/Inventory vs Highway)
             out[name] = pd.read_csv(path).rename(columns=REFERENCE_COLUMNS)
     return out
