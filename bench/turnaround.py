@@ -133,7 +133,7 @@ def drive(client: Any, env: str, params: dict[str, Any], timeout_s: float) -> di
         if i == n:
             client.submit(run_id, i)
             break
-        plain_s = plain.next()  # the worker is idle while the iteration awaits feedback
+        plain_s, plain_cpu_s = plain.next()  # the worker is idle while the iteration awaits feedback
         t0 = time.monotonic()
         client.submit(run_id, i)
         nxt = wait_iteration(client, run_id, i + 1, "steps", timeout_s)
@@ -145,7 +145,9 @@ def drive(client: Any, env: str, params: dict[str, Any], timeout_s: float) -> di
         tr_t = (nxt.get("timings") or {}).get("train", {})
         fb_m = (done.get("metrics") or {}).get("feedback", {})
         rows.append({"iteration": i, "marks": len(marks), "submit_to_training_s": t_training,
-                     "iteration_s": t_iteration, "plain_chunk_s": plain_s, "ratio": t_iteration / plain_s, "feedback_s": fb_t.get("feedback_s"),
+                     "iteration_s": t_iteration, "plain_chunk_s": plain_s, "ratio": t_iteration / plain_s,
+                     "plain_cpu_s": plain_cpu_s, "cpu_ratio": iteration_cpu(fb_t, tr_t) / plain_cpu_s,
+                     "feedback_s": fb_t.get("feedback_s"),
                      "fit_s": fb_m.get("fit_seconds"), "fit_epochs": fb_m.get("epochs"),
                      "fit_threads": fb_m.get("fit_threads"), "buffer": fb_m.get("buffer_size"),
                      "train_s": tr_t.get("train_s"), "unroll_s": tr_t.get("unroll_s"),
@@ -170,11 +172,19 @@ class PlainChunks:
         self.model = training.build_model(task, Monitor(task.make_env(**(task.env_kwargs or {}))), seed=0,
                                           relabelling=False)
 
-    def next(self) -> float:
+    def next(self) -> tuple[float, float]:
+        """Seconds of one chunk of k: wall clock and this process's CPU time."""
         self.i += 1
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         self.training.train_chunk(self.model, self.k, self.i)
-        return time.perf_counter() - t0
+        return time.perf_counter() - t0, time.process_time() - c0
+
+
+def iteration_cpu(feedback: dict[str, Any], train: dict[str, Any]) -> float:
+    """The worker's CPU seconds of one whole iteration, from its recorded timings: the feedback phase and
+    the chunk as CPU time, the summary and evaluation (single-threaded, short) as wall clock."""
+    return sum(float(t.get(key) or 0.0) for t, key in ((feedback, "feedback_cpu_s"), (train, "train_cpu_s"),
+                                                         (train, "unroll_s"), (train, "evaluate_s")))
 
 
 def pct(values: list[float], q: float) -> float:
@@ -216,14 +226,15 @@ def main() -> None:
         tt_marked = [r["submit_to_training_s"] for r in marked]
         ratio = [r["ratio"] for r in marked] or [r["ratio"] for r in rows]
         ratio_all = [r["ratio"] for r in rows]
+        cpu_ratio = [r["cpu_ratio"] for r in (marked or rows)]
         tables.append({
             "title": f"{env}: {label}; first review {res['first_review_s']:.0f} s after POST /runs",
             "columns": ["iteration", "marks", "submit → training s", "whole iteration s", "plain chunk s",
-                        "whole / plain",
+                        "whole / plain", "CPU whole / plain",
                         "feedback s", "R_s fit s", "fit epochs", "fit threads", "|B|", "train s", "unroll s",
                         "evaluate s", "R_s(marked)", "R_s(unmarked)"],
             "rows": [[r["iteration"], r["marks"], r["submit_to_training_s"], r["iteration_s"],
-                      r["plain_chunk_s"], r["ratio"], r["feedback_s"], r["fit_s"], r["fit_epochs"], r["fit_threads"],
+                      r["plain_chunk_s"], r["ratio"], r.get("cpu_ratio"), r["feedback_s"], r["fit_s"], r["fit_epochs"], r["fit_threads"],
                       r["buffer"], r["train_s"], r["unroll_s"], r["evaluate_s"], r["rs_marked"],
                       r["rs_unmarked"]] for r in rows]})
         total = {ph: sum(float(r.get(key) or 0) for r in rows) for ph, key in PHASES}
@@ -240,7 +251,9 @@ def main() -> None:
                         "target": "≤ 1.15", "measured": round(pct(ratio, 50), 3),
                         "met": bool(ratio) and pct(ratio, 50) <= 1.15,
                         "note": f"median over {len(ratio)} iterations (range {min(ratio):.3f}–{max(ratio):.3f}); "
-                                f"all {len(ratio_all)} iterations {pct(ratio_all, 50):.3f}"})
+                                f"all {len(ratio_all)} iterations {pct(ratio_all, 50):.3f}; in CPU time "
+                                f"(the worker's recorded CPU seconds / the plain chunk's) {pct(cpu_ratio, 50):.3f} "
+                                f"(range {min(cpu_ratio):.3f}–{max(cpu_ratio):.3f})"})
     write_result(NAME, {
         "title": "Feedback turnaround through the REST API of a running app (make run's configuration)",
         "budget": a.budget, "seconds": time.perf_counter() - t_all, "machine": start_machine,
@@ -251,7 +264,10 @@ def main() -> None:
         "notes": ["Marks come from each environment's default simulated user, posted over REST; an iteration "
                   "without marks skips the R_s refit.",
                   "Each plain chunk is SB3 DQN.learn(k) with the env's DQN settings, in the bench process while the "
-                  "iteration before it awaited feedback (the worker idle), so both arms see the same load."],
+                  "iteration before it awaited feedback (the worker idle), so both arms see the same load.",
+                  "CPU whole / plain: the worker's CPU seconds of the iteration (feedback and chunk CPU time, summary "
+                  "and evaluation wall clock) over the plain chunk's CPU seconds; wall-clock drift of a shared "
+                  "VM between the two arms (which run one after the other) does not enter it."],
     }, a.out)
 
 

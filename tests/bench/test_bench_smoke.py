@@ -64,6 +64,8 @@ def test_turnaround_bench_drives_a_real_app(tmp_path: Path) -> None:
     row = d["envs"]["inventory"]["rows"][0]
     assert row["marks"] >= 1 and row["fit_epochs"] >= 1
     assert 0 < row["submit_to_training_s"] < row["iteration_s"] and row["plain_chunk_s"] > 0
+    assert row["plain_cpu_s"] > 0 and row["cpu_ratio"] > 0  # the worker's recorded CPU seconds reached the bench
+    assert "in CPU time" in d["targets"][1]["note"]
     assert "k = 300 (default 10,000)" in d["targets"][0]["item"]
 
 
