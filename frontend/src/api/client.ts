@@ -102,6 +102,7 @@ const toIteration = (i: S["IterationOut"]): Iteration => ({ ...i, marks_count: i
 const toRule = (v: S["RuleValidateOut"]): RuleValidation => ({
   valid: v.valid,
   matching_steps: v.matching_steps ?? null,
+  description: v.valid ? (v.description ?? null) : null,
   error: v.valid ? null : { message: v.error ?? "This rule is not valid.", line: v.location?.line, column: v.location?.column, pos: v.location?.pos },
 });
 const runPath = (id: number) => ({ path: { run_id: id } });

@@ -74,6 +74,8 @@ export interface RuleValidation {
   valid: boolean;
   error?: RuleError | null;
   matching_steps?: number[] | null;
+  /** what a valid rule matches, in one plain sentence */
+  description?: string | null;
 }
 
 // UI-only: one server-sent event on /runs/{id}/events (not described by the OpenAPI schema).

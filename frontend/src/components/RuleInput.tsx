@@ -5,7 +5,7 @@ import { errorText } from "../api/errors";
 export type RuleState =
   | { state: "empty" }
   | { state: "checking" }
-  | { state: "valid"; matches: number[] | null }
+  | { state: "valid"; matches: number[] | null; description?: string }
   | { state: "invalid"; message: string; column: number | null }
   | { state: "unreachable"; message: string };
 
@@ -101,6 +101,11 @@ export function RuleValidationDisplay({ rule, state, l }: { rule: string; state:
             ? ` · holds on ${state.matches.length} step${state.matches.length === 1 ? "" : "s"} of this trajectory (highlighted on the timeline): each lies in a window of ${l ?? "l"} consecutive steps where the rule holds`
             : ` · holds in no window of ${l ?? "l"} consecutive steps of this trajectory`
           : ""}
+        {state.description && (
+          <div className="rule-description" data-testid="rule-description">
+            {state.description}
+          </div>
+        )}
       </div>
     );
   const col = state.column;
@@ -148,7 +153,7 @@ export function RuleInput({ value, onChange, validate, onState, fields = [], act
         .current(value, ctrl.signal)
         .then((v) => {
           if (ctrl.signal.aborted) return;
-          if (v.valid) set({ state: "valid", matches: v.matching_steps ?? null });
+          if (v.valid) set({ state: "valid", matches: v.matching_steps ?? null, description: v.description ?? undefined });
           else set({ state: "invalid", message: v.error?.message ?? "This rule is not valid.", column: errorColumn(v) });
         })
         .catch((e) => {
