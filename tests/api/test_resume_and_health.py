@@ -77,7 +77,8 @@ def test_resume_while_the_broker_is_down_keeps_the_run_resumed(world: World) -> 
     assert r.status_code == 503 and r.json()["code"] == "queue_unavailable"
     assert world.client.get(f"{API}/runs/{run['id']}").json()["status"] == "running"
     with world.sessions() as s:  # the worker's sweep sends it as soon as the broker is back
-        assert "enqueue_failed_at" in it_repo.get_iteration(s, run["id"], 1).timings
+        assert it_repo.get_iteration(s, run["id"], 1).enqueue_failed_at is not None
+    assert world.client.get(f"{API}/runs/{run['id']}/iterations/1").json()["enqueue_failed_at"] is not None
 
 
 def test_a_rejected_mark_shows_its_status_and_reason_until_edited(world: World) -> None:

@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 import threading
+from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
@@ -207,7 +208,7 @@ def test_migration_0009_moves_the_claim_control_state_out_of_timings(db_url: str
     control = {"claims": [{"phase": "init", "worker": "w:1", "attempt": 1, "at": "2027-01-01T00:00:00",
                            "steps_done": 0}],
                "phases_done": ["init"], "requeued": {"train_iteration": {"at": "2027-01-01T00:01:00", "claims": 1}}}
-    old_timings = {"init": {"buffer0_s": 1.5}, "enqueue_failed_at": "2027-01-01T00:02:00", **control}
+    old_timings = {"init": {"buffer0_s": 1.5}, "enqueue_failed_at": "2027-01-01T00:02:00+00:00", **control}
     engine = make_engine(db_url)
     with engine.begin() as c:
         c.execute(text("INSERT INTO iterations (run_id, \"index\", status, progress, steps_done, metrics, timings, "
@@ -220,7 +221,8 @@ def test_migration_0009_moves_the_claim_control_state_out_of_timings(db_url: str
     with make_session_factory(engine)() as s:
         it = it_repo.get_iteration(s, run["id"], 1)
         assert (it.claims, it.phases_done, it.requeued) == (control["claims"], ["init"], control["requeued"])
-        assert it.timings == {"init": {"buffer0_s": 1.5}, "enqueue_failed_at": "2027-01-01T00:02:00"}
+        assert it.timings == {"init": {"buffer0_s": 1.5}}  # enqueue_failed_at has a column of its own (0010)
+        assert it.enqueue_failed_at == datetime(2027, 1, 1, 0, 2, tzinfo=timezone.utc)
         assert claims.phases_done(it) == ["init"] and claims.last_claimed_phase(it) == "init"
     with engine.connect() as c:
         cols = set(c.execute(text("SELECT * FROM iterations")).keys())
@@ -232,4 +234,50 @@ def test_migration_0009_moves_the_claim_control_state_out_of_timings(db_url: str
         t = c.execute(text("SELECT timings FROM iterations")).scalar()
     engine.dispose()
     assert (json.loads(t) if isinstance(t, str) else t) == old_timings
+    upgrade_db(db_url)
+
+
+def test_migration_0010_moves_the_enqueue_failure_out_of_timings(db_url: str) -> None:
+    """Down to 0009, a noted enqueue failure is an ISO time in ``timings``; up again it is the iteration's
+    ``enqueue_failed_at`` (in UTC, whichever offset it was written with) and timings keeps the measured times
+    only; down again puts it back in UTC. An iteration without one stays without. On SQLite and PostgreSQL."""
+    import json
+
+    from iters.store.migrate import downgrade_db, upgrade_db
+
+    world = World(db_url)
+    run = world.create_run()
+    world.close()
+    downgrade_db(db_url, "0009")
+    written = {1: "2027-01-01T01:02:03+02:00", 2: "2027-01-01T00:02:00", 3: None}
+    engine = make_engine(db_url)
+    with engine.begin() as c:
+        for index, failed_at in written.items():
+            timings = {"train": {"chunk_s": 2.0}, **({"enqueue_failed_at": failed_at} if failed_at else {})}
+            c.execute(text("INSERT INTO iterations (run_id, \"index\", status, progress, steps_done, metrics, "
+                           "timings, summary_version, claims, phases_done, requeued, attempts, created_at, "
+                           "updated_at) VALUES (:r, :i, 'done', 0, 0, :m, :t, 0, :e, :e, :o, 1, :now, :now)"),
+                      {"r": run["id"], "i": index, "m": json.dumps({}), "t": json.dumps(timings),
+                       "e": json.dumps([]), "o": json.dumps({}), "now": "2027-01-01 00:00:00"})
+    engine.dispose()
+    upgrade_db(db_url)
+    utc = timezone.utc
+    engine = make_engine(db_url)
+    with make_session_factory(engine)() as s:
+        rows = {i: it_repo.get_iteration(s, run["id"], i) for i in written}
+        assert {i: it.enqueue_failed_at for i, it in rows.items()} == {
+            1: datetime(2026, 12, 31, 23, 2, 3, tzinfo=utc), 2: datetime(2027, 1, 1, 0, 2, tzinfo=utc), 3: None}
+        assert all(it.timings == {"train": {"chunk_s": 2.0}} for it in rows.values())
+        assert [claims.enqueue_failed(rows[i]) for i in written] == [True, True, False]
+    engine.dispose()
+    downgrade_db(db_url, "0009")
+    engine = make_engine(db_url)
+    with engine.connect() as c:
+        stored = {i: (json.loads(t) if isinstance(t, str) else t) for i, t in c.execute(
+            text("SELECT \"index\", timings FROM iterations WHERE run_id = :r"), {"r": run["id"]}).all()}
+        cols = set(c.execute(text("SELECT * FROM iterations")).keys())
+    engine.dispose()
+    assert "enqueue_failed_at" not in cols
+    assert {i: t.get("enqueue_failed_at") for i, t in stored.items()} == {
+        1: "2026-12-31T23:02:03+00:00", 2: "2027-01-01T00:02:00+00:00", 3: None}
     upgrade_db(db_url)

@@ -113,7 +113,7 @@ def test_broker_down_at_the_end_of_a_phase(store, tmp_path: Path):
         wait_until(lambda: (it := _iteration(factory, rid, 1)) is not None and it.steps_done > 0, 30,
                    "chunk 1 to start", poll=0.05, workers=[w])
         redis.stop()
-        wait_until(lambda: "enqueue_failed_at" in (_iteration(factory, rid, 1).timings or {}), 30,
+        wait_until(lambda: _iteration(factory, rid, 1).enqueue_failed_at is not None, 30,
                    "the unsent follow-up to be noted", workers=[w])
         time.sleep(3)  # the sweep tries (and fails) meanwhile
         assert _iteration(factory, rid, 1).status == "shaping"

@@ -946,6 +946,11 @@ export interface components {
                 [key: string]: unknown;
             }[];
             /**
+             * Enqueue Failed At
+             * @description when a phase task for the iteration could not be sent (the queue was down); null once it is sent
+             */
+            enqueue_failed_at?: string | null;
+            /**
              * N Marks
              * @default 0
              */

@@ -217,7 +217,7 @@ def abandoned_work(session: Session, stale_after_s: float, requeue_after_s: floa
     - a claim whose heartbeat is older than ``stale_after_s``: its worker died mid-task (with Redis
       the unacked message would only come back after the visibility timeout; the SQLAlchemy
       transport never redelivers it);
-    - a task that could not be sent (``timings.enqueue_failed_at``: the broker was down): at once;
+    - a task that could not be sent (:func:`claims.enqueue_failed`: the broker was down): at once;
     - unclaimed work that did not move for ``requeue_after_s``: a follow-up task lost between a commit
       and its enqueue (or still waiting behind long chunks in the queue: then the copy is a no-op).
     Each (iteration, task) is re-enqueued at most once per ``requeue_after_s`` and claim (noted by
@@ -238,8 +238,7 @@ def abandoned_work(session: Session, stale_after_s: float, requeue_after_s: floa
         last = rows[-1]
         if last.status in ("awaiting_feedback", "failed"):
             continue
-        t = last.timings or {}
-        send_failed = t.get("enqueue_failed_at")
+        send_failed = claims.enqueue_failed(last)
         if last.claimed_by is not None:
             beat = _aware(last.heartbeat_at) or _aware(last.claimed_at)
             if beat is not None and beat >= stale_cut:
@@ -270,5 +269,4 @@ def mark_requeued(session: Session, name: str, run_id: int) -> None:
         return
     last = rows[-1]
     claims.note_requeued(last, name)
-    last.timings = {k: v for k, v in (last.timings or {}).items() if k != "enqueue_failed_at"}
     session.commit()

@@ -204,6 +204,8 @@ class IterationOut(BaseModel):
     timings: dict[str, Any]
     claims: list[dict[str, Any]] = Field(default_factory=list, description="every claim of a phase by a worker "
                                          "(phase, worker, attempt, at, steps_done; void: not counted)")
+    enqueue_failed_at: datetime | None = Field(None, description="when a phase task for the iteration could "
+                                               "not be sent (the queue was down); null once it is sent")
     n_marks: int = 0
     attempts: int
     last_error: str | None

@@ -52,7 +52,7 @@ def check_branch_point(session: Session, run: Run, index: int) -> Iteration:
 
 
 def _copy_iteration(session: Session, src: Iteration, dst_run: Run, branch_point: bool) -> Iteration:
-    timings = {k: v for k, v in (src.timings or {}).items() if k != "enqueue_failed_at"}
+    timings = dict(src.timings or {})
     metrics = dict(src.metrics or {})
     done = list(src.phases_done or [])
     if branch_point:

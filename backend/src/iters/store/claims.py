@@ -7,8 +7,9 @@ iteration is ``shaping``). A worker claims (run, iteration, phase) with one cond
 without a heartbeat for ``stale_after_s`` belongs to a dead worker and is taken over. The iteration row
 holds the claim (``claim_phase``, ``claimed_by``, ``claimed_at``, ``heartbeat_at``) and the protocol's
 control state in columns of their own: ``claims`` (every claim, with its attempt number; claims voided
-by a resume or by feedback handed back do not count), ``phases_done`` and ``requeued`` (the recovery
-sweep's re-enqueues by task). Iteration statuses: ``training`` → ``awaiting_feedback`` → ``shaping`` →
+by a resume or by feedback handed back do not count), ``phases_done``, ``requeued`` (the recovery
+sweep's re-enqueues by task) and ``enqueue_failed_at`` (a phase task that could not be sent, until it is
+sent). Iteration statuses: ``training`` → ``awaiting_feedback`` → ``shaping`` →
 ``done`` (or ``failed``).
 """
 from __future__ import annotations
@@ -145,9 +146,22 @@ def claims_of(it: Iteration, phase: str | None) -> list[dict[str, Any]]:
     return [c for c in it.claims or [] if phase is None or c.get("phase") == phase]
 
 
+def note_enqueue_failed(it: Iteration) -> None:
+    """A phase task for ``it`` could not be sent now (the broker was down): the recovery sweep sends it as
+    soon as it can, without waiting for the work to look abandoned (not committed)."""
+    it.enqueue_failed_at = utcnow()
+
+
+def enqueue_failed(it: Iteration) -> bool:
+    """Whether a phase task for ``it`` could not be sent and was not sent since."""
+    return it.enqueue_failed_at is not None
+
+
 def note_requeued(it: Iteration, task: str) -> None:
-    """``task`` was re-enqueued for ``it`` now, after as many claims as it has (not committed)."""
+    """``task`` was re-enqueued for ``it`` now, after as many claims as it has; a noted enqueue failure is
+    over (not committed)."""
     it.requeued = {**(it.requeued or {}), task: {"at": utcnow().isoformat(), "claims": len(it.claims or [])}}
+    it.enqueue_failed_at = None
 
 
 def requeued_since_last_claim(it: Iteration, task: str, since: datetime) -> bool:

@@ -352,8 +352,9 @@ def set_mark_status(session: Session, mark_ids: Sequence[int], status: str, reas
 
 def note_enqueue_failed(session: Session, run_id: int, index: int) -> None:
     """A phase task for iteration ``index`` could not be sent (the broker was down): the worker's
-    recovery sweep sends it as soon as it can, without waiting for the work to look abandoned. Commits."""
-    record_metrics(session, run_id, index, timings={"enqueue_failed_at": utcnow().isoformat()})
+    recovery sweep sends it as soon as it can (:func:`claims.note_enqueue_failed`). Commits."""
+    claims.note_enqueue_failed(ensure_iteration(session, run_id, index, commit=False))
+    session.commit()
 
 
 def hand_back_feedback(session: Session, run_id: int, index: int, rejected: dict[int, str],

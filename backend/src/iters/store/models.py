@@ -143,7 +143,8 @@ class Iteration(Base):
     # Bumped whenever the stored trajectories change (summary saved, shaping added): cache key.
     summary_version: Mapped[int] = mapped_column(Integer, default=0)
     # Worker claim on (run, iteration, phase) and the protocol's control state (iters.store.claims): the
-    # log of every claim, the phases that finished, the recovery sweep's re-enqueues by task.
+    # log of every claim, the phases that finished, the recovery sweep's re-enqueues by task, and when a
+    # phase task for the iteration could not be sent (the broker was down; cleared once it is sent).
     claim_phase: Mapped[str | None] = mapped_column(String(32), nullable=True)
     claimed_by: Mapped[str | None] = mapped_column(String(200), nullable=True)
     claims: Mapped[list[Any]] = mapped_column(default=lambda: [])
@@ -151,6 +152,7 @@ class Iteration(Base):
     requeued: Mapped[dict[str, Any]] = mapped_column(default=lambda: {})
     claimed_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     heartbeat_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    enqueue_failed_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
     last_error: Mapped[str | None] = mapped_column(Text, nullable=True)
     submitted_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
