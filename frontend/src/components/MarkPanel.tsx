@@ -1,5 +1,5 @@
 import type { EnvInfo, NewMark, RuleValidation } from "../api/types";
-import { rangeLength, type Range } from "../lib/range";
+import { rangeLength, type StepRange } from "../lib/range";
 import { AugmentationPreview } from "./AugmentationPreview";
 import { ExplanationEditor, type ExplanationDraft } from "./ExplanationEditor";
 import type { RuleState } from "./RuleInput";
@@ -8,7 +8,7 @@ import { ErrorNote } from "./StatusBadge";
 export interface MarkPanelProps {
   env: EnvInfo;
   trajectoryRank: number;
-  selection: Range | null;
+  selection: StepRange | null;
   l: number;
   draft: ExplanationDraft;
   onDraft: (d: ExplanationDraft) => void;
@@ -59,7 +59,7 @@ export function MarkPanel(p: MarkPanelProps) {
       )}
       <p className="mono small" data-testid="mark-range">
         {p.selection
-          ? `Trajectory #${p.trajectoryRank + 1}, steps ${p.selection.start}–${p.selection.end} (${rangeLength(p.selection)} of ≤ ${p.l})`
+          ? `Trajectory #${p.trajectoryRank + 1}, steps ${p.selection.start_step}–${p.selection.end_step} (${rangeLength(p.selection)} of ≤ ${p.l})`
           : "No range selected"}
       </p>
       <ExplanationEditor

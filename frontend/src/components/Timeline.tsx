@@ -1,11 +1,10 @@
 import { useEffect, useRef, useState } from "react";
-import { extendTo, inRange, limitedRange, rangeLength, type Range } from "../lib/range";
+import { extendTo, inRange, limitedRange, rangeLength, type StepRange } from "../lib/range";
 import { EVENT_LABEL, type StepEvent } from "../lib/stepEvents";
 
-export interface TimelineMark {
+/** A mark drawn under the steps: its id, its steps (named as the API names them) and a label. */
+export interface TimelineMark extends StepRange {
   id: number;
-  start: number;
-  end: number;
   label?: string;
 }
 
@@ -25,9 +24,9 @@ export interface TimelineProps {
   length: number;
   maxLen: number;
   current: number;
-  selection: Range | null;
+  selection: StepRange | null;
   /** a new selection; `clamped` when the l limit shortened it */
-  onSelect: (r: Range, clamped?: boolean) => void;
+  onSelect: (r: StepRange, clamped?: boolean) => void;
   onSeek: (step: number) => void;
   marks?: TimelineMark[];
   selectedMarkId?: number | null;
@@ -104,14 +103,14 @@ export function Timeline(props: TimelineProps) {
     onSeek(step);
     setClamped(false);
     startDrag({ anchor: step, kind: "new" });
-    onSelect({ start: step, end: step }, false);
+    onSelect({ start_step: step, end_step: step }, false);
   };
   const grabEdge = (edge: "start" | "end", e: React.MouseEvent) => {
     if (e.button !== 0 || !selection || props.disabled) return;
     e.preventDefault();
     e.stopPropagation();
     setClamped(false);
-    startDrag({ anchor: edge === "start" ? selection.end : selection.start, kind: "resize" });
+    startDrag({ anchor: edge === "start" ? selection.end_step : selection.start_step, kind: "resize" });
   };
   const over = (step: number) => {
     setHover(step);
@@ -120,7 +119,7 @@ export function Timeline(props: TimelineProps) {
     const r = limitedRange(d.anchor, step, maxLen, length);
     setClamped(r.clamped);
     onSelect(r.range, r.clamped);
-    onSeek(step < d.anchor ? r.range.start : r.range.end);
+    onSeek(step < d.anchor ? r.range.start_step : r.range.end_step);
   };
 
   const cols = { gridTemplateColumns: `repeat(${length}, minmax(0, 1fr))` };
@@ -148,7 +147,7 @@ export function Timeline(props: TimelineProps) {
     const ev = lanes.events?.[i];
     if (ev) parts.push(EVENT_LABEL[ev]);
     if (hl.has(i)) parts.push("rule matches");
-    const m = marks.filter((x) => i >= x.start && i <= x.end);
+    const m = marks.filter((x) => inRange(x, i));
     if (m.length) parts.push(`in ${m.length === 1 ? "a mark" : `${m.length} marks`}`);
     return parts.join(" · ");
   };
@@ -187,14 +186,14 @@ export function Timeline(props: TimelineProps) {
             if (sel) cls.push("selected");
             if (i === current) cls.push("current");
             if (hl.has(i)) cls.push("match");
-            if (marks.some((m) => i >= m.start && i <= m.end)) cls.push("marked");
+            if (marks.some((m) => inRange(m, i))) cls.push("marked");
             if (hover === i) cls.push("hover");
             return (
               <div key={i} data-step={i} className={cls.join(" ")} onMouseDown={(e) => down(i, e)} onMouseOver={() => over(i)}>
-                {!props.disabled && selection && i === selection.start && (
+                {!props.disabled && selection && i === selection.start_step && (
                   <span className="tl-handle start" data-testid="tl-handle-start" title="Drag to move the start" onMouseDown={(e) => grabEdge("start", e)} />
                 )}
-                {!props.disabled && selection && i === selection.end && (
+                {!props.disabled && selection && i === selection.end_step && (
                   <span className="tl-handle end" data-testid="tl-handle-end" title="Drag to move the end" onMouseDown={(e) => grabEdge("end", e)} />
                 )}
               </div>
@@ -258,13 +257,13 @@ export function Timeline(props: TimelineProps) {
                 type="button"
                 key={m.id}
                 className={"tl-mark" + (props.selectedMarkId === m.id ? " active" : "")}
-                style={{ gridColumn: `${m.start + 1} / ${m.end + 2}` }}
-                title={`${m.label ?? `steps ${m.start}–${m.end}`}: click to select and edit`}
+                style={{ gridColumn: `${m.start_step + 1} / ${m.end_step + 2}` }}
+                title={`${m.label ?? `steps ${m.start_step}–${m.end_step}`}: click to select and edit`}
                 aria-pressed={props.selectedMarkId === m.id}
                 data-review-keys="true"
                 onClick={() => props.onMarkClick?.(m.id)}
               >
-                {m.label ?? `${m.start}–${m.end}`}
+                {m.label ?? `${m.start_step}–${m.end_step}`}
               </button>
             ))}
           </div>
@@ -293,7 +292,7 @@ export function Timeline(props: TimelineProps) {
       <div className="timeline-status" aria-live="polite">
         {selection ? (
           <span data-testid="selection-label">
-            Range {selection.start}–{selection.end} · {rangeLength(selection)} of at most {maxLen} steps
+            Range {selection.start_step}–{selection.end_step} · {rangeLength(selection)} of at most {maxLen} steps
           </span>
         ) : props.disabled ? (
           <span className="muted">Click to jump to a step.{hasShaping || hasBefore ? " Red lane: shaping penalty λ·R_s per step (darker = stronger)." : ""}</span>

@@ -1,7 +1,7 @@
 import { useCallback, useEffect, useState } from "react";
 import type { ExplanationKind, Mark } from "../api/types";
 import { draftFromExplanation, emptyDraft, type ExplanationDraft } from "../components/ExplanationEditor";
-import type { Range } from "./range";
+import type { StepRange } from "./range";
 
 export interface MarkDraft {
   /** the explanation shown in the editor: the selected mark's, else the new mark's */
@@ -9,8 +9,8 @@ export interface MarkDraft {
   setDraft: (d: ExplanationDraft) => void;
   /** the mark being edited in place (selected in the list or on the timeline), or null for a new mark */
   editingId: number | null;
-  selectionOf: (trajectoryId: number | undefined) => Range | null;
-  setSelection: (trajectoryId: number, r: Range | null) => void;
+  selectionOf: (trajectoryId: number | undefined) => StepRange | null;
+  setSelection: (trajectoryId: number, r: StepRange | null) => void;
   /** select a mark: its range and explanation go into the editor */
   edit: (m: Mark) => void;
   /** back to a new mark (the new mark's draft is as it was) */
@@ -36,7 +36,7 @@ export function useMarkDraft(runId: number, iteration: number, kinds?: Explanati
   const [newDraft, setNewDraft] = useState<ExplanationDraft | null>(read);
   const [editDraft, setEditDraft] = useState<ExplanationDraft | null>(null);
   const [editingId, setEditingId] = useState<number | null>(null);
-  const [selections, setSelections] = useState<Record<number, Range | null>>({});
+  const [selections, setSelections] = useState<Record<number, StepRange | null>>({});
 
   useEffect(() => {
     setNewDraft(read());
@@ -71,7 +71,7 @@ export function useMarkDraft(runId: number, iteration: number, kinds?: Explanati
     edit: (m) => {
       setEditingId(m.id);
       setEditDraft(draftFromExplanation(m.explanation, base));
-      setSelections((s) => ({ ...s, [m.trajectory_id]: { start: m.start_step, end: m.end_step } }));
+      setSelections((s) => ({ ...s, [m.trajectory_id]: { start_step: m.start_step, end_step: m.end_step } }));
     },
     stopEdit: () => {
       setEditingId(null);

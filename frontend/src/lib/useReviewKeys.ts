@@ -5,8 +5,10 @@ export interface ReviewKeyHandlers {
   step: (delta: number) => void;
   /** Home (0) / End (the last step) */
   seek?: (where: "first" | "last") => void;
-  setStart: () => void;
-  setEnd: () => void;
+  /** [ : the range starts at the current step */
+  setStartStep: () => void;
+  /** ] : the range ends at the current step */
+  setEndStep: () => void;
   addMark: () => void;
   removeMark: () => void;
   undo?: () => void;
@@ -98,11 +100,11 @@ export function useReviewKeys(h: ReviewKeyHandlers, enabled = true) {
           break;
         case "[":
           e.preventDefault();
-          ref.current.setStart();
+          ref.current.setStartStep();
           break;
         case "]":
           e.preventDefault();
-          ref.current.setEnd();
+          ref.current.setEndStep();
           break;
         case "Enter":
           if (onButton && !reviewButton) return;

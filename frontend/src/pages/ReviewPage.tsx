@@ -16,7 +16,7 @@ import { actionLabel, StepDetails } from "../components/StepDetails";
 import { limitMessage, Timeline } from "../components/Timeline";
 import { TrajectoryList } from "../components/TrajectoryList";
 import { markEffects } from "../lib/feedbackEffect";
-import { withEndL, withStartL, type Limited, type Range } from "../lib/range";
+import { withEndL, withStartL, type Limited, type StepRange } from "../lib/range";
 import { href } from "../lib/router";
 import { canResume, readOnlyReason, shownIterationStatus } from "../lib/runState";
 import { stepEvents } from "../lib/stepEvents";
@@ -102,7 +102,7 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
     setTrajIdx(i);
     play.reset();
   };
-  const setSel = (r: Range | null) => traj && md.setSelection(traj.id, r);
+  const setSel = (r: StepRange | null) => traj && md.setSelection(traj.id, r);
   const applyLimited = (r: Limited) => {
     setSel(r.range);
     setLimitNote(r.clamped ? limitMessage(l) : null);
@@ -137,17 +137,17 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
     setBusy("mark");
     setMarkError(null);
     try {
-      const body = { start_step: sel.start, end_step: sel.end, explanation: toExplanation(d) };
+      const body = { ...sel, explanation: toExplanation(d) };
       if (editing) {
         // one PATCH, also when the mark moves to another trajectory
         const moved = editing.trajectory_id !== traj.id;
         await marks.update(editing.id, moved ? { ...body, trajectory_id: traj.id } : body);
-        setNotice(`Mark ${editingIndex + 1} updated${moved ? ` and moved to trajectory #${traj.rank + 1}` : ""}: steps ${sel.start}–${sel.end}, ${describeExplanation(body.explanation)}.`);
+        setNotice(`Mark ${editingIndex + 1} updated${moved ? ` and moved to trajectory #${traj.rank + 1}` : ""}: steps ${sel.start_step}–${sel.end_step}, ${describeExplanation(body.explanation)}.`);
         md.stopEdit();
         md.setSelection(traj.id, null);
       } else {
         await marks.add({ trajectory_id: traj.id, ...body });
-        setNotice(`Mark added: steps ${sel.start}–${sel.end}, ${describeExplanation(body.explanation)}.`);
+        setNotice(`Mark added: steps ${sel.start_step}–${sel.end_step}, ${describeExplanation(body.explanation)}.`);
         md.saved(traj.id);
       }
     } catch (e) {
@@ -231,8 +231,8 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
       togglePlay: play.toggle,
       step: play.step,
       seek: (where) => play.seek(where === "first" ? 0 : length - 1),
-      setStart: () => editable && length && applyLimited(withStartL(selection, play.current, l, length)),
-      setEnd: () => editable && length && applyLimited(withEndL(selection, play.current, l, length)),
+      setStartStep: () => editable && length && applyLimited(withStartL(selection, play.current, l, length)),
+      setEndStep: () => editable && length && applyLimited(withEndL(selection, play.current, l, length)),
       addMark: () => void saveMark(),
       removeMark: () => void removeMark(),
       undo: () => void undoRedo("undo"),
@@ -263,7 +263,7 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
   const effects = markEffects(it.data);
   const submitted = it.data.status === "shaping" || (it.data.status === "done" && !!it.data.submitted_at);
   const events = traj ? stepEvents(traj) : [];
-  const selectedActions = selection && traj ? traj.steps.slice(selection.start, selection.end + 1).map((s) => actionLabel(env, s.action, s.action_name)) : [];
+  const selectedActions = selection && traj ? traj.steps.slice(selection.start_step, selection.end_step + 1).map((s) => actionLabel(env, s.action, s.action_name)) : [];
   const trajMarks = marks.marks.filter((m) => traj && m.trajectory_id === traj.id);
   const number = (m: Mark) => marks.marks.findIndex((x) => x.id === m.id) + 1;
   const isLast = it.data.index >= r.n;
@@ -354,7 +354,7 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
                 if (!clamped) setLimitNote(null);
               }}
               onSeek={play.seek}
-              marks={trajMarks.map((m) => ({ id: m.id, start: m.start_step, end: m.end_step, label: `${number(m)}: ${m.start_step}–${m.end_step}` }))}
+              marks={trajMarks.map((m) => ({ id: m.id, start_step: m.start_step, end_step: m.end_step, label: `${number(m)}: ${m.start_step}–${m.end_step}` }))}
               selectedMarkId={md.editingId}
               onMarkClick={(id) => {
                 const m = marks.marks.find((x) => x.id === id);
@@ -407,7 +407,7 @@ export function ReviewPage({ runId, iteration, envs, playIntervalMs = 350 }: Rev
               preview={{
                 runId,
                 iteration,
-                mark: !problem && selection ? { trajectory_id: traj.id, start_step: selection.start, end_step: selection.end, explanation: toExplanation(d) } : null,
+                mark: !problem && selection ? { trajectory_id: traj.id, ...selection, explanation: toExplanation(d) } : null,
               }}
               onCancelEdit={() => {
                 md.stopEdit();

@@ -2,10 +2,10 @@ import { fireEvent, render, screen } from "@testing-library/react";
 import { useState } from "react";
 import { describe, expect, it, vi } from "vitest";
 import { Timeline } from "../components/Timeline";
-import { dragRange, extendTo, withEnd, withEndL, withStart, withStartL, type Range } from "../lib/range";
+import { dragRange, extendTo, withEnd, withEndL, withStart, withStartL, type StepRange } from "../lib/range";
 
-function Harness({ length = 20, maxLen = 5, onSelect }: { length?: number; maxLen?: number; onSelect?: (r: Range) => void }) {
-  const [sel, setSel] = useState<Range | null>(null);
+function Harness({ length = 20, maxLen = 5, onSelect }: { length?: number; maxLen?: number; onSelect?: (r: StepRange) => void }) {
+  const [sel, setSel] = useState<StepRange | null>(null);
   const [cur, setCur] = useState(0);
   return (
     <Timeline
@@ -27,29 +27,29 @@ const selected = () => Array.from(document.querySelectorAll(".tl-cell.selected")
 
 describe("range rules", () => {
   it("clamps a drag to at most l steps towards the pointer", () => {
-    expect(dragRange(3, 12, 5, 20)).toEqual({ start: 3, end: 7 });
-    expect(dragRange(10, 0, 5, 20)).toEqual({ start: 6, end: 10 });
-    expect(dragRange(2, 4, 5, 20)).toEqual({ start: 2, end: 4 });
-    expect(dragRange(18, 40, 5, 20)).toEqual({ start: 18, end: 19 });
+    expect(dragRange(3, 12, 5, 20)).toEqual({ start_step: 3, end_step: 7 });
+    expect(dragRange(10, 0, 5, 20)).toEqual({ start_step: 6, end_step: 10 });
+    expect(dragRange(2, 4, 5, 20)).toEqual({ start_step: 2, end_step: 4 });
+    expect(dragRange(18, 40, 5, 20)).toEqual({ start_step: 18, end_step: 19 });
   });
   it("[ and ] move one edge, keep the other, stop l steps away and say so", () => {
-    expect(withStart(null, 4, 5, 20)).toEqual({ start: 4, end: 4 });
-    expect(withEnd({ start: 4, end: 4 }, 6, 5, 20)).toEqual({ start: 4, end: 6 });
+    expect(withStart(null, 4, 5, 20)).toEqual({ start_step: 4, end_step: 4 });
+    expect(withEnd({ start_step: 4, end_step: 4 }, 6, 5, 20)).toEqual({ start_step: 4, end_step: 6 });
     // end too far: the end stops l steps from the start (as a drag does), flagged as clamped
-    expect(withEndL({ start: 4, end: 6 }, 12, 5, 20)).toEqual({ range: { start: 4, end: 8 }, clamped: true });
+    expect(withEndL({ start_step: 4, end_step: 6 }, 12, 5, 20)).toEqual({ range: { start_step: 4, end_step: 8 }, clamped: true });
     // start moved back too far: the start stops l steps before the end
-    expect(withStartL({ start: 8, end: 12 }, 2, 5, 20)).toEqual({ range: { start: 8, end: 12 }, clamped: true });
-    expect(withStartL({ start: 8, end: 12 }, 6, 5, 20)).toEqual({ range: { start: 8, end: 12 }, clamped: true });
-    expect(withStartL({ start: 8, end: 12 }, 9, 5, 20)).toEqual({ range: { start: 9, end: 12 }, clamped: false });
+    expect(withStartL({ start_step: 8, end_step: 12 }, 2, 5, 20)).toEqual({ range: { start_step: 8, end_step: 12 }, clamped: true });
+    expect(withStartL({ start_step: 8, end_step: 12 }, 6, 5, 20)).toEqual({ range: { start_step: 8, end_step: 12 }, clamped: true });
+    expect(withStartL({ start_step: 8, end_step: 12 }, 9, 5, 20)).toEqual({ range: { start_step: 9, end_step: 12 }, clamped: false });
     // ] before [ (the end left of the start): the old start becomes the end, nothing collapses
-    expect(withEnd({ start: 9, end: 11 }, 7, 5, 20)).toEqual({ start: 7, end: 9 });
+    expect(withEnd({ start_step: 9, end_step: 11 }, 7, 5, 20)).toEqual({ start_step: 7, end_step: 9 });
     // [ after the end: the old end becomes the start
-    expect(withStart({ start: 4, end: 6 }, 9, 5, 20)).toEqual({ start: 6, end: 9 });
+    expect(withStart({ start_step: 4, end_step: 6 }, 9, 5, 20)).toEqual({ start_step: 6, end_step: 9 });
   });
   it("Shift-click extends from the farther edge, within l", () => {
-    expect(extendTo({ start: 4, end: 5 }, 7, 5, 20)).toEqual({ range: { start: 4, end: 7 }, clamped: false });
-    expect(extendTo({ start: 4, end: 5 }, 1, 5, 20)).toEqual({ range: { start: 1, end: 5 }, clamped: false });
-    expect(extendTo({ start: 4, end: 5 }, 12, 5, 20)).toEqual({ range: { start: 4, end: 8 }, clamped: true });
+    expect(extendTo({ start_step: 4, end_step: 5 }, 7, 5, 20)).toEqual({ range: { start_step: 4, end_step: 7 }, clamped: false });
+    expect(extendTo({ start_step: 4, end_step: 5 }, 1, 5, 20)).toEqual({ range: { start_step: 1, end_step: 5 }, clamped: false });
+    expect(extendTo({ start_step: 4, end_step: 5 }, 12, 5, 20)).toEqual({ range: { start_step: 4, end_step: 8 }, clamped: true });
   });
 });
 
@@ -65,7 +65,7 @@ describe("Timeline drag selection", () => {
   });
 
   it("never selects more than l steps while dragging, in both directions", () => {
-    const seen: Range[] = [];
+    const seen: StepRange[] = [];
     render(<Harness maxLen={4} onSelect={(r) => seen.push(r)} />);
     fireEvent.mouseDown(cell(10), { button: 0 });
     for (let i = 11; i <= 19; i++) fireEvent.mouseOver(cell(i));
@@ -76,7 +76,7 @@ describe("Timeline drag selection", () => {
     expect(selected()).toEqual([7, 8, 9, 10]);
     fireEvent.mouseUp(window);
     expect(seen.length).toBeGreaterThan(10);
-    expect(Math.max(...seen.map((r) => r.end - r.start + 1))).toBeLessThanOrEqual(4);
+    expect(Math.max(...seen.map((r) => r.end_step - r.start_step + 1))).toBeLessThanOrEqual(4);
     // after mouseup, hovering no longer changes the selection
     fireEvent.mouseOver(cell(15));
     expect(selected()).toEqual([7, 8, 9, 10]);

@@ -77,11 +77,11 @@ describe("useMarkDraft", () => {
   it("edits a selected mark on a copy and starts the next mark with no features or rule", () => {
     const { result } = renderHook(() => useMarkDraft(7, 1, ["feature", "action", "rule"]));
     act(() => result.current.setDraft({ kind: "feature", features: ["orient"], rule: "" }));
-    act(() => result.current.setSelection(101, { start: 1, end: 2 }));
+    act(() => result.current.setSelection(101, { start_step: 1, end_step: 2 }));
     act(() => result.current.edit(makeMark(4, { trajectory_id: 102, start_step: 3, end_step: 5, explanation: { kind: "rule", rule: "COUNT(action == 1) > 1" } })));
     expect(result.current.editingId).toBe(4);
     expect(result.current.draft).toMatchObject({ kind: "rule", rule: "COUNT(action == 1) > 1" });
-    expect(result.current.selectionOf(102)).toEqual({ start: 3, end: 5 });
+    expect(result.current.selectionOf(102)).toEqual({ start_step: 3, end_step: 5 });
     act(() => result.current.stopEdit());
     expect(result.current.draft).toEqual({ kind: "feature", features: ["orient"], rule: "" });
     act(() => result.current.saved(101));
@@ -116,7 +116,7 @@ describe("useTrajectoryPlayback", () => {
 
 function Keys(h: Partial<ReviewKeyHandlers>) {
   const noop = () => {};
-  useReviewKeys({ togglePlay: noop, step: noop, setStart: noop, setEnd: noop, addMark: noop, removeMark: noop, ...h });
+  useReviewKeys({ togglePlay: noop, step: noop, setStartStep: noop, setEndStep: noop, addMark: noop, removeMark: noop, ...h });
   return (
     <div>
       <input aria-label="Rule" />
@@ -131,13 +131,13 @@ function Keys(h: Partial<ReviewKeyHandlers>) {
 
 describe("useReviewKeys", () => {
   it("works whatever has focus: Enter in the rule box adds, typing keys stay in the field", () => {
-    const h = { addMark: vi.fn(), setStart: vi.fn(), step: vi.fn(), seek: vi.fn(), undo: vi.fn(), redo: vi.fn(), togglePlay: vi.fn() };
+    const h = { addMark: vi.fn(), setStartStep: vi.fn(), step: vi.fn(), seek: vi.fn(), undo: vi.fn(), redo: vi.fn(), togglePlay: vi.fn() };
     render(<Keys {...h} />);
     const rule = screen.getByLabelText("Rule");
     fireEvent.keyDown(rule, { key: "[" });
     fireEvent.keyDown(rule, { key: "ArrowLeft" });
     fireEvent.keyDown(rule, { key: "z", ctrlKey: true });
-    expect(h.setStart).not.toHaveBeenCalled();
+    expect(h.setStartStep).not.toHaveBeenCalled();
     expect(h.step).not.toHaveBeenCalled();
     expect(h.undo).not.toHaveBeenCalled();
     fireEvent.keyDown(rule, { key: "Enter" });
@@ -156,7 +156,7 @@ describe("useReviewKeys", () => {
     fireEvent.keyDown(box, { key: "ArrowRight" });
     fireEvent.keyDown(box, { key: "[" });
     expect(h.step).toHaveBeenCalledWith(1);
-    expect(h.setStart).toHaveBeenCalledTimes(1);
+    expect(h.setStartStep).toHaveBeenCalledTimes(1);
     fireEvent.keyDown(window, { key: "Home" });
     fireEvent.keyDown(window, { key: "End" });
     expect(h.seek.mock.calls).toEqual([["first"], ["last"]]);
