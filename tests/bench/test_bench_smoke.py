@@ -129,3 +129,15 @@ def test_study_scripts_start(script: str) -> None:
 def test_results_page_is_up_to_date() -> None:
     results_page = importlib.import_module("results_page")
     assert results_page.main(["--check"]) == 0, "run `python bench/results_page.py` and commit docs/benchmarks/results.md"
+
+
+def test_denormals_bench_counts_the_optimizer_state_and_times_both_arms(tmp_path: Path) -> None:
+    import subprocess
+
+    subprocess.run([sys.executable, str(BENCH / "denormals.py"), "--budget", "smoke", "--out", str(tmp_path)],
+                   check=True, timeout=600)
+    d = _strict(tmp_path / "denormals.json")
+    _check(d, "denormals")
+    assert 0 <= d["denormal_share"] < 1 and d["optimizer_step"] > 0
+    (row,) = d["tables"][0]["rows"]
+    assert row[1] > 0 and row[2] > 0 and row[3] == pytest.approx(row[1] / row[2])

@@ -187,3 +187,18 @@ def test_input_scaling_fits_a_threshold_on_raw_scale_inputs_better() -> None:
     scaled = RewardModel(x.shape[1], seed=0, epochs=8, input_bounds=(low, high))
     r, s = raw.fit_arrays(x, y), scaled.fit_arrays(x, y)
     assert s["val_loss"] < 0.7 * r["val_loss"], (s, r)  # measured 0.13 vs 0.25 (= the variance of y)
+
+
+def test_a_training_process_flushes_denormal_floats_to_zero() -> None:
+    """Adam's moments of idle weights decay into the denormal range, where the CPU is several times slower
+    (bench/denormals.py): every process that trains configures itself to flush them to zero."""
+    import subprocess
+    import sys
+
+    code = ("import torch; from iters.core.reward_model import configure_torch_threads\n"
+            "tiny = torch.tensor([1e-39], dtype=torch.float32)\n"
+            "before = float(tiny * 1.0)\n"
+            "configure_torch_threads(1)\n"
+            "print(before > 0, float(torch.tensor([1e-39], dtype=torch.float32) * 1.0) == 0.0)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["True", "True"]

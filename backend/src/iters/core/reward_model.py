@@ -53,12 +53,18 @@ class RefitPlan:
 
 def configure_torch_threads(n: int | None = None) -> int:
     """Set the compute threads of this process to ``n`` (default 1, or $ITERS_TORCH_THREADS): torch's
-    intra-op threads and numpy's BLAS threads alike.
+    intra-op threads and numpy's BLAS threads alike; and flush denormal floats to zero.
 
     Both pools spin-wait: on a busy core a second thread costs far more than it gives, and for a forward
     of a few rows (the wrapper's per-step R_s) handing the work to BLAS threads costs more than the work.
     The refit raises torch's count to the idle cores for its duration (:func:`refit_threads`).
+
+    Adam's moments of weights whose gradient is (nearly) always zero decay into the denormal range, where
+    x86 arithmetic is several times slower: 40 % of a GridWorld DQN's moment elements after 60,000 steps,
+    and its chunks then cost 4–28 % more CPU (median 8.5 %, ``bench/results/denormals.json``). Flushed to zero, those values change
+    no update measurably.
     """
+    torch.set_flush_denormal(True)
     if n is None:
         n = int(os.environ.get("ITERS_TORCH_THREADS", "1"))
     if torch.get_num_threads() != n:

@@ -202,18 +202,21 @@ class ShapingReplayBuffer(ReplayBuffer):
         self.n_valid = np.zeros((self.buffer_size, self.n_envs), dtype=np.int16)
         self._shaper: tuple[RewardModel, float] | None = None  # (R_s, λ) while deferring
         self._pending: list[int] = []  # rows whose rewards still lack the R_s term
+        self._pending_mask = np.zeros(self.buffer_size, dtype=bool)  # the same rows, for the check per batch
 
     def __getstate__(self) -> dict[str, Any]:
         """Pickled (``save_replay_buffer``) with every reward complete and without the R_s."""
         self.flush()
         state = dict(self.__dict__)
         state["_shaper"], state["_pending"] = None, []
+        state.pop("_pending_mask")  # all False after the flush: rebuilt on load
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         state.setdefault("_shaper", None)
         state.setdefault("_pending", [])
         self.__dict__.update(state)
+        self._pending_mask = np.zeros(self.buffer_size, dtype=bool)
 
     def defer(self, reward_model: RewardModel | None, lmbda: float) -> None:
         """Shape the rows added from now on with (R_s, λ), in batches; ``None`` ends it (after a flush)."""
@@ -229,12 +232,13 @@ class ShapingReplayBuffer(ReplayBuffer):
         rm, lmbda = self._shaper
         rows = np.asarray(self._pending, dtype=np.int64)
         self._pending = []
+        self._pending_mask[rows] = False
         w = self.windows[rows].reshape(-1, self.window_count, self.window_size)
         s = shaped_sum(rm, w, self.n_valid[rows].reshape(-1)).reshape(len(rows), self.n_envs)
         self.rewards[rows] = self.base_rewards[rows] + np.float32(lmbda) * s
 
     def _get_samples(self, batch_inds: np.ndarray, env: Any = None) -> Any:
-        if self._pending and (len(self._pending) >= DEFER_ROWS or np.isin(batch_inds, self._pending).any()):
+        if self._pending and (len(self._pending) >= DEFER_ROWS or self._pending_mask[batch_inds].any()):
             self.flush()
         return super()._get_samples(batch_inds, env)
 
@@ -246,6 +250,7 @@ class ShapingReplayBuffer(ReplayBuffer):
                 raise RuntimeError("the env left the R_s term to the replay buffer, which has no R_s: "
                                    "train inside deferred_shaping()")
             self._pending.append(pos)
+            self._pending_mask[pos] = True
         for e, info in enumerate(infos):
             self.base_rewards[pos, e] = info.get("r_env", reward[e])
             w = info.get(INFO_WINDOWS)
@@ -263,6 +268,7 @@ class ShapingReplayBuffer(ReplayBuffer):
         """rewards = R_env + λ·Σ R_s over every stored transition; returns how many were relabelled."""
         n = self.filled()
         self._pending = []  # every row is recomputed below
+        self._pending_mask[:] = False
         if n == 0:
             return 0
         base = self.base_rewards[:n].reshape(-1)
