@@ -149,6 +149,10 @@ try {
   await page.getByTestId("rule-valid").waitFor({ timeout: 10_000 });
   const matches = await page.locator(".tl-cell.match").count();
   check("a rule naming an action is accepted and its matching steps highlighted", matches > 0, `${ruleText}: ${matches} matching steps highlighted`);
+  const sentence = await page.getByTestId("rule-description").textContent();
+  const expected = `In a window of up to ${l} consecutive steps, the action is ${actName} on at least one step.`;
+  check("a valid rule is read back as a plain sentence with the action's name and the window l", sentence === expected, sentence);
+  await shot("05b-review-rule-description");
   const cells = page.locator(".tl-cell");
   const n = await cells.count();
   const box = async (i) => (await cells.nth(Math.max(0, Math.min(n - 1, i)))).boundingBox();
