@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import random
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -112,3 +113,55 @@ def test_an_unusable_mid_chunk_checkpoint_is_dropped_and_the_chunk_starts_over(t
     meta = loop.train_chunk(cfg, 1)
     assert meta["resumed_at"] == 0 and meta["num_timesteps"] == 700 and not partial.exists()
     assert training.checkpoint_complete(wd / "ckpt" / "iter_1")
+
+
+
+def _killed_after_final_save(monkeypatch: pytest.MonkeyPatch, cfg: loop.RunConfig, i: int) -> None:
+    """Train chunk i, the worker dying right after its checkpoint is saved (before its partial is removed)."""
+    orig = chunk_checkpoint.discard
+
+    def killed(path) -> None:
+        raise Stop(path)
+    monkeypatch.setattr(chunk_checkpoint, "discard", killed)
+    with pytest.raises(Stop):
+        loop.train_chunk(cfg, i)
+    monkeypatch.setattr(chunk_checkpoint, "discard", orig)
+    assert training.checkpoint_complete(Path(cfg.workdir) / "ckpt" / f"iter_{i}")
+    assert (chunk_checkpoint.partial_path(cfg.workdir, i) / "meta.json").is_file()
+
+
+def test_a_stop_between_the_final_save_and_the_removal_leaves_no_partial_behind(tmp_path: Path,
+                                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    cfg = _cfg(tmp_path / "run")
+    loop.init_run(cfg)
+    _killed_after_final_save(monkeypatch, cfg, 1)
+    # the retried task finds the chunk done: it answers the checkpoint's meta and removes the partial
+    meta = loop.train_chunk(cfg, 1)
+    assert meta["num_timesteps"] == 700 and not chunk_checkpoint.partial_path(cfg.workdir, 1).exists()
+
+
+def test_a_starting_chunk_removes_every_other_chunks_partial_and_resumes_from_its_own(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    wd = tmp_path / "run"
+    cfg = _cfg(wd)
+    loop.init_run(cfg)
+    _killed_after_final_save(monkeypatch, cfg, 1)
+    trajs = loop.summarize(cfg, 1)
+    loop.apply_feedback(cfg, 1, [(trajs[0], 0, 3, ActionExplanation())])
+    with pytest.raises(Stop):
+        loop.train_chunk(cfg, 2, _stop_after(530), progress_every=10)
+    assert not chunk_checkpoint.partial_path(wd, 1).exists()  # chunk 1 is done: gone when chunk 2 started
+    own = chunk_checkpoint.partial_path(wd, 2)
+    assert json.loads((own / "meta.json").read_text())["done"] == 400
+    # one of a later chunk of a history the run went back from, and temporaries of saves killed part-way
+    ckpt = wd / "ckpt"
+    stale = [ckpt / "partial_3", ckpt / ".partial_1-k1ll3d", ckpt / ".partial_3-old-99"]
+    for path in stale:
+        shutil.copytree(own, path)
+    kept = [ckpt / ".partial_2-saving", ckpt / "partial_10x"]  # chunk 2's own save under way; not a partial
+    for path in kept:
+        path.mkdir()
+    seen: list[bool] = []
+    meta = loop.train_chunk(cfg, 2, lambda d, t: seen.append(any(p.exists() for p in stale)), progress_every=100)
+    assert meta["resumed_at"] == 400 and meta["num_timesteps"] == 1400  # resumed from its own partial
+    assert seen and not any(seen) and all(p.exists() for p in kept) and not own.exists()

@@ -18,7 +18,8 @@ agree. What it saves:
 ``resume`` loads them onto a fresh env of the chunk; ``training.train_chunk(..., done=...)`` then trains the
 remaining transitions with the chunk's ε schedule, so the chunk ends bitwise as without the stop
 (tests/core/test_chunk_checkpoint.py). Saving copies the replay buffer each time
-(bench/chunk_checkpoint.py measures it).
+(bench/chunk_checkpoint.py measures it). A finished chunk removes its ``partial_<i>``; a chunk that starts
+removes those of every other chunk (:func:`discard_stale`), the one it may resume from stays.
 """
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ import logging
 import os
 import pickle
 import random
+import re
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,7 +44,7 @@ from iters.core.atomic import atomic_dir
 from iters.core.reward_model import configure_torch_threads
 
 __all__ = ["DEFAULT_EVERY", "MidChunkCheckpoint", "Resumed", "partial_path", "save_partial", "resume",
-           "partial_n_envs", "discard"]
+           "partial_n_envs", "discard", "discard_stale"]
 
 log = logging.getLogger("iters.core")
 
@@ -136,6 +138,27 @@ def resume(path: str | os.PathLike, env: Any, threads: int = 1) -> Resumed | Non
 def discard(path: str | os.PathLike) -> None:
     """Remove a mid-chunk checkpoint (its chunk is done, or it cannot be used)."""
     shutil.rmtree(path, ignore_errors=True)
+
+
+# ``partial_<j>`` and the temporaries of its saves (``.partial_<j>-…``, see atomic_dir)
+_PARTIAL = re.compile(r"^\.?partial_(\d+)(?:-.*)?$")
+
+
+def discard_stale(workdir: str | os.PathLike, i: int) -> list[Path]:
+    """Remove the mid-chunk checkpoints (and temporaries of killed saves) of every chunk but ``i``, the chunk
+    starting now: a chunk j < i is done (a stop between its final save and :func:`discard` left it), and a
+    chunk j > i would follow a history the run no longer has (it went back to an earlier iteration). Only
+    ``partial_<i>`` can be resumed from. Returns what was removed."""
+    ckpt = Path(workdir) / "ckpt"
+    stale = sorted(p for p in (ckpt.iterdir() if ckpt.is_dir() else ())
+                   if (m := _PARTIAL.match(p.name)) is not None and int(m.group(1)) != int(i))
+    for path in stale:
+        log.info("removing stale mid-chunk checkpoint %s (chunk %s starts)", path, i)
+        if path.is_dir():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink(missing_ok=True)
+    return stale
 
 
 def _rollout_transitions(model: DQN) -> int:

@@ -172,13 +172,15 @@ def train_chunk(cfg: RunConfig, i: int, progress_cb: ProgressFn | None = None,
     transitions); checkpoint i (its meta.json records n_envs and ``resumed_at``, the transitions restored)."""
     c, task, codec, wd = _cfg(cfg)
     out = _ckpt(wd, i)
+    partial = chunk_checkpoint.partial_path(wd, i)
     if training.chunk_done(out):
+        chunk_checkpoint.discard(partial)  # left by a stop between the final save and its removal
         return json.loads((out / "meta.json").read_text())
     if i > 1 and not training.checkpoint_complete(_ckpt(wd, i - 1)):
         raise RuntimeError(f"chunk {i} needs the checkpoint of chunk {i - 1} in {wd}")
+    chunk_checkpoint.discard_stale(wd, i)
     t0 = time.perf_counter()
     rs = _reward_model_before(wd, i)
-    partial = chunk_checkpoint.partial_path(wd, i)
     # the replay buffer's layout depends on n_envs: later chunks keep the first chunk's
     n_envs = chunk_checkpoint.partial_n_envs(partial) or (
         c.n_envs if i == 1 else training.checkpoint_n_envs(_ckpt(wd, i - 1)))
