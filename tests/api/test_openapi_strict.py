@@ -32,7 +32,8 @@ def test_request_strings_the_server_rejects_nul_in_say_so() -> None:
         for where, s in _strings(SCHEMAS[model], model):
             if "enum" in s or "const" in s:
                 continue
-            assert "pattern" in s and re.fullmatch(s["pattern"], "abc") and not re.search(s["pattern"], "a\x00b"), where
+            sample = "agent_x" if where.endswith("features.items") else "abc"  # feature names: the envs' own
+            assert "pattern" in s and re.fullmatch(s["pattern"], sample) and not re.search(s["pattern"], "a\x00b"), where
 
 
 def _env_enums(schemas: dict) -> list[set[str]]:
@@ -104,7 +105,7 @@ def test_simulated_users_are_an_enum_narrowed_per_environment() -> None:
     run_create = schema()["components"]["schemas"]["RunCreate"]
     every = set(run_create["properties"]["simulated_user"]["enum"])
     narrowed = {rule["if"]["properties"]["env"]["const"]: set(rule["then"]["properties"]["simulated_user"]["enum"])
-                for rule in run_create.get("allOf", []) if "if" in rule}
+                for rule in run_create.get("allOf", []) if "simulated_user" in rule.get("then", {}).get("properties", {})}
     for name in BUILTIN_TASKS:
         users = {"default", *get_task(name).user_variants}
         assert users <= every and narrowed.get(name, every) == users, name

@@ -1,5 +1,6 @@
 """Property-based test of the OpenAPI schema (schemathesis): no 5xx, no response that breaks its schema, no
-schema-violating request accepted, a 405 for a method the schema does not list, a missing required header refused.
+schema-violating request accepted, no schema-valid request refused (a 4xx other than 401, 403, 404, 409 or 429),
+a 405 for a method the schema does not list, a missing required header refused.
 
 Runs against the real app on a seeded SQLite database (a run awaiting feedback with trajectories and
 a mark, so that generated ids hit real rows), with a bounded number of examples per operation.
@@ -18,6 +19,7 @@ from schemathesis.specs.openapi.checks import (
     ignored_auth,
     missing_required_header,
     negative_data_rejection,
+    positive_data_acceptance,
     response_schema_conformance,
     status_code_conformance,
     unsupported_method,
@@ -36,11 +38,10 @@ WORLD.client.post(f"/api/v1/runs/{_run['id']}/iterations/1/marks", json={
     "trajectory_id": _traj, "start_step": 0, "end_step": 1, "explanation": {"kind": "action"}})
 
 schema = schemathesis.openapi.from_asgi("/api/v1/openapi.json", WORLD.app).exclude(path_regex=r"/events$")
-# Every check of `schemathesis run --checks all` but positive_data_acceptance: a schema-valid request may
-# still be a 422 where the server checks what a static schema cannot say (a rule's grammar, the feature
-# names of the run's environment, DQN parameter names, an env that is not the run's).
+# Every check of `schemathesis run --checks all`.
 CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance,
-          negative_data_rejection, missing_required_header, unsupported_method, ignored_auth]
+          negative_data_rejection, positive_data_acceptance, missing_required_header, unsupported_method,
+          ignored_auth]
 
 
 @schema.parametrize()

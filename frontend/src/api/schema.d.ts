@@ -406,8 +406,9 @@ export interface paths {
          * @description ``valid`` with the error and its position, or a sentence of what the rule matches and the steps
          *     of ``trajectory_id`` it matches.
          *
-         *     The environment comes from ``env``, from ``run_id`` or from the trajectory's run. Matching uses
-         *     windows of the run's l steps (the longest mark), as the marking UI highlights them.
+         *     The environment comes from ``env``, from ``run_id`` or from the trajectory's run (an ``env`` that is not
+         *     that run's is a 409). Matching uses windows of the run's l steps (the longest mark), as the marking UI
+         *     highlights them.
          */
         post: operations["validate_rule_api_v1_rules_validate_post"];
         delete?: never;
@@ -1401,7 +1402,7 @@ export interface components {
              * @default false
              */
             evaluate_baselines: boolean;
-        } & (unknown & unknown & unknown);
+        } & (unknown & unknown & unknown & unknown & unknown & unknown & unknown & unknown & unknown);
         /** RunExport */
         RunExport: {
             run: components["schemas"]["RunOut"];
@@ -3497,6 +3498,15 @@ export interface operations {
             };
             /** @description not found (or not yours) */
             404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ErrorOut"];
+                };
+            };
+            /** @description conflict with the current state */
+            409: {
                 headers: {
                     [name: string]: unknown;
                 };

@@ -13,6 +13,7 @@ from iters.api.catalog import RegistryCatalog, TaskCatalog
 from iters.api.deps import AppState, TokenCheck
 from iters.api.errors import BodySizeLimit, install_error_handlers
 from iters.api import events
+from iters.api.schema_constraints import constrain
 from iters.api.routers import activity, artifacts, branches, envs, health, iterations, mark_preview, marks, rules, runs
 from iters.queue import TaskQueue
 from iters.settings import Settings, get_settings
@@ -90,9 +91,10 @@ def create_app(
 
 
 def _openapi_names_envs(app: FastAPI, catalog: TaskCatalog, auth_required: bool = True) -> None:
-    """The schema's ``env`` fields are an enum of the catalog's environments (built on first use). Without
-    ``auth_required`` (local single-user mode) the bearer token is optional, as the server takes requests
-    without one: each operation's ``security`` also lists the empty requirement."""
+    """The schema says what the server checks of the catalog's environments (names, features, users, env
+    kwargs: :func:`iters.api.schema_constraints.constrain`; built on first use). Without ``auth_required``
+    (local single-user mode) the bearer token is optional, as the server takes requests without one: each
+    operation's ``security`` also lists the empty requirement."""
     build = app.openapi
 
     def openapi() -> dict[str, Any]:
@@ -103,53 +105,10 @@ def _openapi_names_envs(app: FastAPI, catalog: TaskCatalog, auth_required: bool 
                     for op in path.values():
                         if isinstance(op, dict) and op.get("security") and {} not in op["security"]:
                             op["security"].append({})
-            tasks = catalog.list_tasks()
-            names = [t.name for t in tasks]
-            models = schema.get("components", {}).get("schemas", {})
-            for model in ("RunCreate", "RuleValidateIn"):
-                env = models.get(model, {}).get("properties", {}).get("env")
-                for option in (env.get("anyOf", [env]) if env else []):
-                    if option.get("type") == "string":
-                        option["enum"] = names
-            _simulated_users_per_env(models.get("RunCreate"), tasks)
-            _dqn_overrides(models.get("RunCreate"))
+            constrain(schema, list(catalog.list_tasks()))
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]
-
-
-def _simulated_users_per_env(run_create: dict[str, Any] | None, tasks: list[Any]) -> None:
-    """``simulated_user`` is one of the users of the run's environment ("default" or one of its variants,
-    as ``resolve_params`` checks): an enum of them all, narrowed per environment with if/then."""
-    prop = (run_create or {}).get("properties", {}).get("simulated_user")
-    if prop is None:
-        return
-    allowed = {t.name: ["default", *sorted(t.user_variants or {})] for t in tasks}
-    every = sorted({u for users in allowed.values() for u in users})
-    prop["enum"] = every
-    narrower = [{"if": {"properties": {"env": {"const": name}}, "required": ["env"]},
-                 "then": {"properties": {"simulated_user": {"enum": users}}}}
-                for name, users in allowed.items() if len(users) < len(every)]
-    if narrower:
-        run_create.setdefault("allOf", []).extend(narrower)  # type: ignore[union-attr]
-
-
-def _dqn_overrides(run_create: dict[str, Any] | None) -> None:
-    """``RunCreate.dqn`` names the DQN parameters a run may override, each with the type and bounds
-    ``resolve_params`` checks (``iters.core.params.DQN_PARAMS``), plus ``net_arch``/``policy_kwargs``."""
-    from iters.core.params import DQN_PARAMS
-
-    props = (run_create or {}).get("properties", {})
-    if "dqn" not in props:
-        return
-    arch = {"type": "array", "minItems": 1, "maxItems": 8, "items": {"type": "integer", "minimum": 1, "maximum": 4096}}
-    typed: dict[str, Any] = {
-        key: {"type": "integer" if kind is int else "number", "minimum": low, "maximum": high}
-        for key, (kind, low, high) in DQN_PARAMS.items()}
-    typed["net_arch"] = arch
-    typed["policy_kwargs"] = {"type": "object", "properties": {"net_arch": arch}, "required": ["net_arch"],
-                              "additionalProperties": False}
-    props["dqn"] = {**props["dqn"], "type": "object", "properties": typed, "additionalProperties": False}
 
 
 def _mount_ui(app: FastAPI, root: Path) -> None:

@@ -40,8 +40,9 @@ def invalid(detail: str, field: str | None = None, **kw: Any) -> ApiError:
     return ApiError(422, "invalid", detail, field=field, **kw)
 
 
-def conflict(detail: str) -> ApiError:
-    return ApiError(409, "conflict", detail)
+def conflict(detail: str, field: str | None = None) -> ApiError:
+    """A request the schema allows that the current state refuses (e.g. a value another record decides)."""
+    return ApiError(409, "conflict", detail, field=field)
 
 
 def _loc(loc: tuple[Any, ...] | list[Any]) -> str:

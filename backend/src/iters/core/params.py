@@ -220,10 +220,12 @@ def _check_number(field: str, value: Any, kind: type, low: float, high: float) -
 
 
 def _check_arch(field: str, value: Any) -> list[int]:
+    """Layer sizes: whole numbers (256.0 is 256, as JSON Schema's integer admits it)."""
     if (not isinstance(value, list) or not 1 <= len(value) <= 8
-            or not all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 4096 for v in value)):
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and float(v).is_integer()
+                       and 1 <= v <= 4096 for v in value)):
         raise ParamError(field, f"{field} must be a list of 1-8 layer sizes between 1 and 4096, e.g. [256, 256]")
-    return list(value)
+    return [int(v) for v in value]
 
 
 def _check_dqn(dqn: dict[str, Any], given: dict[str, Any]) -> dict[str, Any]:

@@ -82,6 +82,9 @@ class TaskSpec:
     # other scripted users the task offers, by name (RunParams.simulated_user, `iters reproduce --user NAME`)
     user_variants: dict[str, SimulatedUser] = field(default_factory=dict)
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    # JSON Schema keywords a kwarg's value must meet beyond its default's type, as ``make_env`` checks them
+    # (e.g. {"demand_mean": {"minimum": 0}}): the API's OpenAPI schema says them
+    env_kwargs_schema: dict[str, dict[str, Any]] = field(default_factory=dict)
     renderer: str = "table"  # which UI player draws it: gridworld | highway | inventory | table
 
     @property

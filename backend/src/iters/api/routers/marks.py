@@ -11,6 +11,7 @@ from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from iters.api.catalog import TaskCatalog
 from iters.api.checks import rule_mark_problem
 from iters.api.deps import DbSession, ReadSession, State, UserDep
 from iters.api.errors import conflict, invalid, not_found, responses
@@ -24,19 +25,29 @@ from iters.store.models import RUN_TERMINAL, Iteration, Mark, Run, TrajectoryRow
 router = APIRouter(tags=["marks"])
 
 
-def check_explanation(task: TaskSpec | None, explanation: dict[str, Any]) -> None:
-    """A feature explanation names known features; a rule parses against the env's fields."""
+def catalog_features(catalog: TaskCatalog) -> frozenset[str]:
+    """The feature names of every environment the API offers (the schema's pattern for a feature name)."""
+    return frozenset(name for t in catalog.list_tasks() for name in t.feature_names)
+
+
+def check_explanation(task: TaskSpec | None, explanation: dict[str, Any], offered: frozenset[str]) -> None:
+    """A feature explanation names features of the run's environment; a rule parses against its fields.
+
+    What the schema allows but the run's environment refuses (a kind it does not take, a feature of another
+    environment in ``offered``) is a 409; a name no environment has breaks the schema (422)."""
     kind = explanation["kind"]
     if task is None:
         return
     if kind not in task.explanation_kinds:
-        raise invalid(f"environment {task.name!r} does not take {kind!r} explanations; "
-                      f"use one of: {', '.join(task.explanation_kinds)}", field="explanation.kind")
+        raise conflict(f"environment {task.name!r} does not take {kind!r} explanations; "
+                       f"use one of: {', '.join(task.explanation_kinds)}", field="explanation.kind")
     if kind == "feature":
         unknown = [f for f in explanation["features"] if f not in task.feature_names]
         if unknown:
-            raise invalid(f"unknown feature(s) {', '.join(map(repr, unknown))} for {task.name!r}; "
-                          f"known features: {', '.join(task.feature_names)}", field="explanation.features")
+            detail = (f"unknown feature(s) {', '.join(map(repr, unknown))} for {task.name!r}; "
+                      f"known features: {', '.join(task.feature_names)}")
+            error = conflict if all(f in offered for f in unknown) else invalid
+            raise error(detail, field="explanation.features")
     elif kind == "rule":
         from iters.core.rules import RuleError, parse_rule
 
@@ -176,7 +187,7 @@ def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, sessio
     check_range(run, traj, body.start_step, body.end_step)
     explanation = explanation_to_dict(body.explanation)
     task = state.catalog.get_task(run.env)
-    check_explanation(task, explanation)
+    check_explanation(task, explanation, catalog_features(state.catalog))
     check_rule_holds(session, task, run.id, run.l, traj.id, body.start_step, body.end_step, explanation)
     try:
         mark_id, created, updated = marks_repo.insert_mark(
@@ -225,7 +236,7 @@ def edit_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, body: MarkPatch, 
     check_range(run, traj, start, end)
     explanation = mark.explanation if body.explanation is None else explanation_to_dict(body.explanation)
     task = state.catalog.get_task(run.env)
-    check_explanation(task, explanation)
+    check_explanation(task, explanation, catalog_features(state.catalog))
     check_rule_holds(session, task, run.id, run.l, traj.id, start, end, explanation)
     mark.trajectory_id, mark.start_step, mark.end_step, mark.explanation = traj.id, start, end, explanation
     mark.status, mark.reason = "pending", None  # an edited mark is checked afresh

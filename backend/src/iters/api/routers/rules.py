@@ -6,7 +6,7 @@ from fastapi import APIRouter
 from sqlalchemy import select
 
 from iters.api.deps import ReadSession, State, UserDep
-from iters.api.errors import invalid, not_found, responses
+from iters.api.errors import conflict, invalid, not_found, responses
 from iters.api.routers.common import owned_run
 from iters.api.schemas import ErrorLocation, RuleValidateIn, RuleValidateOut
 from iters.store.models import Iteration, Run, TrajectoryRow
@@ -14,13 +14,14 @@ from iters.store.models import Iteration, Run, TrajectoryRow
 router = APIRouter(tags=["rules"])
 
 
-@router.post("/rules/validate", response_model=RuleValidateOut, responses=responses())
+@router.post("/rules/validate", response_model=RuleValidateOut, responses=responses(409))
 def validate_rule(body: RuleValidateIn, state: State, session: ReadSession, user: UserDep) -> RuleValidateOut:
     """``valid`` with the error and its position, or a sentence of what the rule matches and the steps
     of ``trajectory_id`` it matches.
 
-    The environment comes from ``env``, from ``run_id`` or from the trajectory's run. Matching uses
-    windows of the run's l steps (the longest mark), as the marking UI highlights them.
+    The environment comes from ``env``, from ``run_id`` or from the trajectory's run (an ``env`` that is not
+    that run's is a 409). Matching uses windows of the run's l steps (the longest mark), as the marking UI
+    highlights them.
     """
     from iters.core.rules import RuleError, parse_rule
     from iters.core.rules.describe import describe_rule
@@ -44,12 +45,13 @@ def validate_rule(body: RuleValidateIn, state: State, session: ReadSession, user
     env_name = body.env if body.env is not None else (run.env if run is not None else None)
     if env_name is None:
         raise invalid("give env (an environment name), run_id or trajectory_id", field="env")
-    if run is not None and body.env is not None and body.env != run.env:
-        raise invalid(f"run {run.id} uses environment {run.env!r}, not {body.env!r}", field="env")
     task = state.catalog.get_task(env_name)
     if task is None:
         known = ", ".join(sorted(t.name for t in state.catalog.list_tasks())) or "none"
         raise invalid(f"unknown environment {env_name!r}; choose one of: {known}", field="env")
+    if run is not None and body.env is not None and body.env != run.env:  # a valid body the run refuses
+        raise conflict(f"run {run.id} uses environment {run.env!r}, not {body.env!r}: leave env out (the run "
+                       f"gives it) or send {run.env!r}", field="env")
     fields = [*task.feature_names, "action"]
     try:
         rule = parse_rule(body.rule, task.feature_names, task.actions)

@@ -161,5 +161,6 @@ def build_task() -> TaskSpec:
         ),
         user_variants={"summary": inventory_user_summary},
         env_kwargs={"demand_mean": DEMAND_MEAN},
+        env_kwargs_schema={"demand_mean": {"minimum": 0, "maximum": MAX_DEMAND_MEAN}},
         renderer="inventory",
     )
