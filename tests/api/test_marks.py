@@ -183,3 +183,43 @@ def test_a_rule_may_name_the_actions(world: World) -> None:
     assert r.json()["explanation"]["rule"] == "COUNT(action == turn) >= 1"  # stored as typed
     r = _mark(world, run_id, trajs[0]["id"], 0, 0, {"kind": "rule", "rule": "COUNT(action == turn) >= 1"})
     assert r.status_code == 422  # step 0 moves forward: the rule does not hold there
+
+
+def test_a_marks_checks_run_before_the_write_lock_is_taken(world: World, monkeypatch) -> None:
+    """The range, explanation and rule checks read what does not change; only the status and count checks
+    and the insert hold the write lock (SQLite's one writer, the iteration's row lock on PostgreSQL), which
+    other marks and the submit wait for."""
+    from sqlalchemy import text
+
+    from iters.api.routers import marks as marks_router
+
+    run_id, trajs = _setup(world)
+    with world.sessions() as s:
+        iteration_id = s.execute(text("SELECT id FROM iterations WHERE run_id = :r AND \"index\" = 1"),
+                                 {"r": run_id}).scalar_one()
+
+    def write_lock_held() -> bool:
+        if world.engine.dialect.name == "sqlite":
+            with world.engine.connect() as conn:
+                return type(conn.connection.dbapi_connection).writer_lock.locked()
+        with world.engine.connect() as conn:  # another transaction may lock the row at once, or not
+            try:
+                conn.execute(text("SELECT id FROM iterations WHERE id = :i FOR UPDATE NOWAIT"), {"i": iteration_id})
+                return False
+            except Exception:  # psycopg's LockNotAvailable, wrapped by SQLAlchemy
+                return True
+            finally:
+                conn.rollback()
+
+    held = []
+    check = marks_router.check_rule_holds
+
+    def spy(*args, **kwargs):
+        held.append(write_lock_held())
+        return check(*args, **kwargs)
+
+    monkeypatch.setattr(marks_router, "check_rule_holds", spy)
+    assert _mark(world, run_id, trajs[0]["id"], 5, 5, {"kind": "rule", "rule": "COUNT(action > 0) >= 1"}).status_code == 201
+    bad = _mark(world, run_id, trajs[0]["id"], 0, 3, {"kind": "rule", "rule": "COUNT(action > 0) >= 9"})
+    assert bad.status_code == 422 and held == [False, False]
+    assert world.client.get(f"{API}/runs/{run_id}/iterations/1/marks").json()["total"] == 1

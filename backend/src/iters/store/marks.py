@@ -30,10 +30,10 @@ class MarkContext(NamedTuple):
     marks: int
 
 
-# Built once (the API's hot path): the iteration row-locked against a concurrent submit.
+# Built once (the API's hot path); the locking form row-locks the iteration against a concurrent submit.
 _MARK_COUNT = (select(func.count()).select_from(Mark).where(Mark.iteration_id == Iteration.id)
                .correlate(Iteration).scalar_subquery())
-_MARK_CONTEXT = (
+_MARK_CONTEXT_READ = (
     select(Run.id.label("run_id"), Run.status.label("run_status"), Run.l, Run.env,
            Iteration.id.label("iteration_id"), Iteration.status.label("iteration_status"),
            TrajectoryRow.id.label("trajectory_id"), TrajectoryRow.rank.label("trajectory_rank"),
@@ -43,16 +43,18 @@ _MARK_CONTEXT = (
                                    TrajectoryRow.id == bindparam("trajectory_id")))
     .where(Run.id == bindparam("run_id"), Run.owner_id == bindparam("owner_id"),
            Iteration.index == bindparam("index"))
-    .with_for_update(of=Iteration)
 )
+_MARK_CONTEXT = _MARK_CONTEXT_READ.with_for_update(of=Iteration)
 _MARK_INSERT = insert(Mark).returning(Mark.id, Mark.created_at, Mark.updated_at)
 
 
-def mark_context(session: Session, run_id: int, owner_id: int, index: int, trajectory_id: int) -> MarkContext | None:
+def mark_context(session: Session, run_id: int, owner_id: int, index: int, trajectory_id: int,
+                 lock: bool = True) -> MarkContext | None:
     """The :class:`MarkContext` of a mark on ``owner_id``'s run ``run_id``, iteration ``index`` (None if
-    there is no such iteration of theirs); locks the iteration row until the transaction ends."""
-    row = session.connection().execute(_MARK_CONTEXT, {"run_id": run_id, "owner_id": owner_id, "index": index,
-                                                       "trajectory_id": trajectory_id}).first()
+    there is no such iteration of theirs); ``lock``: the iteration row stays locked until the transaction
+    ends (``False`` for a read-only session)."""
+    row = session.connection().execute(_MARK_CONTEXT if lock else _MARK_CONTEXT_READ, {
+        "run_id": run_id, "owner_id": owner_id, "index": index, "trajectory_id": trajectory_id}).first()
     return None if row is None else MarkContext(**row._mapping)
 
 

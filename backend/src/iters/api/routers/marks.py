@@ -13,7 +13,7 @@ from sqlalchemy.orm import Session
 
 from iters.api.catalog import TaskCatalog
 from iters.api.checks import rule_mark_problem
-from iters.api.deps import DbSession, ReadSession, State, UserDep
+from iters.api.deps import AppState, DbSession, ReadSession, State, UserDep
 from iters.api.errors import conflict, invalid, not_found, responses
 from iters.api.routers.common import IterIndex, ObjId, RunId, mark_out, owned_iteration
 from iters.api.schemas import MarkIn, MarkList, MarkOut, MarkPatch
@@ -156,7 +156,7 @@ IdempotencyKey = Annotated[str, Header(
 
 @router.post("/runs/{run_id}/iterations/{index}/marks", response_model=MarkOut, status_code=201,
              responses=responses(409))
-def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, session: DbSession,
+def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, reads: ReadSession, session: DbSession,
              user: UserDep, response: Response,
              idempotency_key: IdempotencyKey = None) -> MarkOut:  # type: ignore[assignment]
     """Mark steps start_step..end_step (inclusive, at most l) of one trajectory and explain why.
@@ -165,10 +165,19 @@ def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, sessio
     ``Idempotency-Key``, a repeat of the request answers the mark it made (as it is now), also after
     the submit; the same key with another body is a 422.
     """
-    ctx = marks_repo.mark_context(session, run_id, user.id, index, body.trajectory_id)
-    if ctx is None:
-        owned_iteration(session, run_id, index, user.id)
+    # The body is checked against what does not change while the run lives (its environment and l, the
+    # trajectory's steps) in a read session, so that the write transaction (SQLite's one writer, the
+    # iteration's row lock on PostgreSQL) holds only what can change under it: the statuses, the mark
+    # count, the idempotency key, and the insert.
+    pre = marks_repo.mark_context(reads, run_id, user.id, index, body.trajectory_id, lock=False)
+    if pre is None:
+        owned_iteration(reads, run_id, index, user.id)
         raise not_found(f"iteration {index} of run {run_id}")  # pragma: no cover - raised above
+    traj, explanation = _checked_mark(state, reads, pre, index, body)
+    reads.rollback()  # the read transaction ends before the write begins
+    ctx = marks_repo.mark_context(session, run_id, user.id, index, body.trajectory_id)
+    if ctx is None:  # the run was deleted in between
+        raise not_found(f"iteration {index} of run {run_id}")
     run = RunRef(ctx.run_id, ctx.run_status, ctx.l, ctx.env)
     it = IterRef(ctx.iteration_id, ctx.iteration_status, index)
     digest = _body_digest(body) if idempotency_key is not None else None
@@ -181,14 +190,6 @@ def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, sessio
     if ctx.marks >= limit:
         raise conflict(f"iteration {index} already has {ctx.marks} marks, and one iteration takes at most "
                        f"{limit}: edit or delete marks, or submit the feedback")
-    if ctx.trajectory_id is None:
-        _trajectory(session, it, body.trajectory_id)  # raises the 422 listing the valid ids
-    traj = TrajectoryRef(ctx.trajectory_id, int(ctx.trajectory_rank), int(ctx.trajectory_length))
-    check_range(run, traj, body.start_step, body.end_step)
-    explanation = explanation_to_dict(body.explanation)
-    task = state.catalog.get_task(run.env)
-    check_explanation(task, explanation, catalog_features(state.catalog))
-    check_rule_holds(session, task, run.id, run.l, traj.id, body.start_step, body.end_step, explanation)
     try:
         mark_id, created, updated = marks_repo.insert_mark(
             session, iteration_id=it.id, trajectory_id=traj.id, start_step=body.start_step,
@@ -205,6 +206,22 @@ def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, sessio
     return MarkOut(id=mark_id, iteration=index, trajectory_id=traj.id, trajectory_rank=traj.rank,
                    start_step=body.start_step, end_step=body.end_step, explanation=explanation,
                    author=user.name, created_at=created, updated_at=updated)
+
+
+def _checked_mark(state: AppState, session: Session, ctx: marks_repo.MarkContext, index: int,
+                  body: MarkIn) -> tuple[TrajectoryRef, dict[str, Any]]:
+    """The trajectory a new mark is on and its explanation, after the checks of its range and explanation
+    (422 or 409 saying what to fix)."""
+    run = RunRef(ctx.run_id, ctx.run_status, ctx.l, ctx.env)
+    if ctx.trajectory_id is None:
+        _trajectory(session, IterRef(ctx.iteration_id, ctx.iteration_status, index), body.trajectory_id)
+    traj = TrajectoryRef(ctx.trajectory_id, int(ctx.trajectory_rank), int(ctx.trajectory_length))
+    check_range(run, traj, body.start_step, body.end_step)
+    explanation = explanation_to_dict(body.explanation)
+    task = state.catalog.get_task(run.env)
+    check_explanation(task, explanation, catalog_features(state.catalog))
+    check_rule_holds(session, task, run.id, run.l, traj.id, body.start_step, body.end_step, explanation)
+    return traj, explanation
 
 
 def _replay(session: Session, it: IterRef, index: int, key: str, digest: str | None,
