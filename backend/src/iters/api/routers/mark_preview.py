@@ -16,7 +16,7 @@ from iters.api.deps import ReadSession, State, UserDep
 from iters.api.errors import invalid, responses
 from iters.api.routers.branches import run_dir
 from iters.api.routers.common import IterIndex, RunId, owned_iteration
-from iters.api.routers.marks import (_require_open, _trajectory, catalog_features, check_explanation, check_range,
+from iters.api.routers.marks import (_require_open, _trajectory, check_explanation, check_range,
                                      check_rule_holds)
 from iters.api.schemas import BufferPreview, MarkIn, MarkPreviewOut, PreviewWindow
 from iters.core.explanations import explanation_to_dict
@@ -56,7 +56,7 @@ def preview_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, se
     if task is None:
         raise invalid(f"environment {run.env!r} is not available in the API, so its marks cannot be previewed",
                       field="explanation")
-    check_explanation(task, explanation, catalog_features(state.catalog))
+    check_explanation(task, explanation, state.catalog)
     check_rule_holds(session, task, run.id, run.l, traj.id, body.start_step, body.end_step, explanation)
     row = session.execute(select(TrajectoryRow.steps, TrajectoryRow.final)
                           .where(TrajectoryRow.id == traj.id)).one()

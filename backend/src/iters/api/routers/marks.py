@@ -30,11 +30,11 @@ def catalog_features(catalog: TaskCatalog) -> frozenset[str]:
     return frozenset(name for t in catalog.list_tasks() for name in t.feature_names)
 
 
-def check_explanation(task: TaskSpec | None, explanation: dict[str, Any], offered: frozenset[str]) -> None:
+def check_explanation(task: TaskSpec | None, explanation: dict[str, Any], catalog: TaskCatalog) -> None:
     """A feature explanation names features of the run's environment; a rule parses against its fields.
 
     What the schema allows but the run's environment refuses (a kind it does not take, a feature of another
-    environment in ``offered``) is a 409; a name no environment has breaks the schema (422)."""
+    environment of ``catalog``) is a 409; a name no environment has breaks the schema (422)."""
     kind = explanation["kind"]
     if task is None:
         return
@@ -46,6 +46,7 @@ def check_explanation(task: TaskSpec | None, explanation: dict[str, Any], offere
         if unknown:
             detail = (f"unknown feature(s) {', '.join(map(repr, unknown))} for {task.name!r}; "
                       f"known features: {', '.join(task.feature_names)}")
+            offered = catalog_features(catalog)  # only on this error path: listing the tasks copies each
             error = conflict if all(f in offered for f in unknown) else invalid
             raise error(detail, field="explanation.features")
     elif kind == "rule":
@@ -219,7 +220,7 @@ def _checked_mark(state: AppState, session: Session, ctx: marks_repo.MarkContext
     check_range(run, traj, body.start_step, body.end_step)
     explanation = explanation_to_dict(body.explanation)
     task = state.catalog.get_task(run.env)
-    check_explanation(task, explanation, catalog_features(state.catalog))
+    check_explanation(task, explanation, state.catalog)
     check_rule_holds(session, task, run.id, run.l, traj.id, body.start_step, body.end_step, explanation)
     return traj, explanation
 
@@ -253,7 +254,7 @@ def edit_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, body: MarkPatch, 
     check_range(run, traj, start, end)
     explanation = mark.explanation if body.explanation is None else explanation_to_dict(body.explanation)
     task = state.catalog.get_task(run.env)
-    check_explanation(task, explanation, catalog_features(state.catalog))
+    check_explanation(task, explanation, state.catalog)
     check_rule_holds(session, task, run.id, run.l, traj.id, start, end, explanation)
     mark.trajectory_id, mark.start_step, mark.end_step, mark.explanation = traj.id, start, end, explanation
     mark.status, mark.reason = "pending", None  # an edited mark is checked afresh
