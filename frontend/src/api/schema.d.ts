@@ -1222,7 +1222,7 @@ export interface components {
             fields: string[];
             /**
              * Matching Steps
-             * @description steps t of the trajectory whose window ending at t satisfies the rule
+             * @description steps of the trajectory covered by at least one window of l consecutive steps (the run's l; all of a shorter trajectory) that satisfies the rule
              */
             matching_steps?: number[] | null;
             /**

@@ -379,7 +379,8 @@ class RuleValidateOut(BaseModel):
     location: ErrorLocation | None = None
     fields: list[str]
     matching_steps: list[int] | None = Field(
-        None, description="steps t of the trajectory whose window ending at t satisfies the rule"
+        None, description="steps of the trajectory covered by at least one window of l consecutive steps "
+                          "(the run's l; all of a shorter trajectory) that satisfies the rule"
     )
     description: str | None = Field(
         None, description="what a valid rule matches, in one plain sentence (action names for action ids; "
