@@ -169,28 +169,25 @@ def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, reads:
     # The body is checked against what does not change while the run lives (its environment and l, the
     # trajectory's steps) in a read session, so that the write transaction (SQLite's one writer, the
     # iteration's row lock on PostgreSQL) holds only what can change under it: the statuses, the mark
-    # count, the idempotency key, and the insert.
+    # count, the idempotency key (checked again there), and the insert.
+    digest = _body_digest(body) if idempotency_key is not None else None
+    limit = state.settings.max_marks_per_iteration
     pre = marks_repo.mark_context(reads, run_id, user.id, index, body.trajectory_id, lock=False)
     if pre is None:
         owned_iteration(reads, run_id, index, user.id)
         raise not_found(f"iteration {index} of run {run_id}")  # pragma: no cover - raised above
+    replay = _open_for_a_mark(reads, pre, index, limit, idempotency_key, digest, response)
+    if replay is not None:
+        return replay
     traj, explanation = _checked_mark(state, reads, pre, index, body)
     reads.rollback()  # the read transaction ends before the write begins
     ctx = marks_repo.mark_context(session, run_id, user.id, index, body.trajectory_id)
     if ctx is None:  # the run was deleted in between
         raise not_found(f"iteration {index} of run {run_id}")
-    run = RunRef(ctx.run_id, ctx.run_status, ctx.l, ctx.env)
+    replay = _open_for_a_mark(session, ctx, index, limit, idempotency_key, digest, response)
+    if replay is not None:
+        return replay
     it = IterRef(ctx.iteration_id, ctx.iteration_status, index)
-    digest = _body_digest(body) if idempotency_key is not None else None
-    if idempotency_key is not None:
-        replay = _replay(session, it, index, idempotency_key, digest, response)
-        if replay is not None:
-            return replay
-    _require_open(run, it)
-    limit = state.settings.max_marks_per_iteration
-    if ctx.marks >= limit:
-        raise conflict(f"iteration {index} already has {ctx.marks} marks, and one iteration takes at most "
-                       f"{limit}: edit or delete marks, or submit the feedback")
     try:
         mark_id, created, updated = marks_repo.insert_mark(
             session, iteration_id=it.id, trajectory_id=traj.id, start_step=body.start_step,
@@ -207,6 +204,22 @@ def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, reads:
     return MarkOut(id=mark_id, iteration=index, trajectory_id=traj.id, trajectory_rank=traj.rank,
                    start_step=body.start_step, end_step=body.end_step, explanation=explanation,
                    author=user.name, created_at=created, updated_at=updated)
+
+
+def _open_for_a_mark(session: Session, ctx: marks_repo.MarkContext, index: int, limit: int, key: str | None,
+                     digest: str | None, response: Response) -> MarkOut | None:
+    """The mark an earlier request with this Idempotency-Key made, or None once the iteration is seen to
+    take another mark (409 if it is closed or full)."""
+    it = IterRef(ctx.iteration_id, ctx.iteration_status, index)
+    if key is not None:
+        replay = _replay(session, it, index, key, digest, response)
+        if replay is not None:
+            return replay
+    _require_open(RunRef(ctx.run_id, ctx.run_status, ctx.l, ctx.env), it)
+    if ctx.marks >= limit:
+        raise conflict(f"iteration {index} already has {ctx.marks} marks, and one iteration takes at most "
+                       f"{limit}: edit or delete marks, or submit the feedback")
+    return None
 
 
 def _checked_mark(state: AppState, session: Session, ctx: marks_repo.MarkContext, index: int,
