@@ -13,7 +13,8 @@ waits for ``awaiting_feedback``, fetches the trajectories, posts the user's mark
 
 While an iteration awaits feedback (the worker idle), the bench process times one chunk of a plain
 ``DQN.learn(k)`` of the same environment (same DQN settings, no shaping, no ITERS; one model continued
-chunk after chunk), so each whole iteration has a plain chunk beside it, run under the same load.
+chunk after chunk), so each whole iteration has a plain chunk beside it, run under the same load: a
+second process polls the API meanwhile as the bench does while the worker trains (:class:`Poller`).
 
     python bench/turnaround.py                                  # GridWorld + Inventory at their defaults
     python bench/turnaround.py --envs highway --k 1000 --n 4    # Highway, k and n lowered (labelled)
@@ -107,7 +108,7 @@ def wait_iteration(client: Any, run_id: int, i: int, until: str, timeout_s: floa
         time.sleep(POLL_S)
 
 
-def drive(client: Any, env: str, params: dict[str, Any], timeout_s: float) -> dict[str, Any]:
+def drive(client: Any, url: str, env: str, params: dict[str, Any], timeout_s: float) -> dict[str, Any]:
     """One run played by the env's simulated user over REST; per-submit timings, each with a plain chunk
     timed just before the submit."""
     from iters.core.trajectory_record import trajectory_from_record
@@ -133,7 +134,8 @@ def drive(client: Any, env: str, params: dict[str, Any], timeout_s: float) -> di
         if i == n:
             client.submit(run_id, i)
             break
-        plain_s, plain_cpu_s = plain.next()  # the worker is idle while the iteration awaits feedback
+        with Poller(url, run_id):  # the worker is idle while the iteration awaits feedback
+            plain_s, plain_cpu_s = plain.next()
         t0 = time.monotonic()
         client.submit(run_id, i)
         nxt = wait_iteration(client, run_id, i + 1, "steps", timeout_s)
@@ -187,6 +189,39 @@ def iteration_cpu(feedback: dict[str, Any], train: dict[str, Any]) -> float:
                                                          (train, "unroll_s"), (train, "evaluate_s")))
 
 
+_POLL_LOOP = """
+import sys, time
+from iters.client.rest import ItersClient
+url, run_id, poll_s = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+with ItersClient(url) as client:
+    while True:
+        client.iterations(run_id)
+        client.run(run_id)
+        time.sleep(poll_s)
+"""
+
+
+class Poller:
+    """While it is open, another process polls the run's iterations and the run every ``POLL_S``, as
+    ``wait_iteration`` does while the worker trains: the plain chunk then runs under the same load on the
+    app (the API answering, the other core busy as much) as the worker's chunk it is compared with."""
+
+    def __init__(self, url: str, run_id: int) -> None:
+        self.args = [sys.executable, "-c", _POLL_LOOP, url, str(run_id), str(POLL_S)]
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def __enter__(self) -> "Poller":
+        self.proc = subprocess.Popen(self.args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        assert self.proc is not None
+        if self.proc.poll() is not None:  # it must have polled the whole time
+            raise RuntimeError(f"the poller stopped: {self.proc.stderr.read().decode()[-2000:] if self.proc.stderr else ''}")
+        self.proc.terminate()
+        self.proc.wait(timeout=10)
+
+
 def pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
@@ -213,7 +248,7 @@ def main() -> None:
                 params = {"n": a.n or n_default}
                 if a.k:
                     params["k"] = a.k
-                results[env] = drive(client, env, params, a.timeout)
+                results[env] = drive(client, app.url, env, params, a.timeout)
 
     tables, targets = [], []
     for env, res in results.items():
@@ -264,7 +299,8 @@ def main() -> None:
         "notes": ["Marks come from each environment's default simulated user, posted over REST; an iteration "
                   "without marks skips the R_s refit.",
                   "Each plain chunk is SB3 DQN.learn(k) with the env's DQN settings, in the bench process while the "
-                  "iteration before it awaited feedback (the worker idle), so both arms see the same load.",
+                  "iteration before it awaited feedback (the worker idle), while another process polled the API "
+                  "every 50 ms as the bench does while the worker trains, so both arms see the same load.",
                   "CPU whole / plain: the worker's CPU seconds of the iteration (feedback and chunk CPU time, summary "
                   "and evaluation wall clock) over the plain chunk's CPU seconds; wall-clock drift of a shared "
                   "VM between the two arms (which run one after the other) does not enter it."],
