@@ -48,6 +48,9 @@ class Settings(BaseSettings):
     # Limits per user input: marks on one iteration (each is augmented p times at the submit) and
     # live event streams one user holds open (each polls the database).
     max_marks_per_iteration: int = 200
+    # Threads per API process that write marks (add, edit, delete). Writes to one database take turns
+    # anyway; queueing the rest first-come first-served keeps 50 clients from fighting for the GIL.
+    mark_write_threads: int = Field(default=2, ge=1, le=64)
     max_event_streams_per_user: int = 4
     cors_origins: list[str] = []
     # FastAPI's native OpenTelemetry spans/metrics/logs (off by default: they cost CPU per request).

@@ -1,6 +1,7 @@
 """FastAPI dependencies: app state, DB sessions, the current user, the queue and the env catalog."""
 from __future__ import annotations
 
+import asyncio
 from collections import OrderedDict
 import logging
 import time
@@ -10,6 +11,7 @@ from dataclasses import dataclass, field
 from threading import Lock
 from typing import Annotated, Any, Hashable
 
+import anyio
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.concurrency import run_in_threadpool
@@ -18,6 +20,7 @@ from sqlalchemy import Connection, Engine, bindparam, event, select
 from sqlalchemy.orm import Session, SessionTransaction, sessionmaker
 
 from iters.api.catalog import TaskCatalog
+from iters.api.checks import RuleCheckCache
 from iters.api.errors import ApiError
 from iters.queue import TaskQueue
 from iters.settings import Settings
@@ -63,10 +66,12 @@ class AppState:
     catalog: TaskCatalog
     trajectory_cache: BytesCache = field(default_factory=BytesCache)
     read_cache: BytesCache = field(default_factory=lambda: BytesCache(512))  # GET run / iterations (hot_reads)
+    rule_checks: RuleCheckCache = field(default_factory=RuleCheckCache)  # rebuilt trajectories of rule marks
     local_user_id: int | None = None
     token_cache: dict[str, tuple["CurrentUser", float]] = field(default_factory=dict)
     events_poll_s: float = 0.5
     event_streams: "StreamSlots" = field(default_factory=lambda: StreamSlots())
+    _mark_writers: tuple[Any, Any] | None = None  # (event loop, its CapacityLimiter)
 
     def __post_init__(self) -> None:
         # A cached token is re-checked on the request's own connection when its first transaction
@@ -76,6 +81,14 @@ class AppState:
 
     def _verify_token_on_begin(self, _session: Session, _tx: SessionTransaction, connection: Connection) -> None:
         verify_token(self, connection)
+
+    def mark_writers(self) -> anyio.CapacityLimiter:
+        """The first-come first-served limiter of the threads that write marks in this event loop
+        (``settings.mark_write_threads``); built on first use, inside the loop."""
+        loop = asyncio.get_running_loop()
+        if self._mark_writers is None or self._mark_writers[0] is not loop:
+            self._mark_writers = (loop, anyio.CapacityLimiter(self.settings.mark_write_threads))
+        return self._mark_writers[1]
 
 
 class StreamSlots:

@@ -4,16 +4,19 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass
-from typing import Annotated, Any
+from functools import partial
+from typing import Annotated, Any, Callable, TypeVar
+
+import anyio
 
 from fastapi import APIRouter, Header, Response
-from sqlalchemy import select
+from sqlalchemy import bindparam, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from iters.api.catalog import TaskCatalog
-from iters.api.checks import rule_mark_problem
-from iters.api.deps import AppState, DbSession, ReadSession, State, UserDep
+from iters.api.checks import MarkedSteps, RuleCheckCache, marked_steps, rule_problem
+from iters.api.deps import AppState, CurrentUser, DbSession, ReadSession, State, UserDep
 from iters.api.errors import conflict, invalid, not_found, responses
 from iters.api.routers.common import IterIndex, ObjId, RunId, mark_out, owned_iteration
 from iters.api.schemas import MarkIn, MarkList, MarkOut, MarkPatch
@@ -23,6 +26,7 @@ from iters.store import marks as marks_repo
 from iters.store.models import RUN_TERMINAL, Iteration, Mark, Run, TrajectoryRow
 
 router = APIRouter(tags=["marks"])
+T = TypeVar("T")
 
 
 def catalog_features(catalog: TaskCatalog) -> frozenset[str]:
@@ -118,19 +122,33 @@ def _trajectory(session: Session, it: Iteration | IterRef, trajectory_id: int) -
     return TrajectoryRef(int(row[0]), int(row[1]), int(row[2]))
 
 
+_RUN_PARAMS = select(Run.params).where(Run.id == bindparam("run_id"))  # built once: the hot path of rule marks
+
+
 def check_rule_holds(session: Session, task: TaskSpec | None, run_id: int, l: int, trajectory_id: int,  # noqa: E741
-                     start: int, end: int, explanation: dict[str, Any]) -> None:
+                     start: int, end: int, explanation: dict[str, Any], cache: RuleCheckCache | None = None) -> None:
     """A rule explanation must be one the worker can learn from on these steps, in the run's rule scope
-    (422 saying why not)."""
+    (422 saying why not). ``cache`` keeps the rebuilt trajectory and codec for the next mark."""
     if task is None or explanation.get("kind") != "rule":
         return
-    params = session.scalar(select(Run.params).where(Run.id == run_id)) or {}
-    row = session.execute(select(TrajectoryRow.steps, TrajectoryRow.final)
-                          .where(TrajectoryRow.id == trajectory_id)).first()
-    if row is None:  # pragma: no cover - the trajectory was checked just before
+    cache = cache or RuleCheckCache(max_trajectories=1)
+
+    def load() -> MarkedSteps | None:
+        row = session.execute(select(TrajectoryRow.steps, TrajectoryRow.final)
+                              .where(TrajectoryRow.id == trajectory_id)).first()
+        if row is None:  # pragma: no cover - the trajectory was checked just before (deleted since)
+            raise LookupError(trajectory_id)
+        return marked_steps(task, trajectory_id, row[0] or [], row[1] or {})
+
+    try:
+        traj = cache.steps(trajectory_id, load)
+    except LookupError:  # pragma: no cover
         return
-    problem = rule_mark_problem(task, l, trajectory_id, row[0] or [], row[1] or {}, start, end, explanation["rule"],
-                                params.get("rule_scope"))
+    if traj is None:  # its features cannot be rebuilt: the worker decides
+        return
+    params = session.connection().execute(_RUN_PARAMS, {"run_id": run_id}).scalar() or {}
+    problem = rule_problem(task, cache.codec(task, l), traj, trajectory_id, start, end, explanation["rule"],
+                           params.get("rule_scope"))
     if problem is not None:
         raise invalid(problem, field="explanation.rule")
 
@@ -157,36 +175,52 @@ IdempotencyKey = Annotated[str, Header(
 
 @router.post("/runs/{run_id}/iterations/{index}/marks", response_model=MarkOut, status_code=201,
              responses=responses(409))
-def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, reads: ReadSession, session: DbSession,
-             user: UserDep, response: Response,
-             idempotency_key: IdempotencyKey = None) -> MarkOut:  # type: ignore[assignment]
+async def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, reads: ReadSession,
+                   session: DbSession, user: UserDep, response: Response,
+                   idempotency_key: IdempotencyKey = None) -> MarkOut:  # type: ignore[assignment]
     """Mark steps start_step..end_step (inclusive, at most l) of one trajectory and explain why.
 
     A rule explanation must hold on the marked steps (checked as the worker will). With an
     ``Idempotency-Key``, a repeat of the request answers the mark it made (as it is now), also after
     the submit; the same key with another body is a 422.
     """
-    # The body is checked against what does not change while the run lives (its environment and l, the
-    # trajectory's steps) in a read session, so that the write transaction (SQLite's one writer, the
-    # iteration's row lock on PostgreSQL) holds only what can change under it: the statuses, the mark
-    # count, the idempotency key (checked again there), and the insert.
+    return await _in_mark_writer(state, _add_mark, run_id, index, body, state, reads, session, user, response,
+                                 idempotency_key)
+
+
+async def _in_mark_writer(state: AppState, fn: Callable[..., T], *args: Any) -> T:
+    """Run a mark write in one of the process's few mark-writing threads, first come first served."""
+    return await anyio.to_thread.run_sync(partial(fn, *args), limiter=state.mark_writers())
+
+
+def _add_mark(run_id: int, index: int, body: MarkIn, state: AppState, reads: Session, session: Session,
+              user: CurrentUser, response: Response, idempotency_key: str | None) -> MarkOut:
+    # A rule explanation is checked against what does not change while the run lives (its environment and
+    # l, the trajectory's steps) in a read session first, so that the write transaction (SQLite's one
+    # writer, the iteration's row lock on PostgreSQL) never waits for the rule's evaluation; it holds
+    # only what can change under it (the statuses, the mark count, the idempotency key) and the insert.
+    # The other checks take microseconds and run once, under the lock.
     digest = _body_digest(body) if idempotency_key is not None else None
     limit = state.settings.max_marks_per_iteration
-    pre = marks_repo.mark_context(reads, run_id, user.id, index, body.trajectory_id, lock=False)
-    if pre is None:
-        owned_iteration(reads, run_id, index, user.id)
-        raise not_found(f"iteration {index} of run {run_id}")  # pragma: no cover - raised above
-    replay = _open_for_a_mark(reads, pre, index, limit, idempotency_key, digest, response)
-    if replay is not None:
-        return replay
-    traj, explanation = _checked_mark(state, reads, pre, index, body)
-    reads.rollback()  # the read transaction ends before the write begins
+    checked: tuple[TrajectoryRef, dict[str, Any]] | None = None
+    if body.explanation.kind == "rule":
+        pre = marks_repo.mark_context(reads, run_id, user.id, index, body.trajectory_id, lock=False)
+        if pre is None:
+            owned_iteration(reads, run_id, index, user.id)
+            raise not_found(f"iteration {index} of run {run_id}")  # pragma: no cover - raised above
+        replay = _open_for_a_mark(reads, pre, index, limit, idempotency_key, digest, response)
+        if replay is not None:
+            return replay
+        checked = _checked_mark(state, reads, pre, index, body)
+        reads.rollback()  # the read transaction ends before the write begins
     ctx = marks_repo.mark_context(session, run_id, user.id, index, body.trajectory_id)
-    if ctx is None:  # the run was deleted in between
-        raise not_found(f"iteration {index} of run {run_id}")
+    if ctx is None:  # not theirs, or missing (or the run was deleted since the read)
+        owned_iteration(session, run_id, index, user.id)
+        raise not_found(f"iteration {index} of run {run_id}")  # pragma: no cover - raised above
     replay = _open_for_a_mark(session, ctx, index, limit, idempotency_key, digest, response)
     if replay is not None:
         return replay
+    traj, explanation = checked or _checked_mark(state, session, ctx, index, body)
     it = IterRef(ctx.iteration_id, ctx.iteration_status, index)
     try:
         mark_id, created, updated = marks_repo.insert_mark(
@@ -234,7 +268,8 @@ def _checked_mark(state: AppState, session: Session, ctx: marks_repo.MarkContext
     explanation = explanation_to_dict(body.explanation)
     task = state.catalog.get_task(run.env)
     check_explanation(task, explanation, state.catalog)
-    check_rule_holds(session, task, run.id, run.l, traj.id, body.start_step, body.end_step, explanation)
+    check_rule_holds(session, task, run.id, run.l, traj.id, body.start_step, body.end_step, explanation,
+                     state.rule_checks)
     return traj, explanation
 
 
@@ -253,9 +288,14 @@ def _replay(session: Session, it: IterRef, index: int, key: str, digest: str | N
 
 @router.patch("/runs/{run_id}/iterations/{index}/marks/{mark_id:int}", response_model=MarkOut,
               responses=responses(409))
-def edit_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, body: MarkPatch, state: State,
-              session: DbSession, user: UserDep) -> MarkOut:
+async def edit_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, body: MarkPatch, state: State,
+                    session: DbSession, user: UserDep) -> MarkOut:
     """Change a mark's trajectory, range or explanation while the iteration awaits feedback."""
+    return await _in_mark_writer(state, _edit_mark, run_id, index, mark_id, body, state, session, user)
+
+
+def _edit_mark(run_id: int, index: int, mark_id: int, body: MarkPatch, state: AppState, session: Session,
+               user: CurrentUser) -> MarkOut:
     run, it = owned_iteration(session, run_id, index, user.id, lock=True)
     mark = marks_repo.get_mark(session, it.id, mark_id)
     if mark is None:
@@ -268,7 +308,7 @@ def edit_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, body: MarkPatch, 
     explanation = mark.explanation if body.explanation is None else explanation_to_dict(body.explanation)
     task = state.catalog.get_task(run.env)
     check_explanation(task, explanation, state.catalog)
-    check_rule_holds(session, task, run.id, run.l, traj.id, start, end, explanation)
+    check_rule_holds(session, task, run.id, run.l, traj.id, start, end, explanation, state.rule_checks)
     mark.trajectory_id, mark.start_step, mark.end_step, mark.explanation = traj.id, start, end, explanation
     mark.status, mark.reason = "pending", None  # an edited mark is checked afresh
     session.flush()
@@ -279,8 +319,13 @@ def edit_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, body: MarkPatch, 
 
 @router.delete("/runs/{run_id}/iterations/{index}/marks/{mark_id:int}", status_code=204,
                responses=responses(409))
-def delete_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, session: DbSession, user: UserDep) -> Response:
+async def delete_mark(run_id: RunId, index: IterIndex, mark_id: ObjId, state: State, session: DbSession,
+                      user: UserDep) -> Response:
     """Remove a mark while the iteration awaits feedback."""
+    return await _in_mark_writer(state, _delete_mark, run_id, index, mark_id, session, user)
+
+
+def _delete_mark(run_id: int, index: int, mark_id: int, session: Session, user: CurrentUser) -> Response:
     run, it = owned_iteration(session, run_id, index, user.id, lock=True)
     mark = marks_repo.get_mark(session, it.id, mark_id)
     if mark is None:
