@@ -28,6 +28,7 @@ class MarkContext(NamedTuple):
     trajectory_rank: int | None
     trajectory_length: int | None
     marks: int
+    rule_scope: str | None  # the run's params' rule_scope (None: the environment's)
 
 
 # Built once (the API's hot path); the locking form row-locks the iteration against a concurrent submit.
@@ -37,7 +38,8 @@ _MARK_CONTEXT_READ = (
     select(Run.id.label("run_id"), Run.status.label("run_status"), Run.l, Run.env,
            Iteration.id.label("iteration_id"), Iteration.status.label("iteration_status"),
            TrajectoryRow.id.label("trajectory_id"), TrajectoryRow.rank.label("trajectory_rank"),
-           TrajectoryRow.length.label("trajectory_length"), _MARK_COUNT.label("marks"))
+           TrajectoryRow.length.label("trajectory_length"), _MARK_COUNT.label("marks"),
+           Run.params["rule_scope"].as_string().label("rule_scope"))
     .join(Iteration, Iteration.run_id == Run.id)
     .outerjoin(TrajectoryRow, and_(TrajectoryRow.iteration_id == Iteration.id,
                                    TrajectoryRow.id == bindparam("trajectory_id")))

@@ -57,8 +57,8 @@ def preview_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, se
         raise invalid(f"environment {run.env!r} is not available in the API, so its marks cannot be previewed",
                       field="explanation")
     check_explanation(task, explanation, state.catalog)
-    check_rule_holds(session, task, run.id, run.l, traj.id, body.start_step, body.end_step, explanation,
-                     state.rule_checks)
+    check_rule_holds(session, task, (run.params or {}).get("rule_scope"), run.l, traj.id, body.start_step,
+                     body.end_step, explanation, state.rule_checks)
     row = session.execute(select(TrajectoryRow.steps, TrajectoryRow.final)
                           .where(TrajectoryRow.id == traj.id)).one()
     params = run.params or {}

@@ -10,7 +10,7 @@ from typing import Annotated, Any, Callable, TypeVar
 import anyio
 
 from fastapi import APIRouter, Header, Response
-from sqlalchemy import bindparam, select
+from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -122,13 +122,12 @@ def _trajectory(session: Session, it: Iteration | IterRef, trajectory_id: int) -
     return TrajectoryRef(int(row[0]), int(row[1]), int(row[2]))
 
 
-_RUN_PARAMS = select(Run.params).where(Run.id == bindparam("run_id"))  # built once: the hot path of rule marks
-
-
-def check_rule_holds(session: Session, task: TaskSpec | None, run_id: int, l: int, trajectory_id: int,  # noqa: E741
-                     start: int, end: int, explanation: dict[str, Any], cache: RuleCheckCache | None = None) -> None:
+def check_rule_holds(session: Session, task: TaskSpec | None, rule_scope: str | None, l: int,  # noqa: E741
+                     trajectory_id: int, start: int, end: int, explanation: dict[str, Any],
+                     cache: RuleCheckCache | None = None) -> None:
     """A rule explanation must be one the worker can learn from on these steps, in the run's rule scope
-    (422 saying why not). ``cache`` keeps the rebuilt trajectory and codec for the next mark."""
+    (``rule_scope``: its params' ``rule_scope``, None for the environment's; 422 saying why not). ``cache``
+    keeps the rebuilt trajectory and codec for the next mark."""
     if task is None or explanation.get("kind") != "rule":
         return
     cache = cache or RuleCheckCache(max_trajectories=1)
@@ -146,9 +145,8 @@ def check_rule_holds(session: Session, task: TaskSpec | None, run_id: int, l: in
         return
     if traj is None:  # its features cannot be rebuilt: the worker decides
         return
-    params = session.connection().execute(_RUN_PARAMS, {"run_id": run_id}).scalar() or {}
     problem = rule_problem(task, cache.codec(task, l), traj, trajectory_id, start, end, explanation["rule"],
-                           params.get("rule_scope"))
+                           rule_scope)
     if problem is not None:
         raise invalid(problem, field="explanation.rule")
 
@@ -268,7 +266,7 @@ def _checked_mark(state: AppState, session: Session, ctx: marks_repo.MarkContext
     explanation = explanation_to_dict(body.explanation)
     task = state.catalog.get_task(run.env)
     check_explanation(task, explanation, state.catalog)
-    check_rule_holds(session, task, run.id, run.l, traj.id, body.start_step, body.end_step, explanation,
+    check_rule_holds(session, task, ctx.rule_scope, run.l, traj.id, body.start_step, body.end_step, explanation,
                      state.rule_checks)
     return traj, explanation
 
@@ -308,7 +306,8 @@ def _edit_mark(run_id: int, index: int, mark_id: int, body: MarkPatch, state: Ap
     explanation = mark.explanation if body.explanation is None else explanation_to_dict(body.explanation)
     task = state.catalog.get_task(run.env)
     check_explanation(task, explanation, state.catalog)
-    check_rule_holds(session, task, run.id, run.l, traj.id, start, end, explanation, state.rule_checks)
+    check_rule_holds(session, task, (run.params or {}).get("rule_scope"), run.l, traj.id, start, end, explanation,
+                     state.rule_checks)
     mark.trajectory_id, mark.start_step, mark.end_step, mark.explanation = traj.id, start, end, explanation
     mark.status, mark.reason = "pending", None  # an edited mark is checked afresh
     session.flush()
