@@ -153,14 +153,17 @@ def bench_args(description: str, argv: Sequence[str] | None = None,
     return a
 
 
-def chunk_bench_args(description: str, envs: Sequence[str],
-                     argv: Sequence[str] | None = None) -> tuple[argparse.Namespace, int, int]:
-    """``bench_args`` plus --k, --repeats and --envs; returns (args, k, repeats) with k and repeats taken
-    from the budget unless given (smoke 500 × 1, reduced 2,000 × 3, full 10,000 × 5)."""
+def chunk_bench_args(description: str, envs: Sequence[str], argv: Sequence[str] | None = None,
+                     more: Any = None) -> tuple[argparse.Namespace, int, int]:
+    """``bench_args`` plus --k, --repeats and --envs (and what ``more(parser)`` adds); returns (args, k,
+    repeats) with k and repeats taken from the budget unless given (smoke 500 × 1, reduced 2,000 × 3, full
+    10,000 × 5)."""
     def extra(ap: argparse.ArgumentParser) -> None:
         ap.add_argument("--k", type=int, default=None)
         ap.add_argument("--repeats", type=int, default=None)
         ap.add_argument("--envs", nargs="+", default=list(envs))
+        if more is not None:
+            more(ap)
     a = bench_args(description, argv, extra=extra)
     k = a.k or {"smoke": 500, "reduced": 2000, "full": 10000}[a.budget]
     repeats = a.repeats or {"smoke": 1, "reduced": 3, "full": 5}[a.budget]

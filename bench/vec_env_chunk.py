@@ -7,9 +7,15 @@ repeat deletes checkpoint 2 and trains that chunk again from checkpoint 1, as a 
 The arms alternate (1, 2 then 2, 1 ...) and the ratio is taken per repeat. GridWorld is the contrast: an
 env whose step is cheaper than the pipe round trip.
 
+With 2 envs the chunk runs its gradient steps while the env processes step (``OverlapDQN``,
+core/vec_overlap.py); ``--plain-arm`` adds a third arm, 2 envs in plain SB3's order (gradient steps after
+the env step, ``OverlapDQN.overlap_env_steps = False``), interleaved with the other two, and reports 2 envs
+with / without the overlap per repeat.
+
 Breakdown, measured inside the timed chunks (the chunk's VecEnv is wrapped in a clock, and ``DQN.train``
 is clocked: the same transitions, a few µs per step): the main process's wait for the env step (incl. IPC
-and lock-step with 2), its gradient steps, starting and stopping the env processes, and the rest (SB3's
+and lock-step with 2; minus the gradient steps it runs meanwhile), its gradient steps (of which those run
+during the env step: ``gradient_overlapped_s``), starting and stopping the env processes, and the rest (SB3's
 per-step Python: action selection, buffer writes; checkpoint load, relabel, save); plus main-process CPU
 (``process_time``). Separately, with random actions and interleaved: the env stack stepped in this process,
 in one env process (minus in-process = IPC: pickling, pipes, waking processes) and in two (minus one =
@@ -20,6 +26,7 @@ transition with 2 envs.
 
     python bench/vec_env_chunk.py --budget reduced          # k = 2,000, 3 repeats, Highway + GridWorld
     python bench/vec_env_chunk.py --k 1500 --repeats 3 --envs highway
+    python bench/vec_env_chunk.py --k 1500 --repeats 4 --envs highway --plain-arm   # overlap on / off too
 """
 from __future__ import annotations
 
@@ -41,12 +48,29 @@ from iters.core import loop, training
 from iters.core.encoding import WindowCodec
 from iters.core.envs.registry import get_task
 from iters.core.reward_model import RewardModel, configure_torch_threads
+from iters.core.vec_overlap import OverlapDQN
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import report  # noqa: E402
 
 NAME = "vec_env_chunk"
 ARMS = (1, 2)
+PLAIN = "2p"  # the --plain-arm: 2 envs, gradient steps after the env step (plain SB3's order)
+
+
+def _arm_envs(arm: int | str) -> int:
+    return 2 if arm == PLAIN else int(arm)
+
+
+@contextlib.contextmanager
+def _overlap(arm: int | str) -> Iterator[None]:
+    """The arm's order of gradient steps and env steps (the product's: overlapped with 2 envs)."""
+    before = OverlapDQN.overlap_env_steps
+    OverlapDQN.overlap_env_steps = arm != PLAIN
+    try:
+        yield
+    finally:
+        OverlapDQN.overlap_env_steps = before
 
 
 class _Clock:
@@ -54,6 +78,8 @@ class _Clock:
 
     def __init__(self) -> None:
         self.env = self.grad = self.procs = 0.0
+        self.grad_in_step = 0.0  # gradient steps run between step_async and step_wait (the overlap)
+        self.in_step = False
         self.vec_steps = 0
         self.step_cpu: list[float] = []  # main-process CPU per vec-step (1 env: the env step itself)
 
@@ -69,10 +95,12 @@ class _TimedVec(VecEnvWrapper):
 
     def step_async(self, actions: np.ndarray) -> None:
         self._t, self._c = time.perf_counter(), time.process_time()
+        CLOCK.in_step = True
         self.venv.step_async(actions)
 
     def step_wait(self) -> Any:
         out = self.venv.step_wait()
+        CLOCK.in_step = False
         CLOCK.env += time.perf_counter() - self._t
         CLOCK.step_cpu.append(time.process_time() - self._c)
         CLOCK.vec_steps += 1
@@ -97,7 +125,10 @@ def _clocked() -> Iterator[None]:
     def timed_train(self: DQN, *a: Any, **kw: Any) -> None:
         t = time.perf_counter()
         train(self, *a, **kw)
-        CLOCK.grad += time.perf_counter() - t
+        dt = time.perf_counter() - t
+        CLOCK.grad += dt
+        if CLOCK.in_step:
+            CLOCK.grad_in_step += dt
 
     training.make_train_env, DQN.train = timed_make, timed_train  # type: ignore[method-assign]
     try:
@@ -113,22 +144,24 @@ def _cfg(env: str, wd: Path, k: int, n_envs: int) -> loop.RunConfig:
 SETUP_K = 500  # chunk 1: past learning_starts (200), a replay buffer to load and relabel; shorter than k to save time
 
 
-def _setup(env: str, wd: Path, k: int, n_envs: int) -> loop.RunConfig:
+def _setup(env: str, wd: Path, k: int, arm: int | str) -> loop.RunConfig:
     """Chunk 1 (unshaped, as in a run; SETUP_K transitions) and an R_s for chunk 2 (random weights: a fit's
     forward costs the same)."""
+    n_envs = _arm_envs(arm)
     cfg = _cfg(env, wd, k, n_envs)
-    loop.train_chunk(_cfg(env, wd, min(k, SETUP_K), n_envs), 1)
+    with _overlap(arm):
+        loop.train_chunk(_cfg(env, wd, min(k, SETUP_K), n_envs), 1)
     c = cfg.resolved()
     RewardModel(WindowCodec(get_task(env), c.l).size, seed=0).save(wd / "feedback" / "iter_1" / "rs.pt")
     return cfg
 
 
-def _timed_chunk(cfg: loop.RunConfig) -> dict[str, float]:
+def _timed_chunk(cfg: loop.RunConfig, arm: int | str) -> dict[str, float]:
     shutil.rmtree(Path(cfg.workdir) / "ckpt" / "iter_2", ignore_errors=True)
     load = os.getloadavg()[0]
     global CLOCK
     CLOCK = _Clock()
-    with _clocked():
+    with _clocked(), _overlap(arm):
         t, c = time.perf_counter(), time.process_time()
         meta = loop.train_chunk(cfg, 2)
         wall, cpu = time.perf_counter() - t, time.process_time() - c
@@ -139,9 +172,10 @@ def _timed_chunk(cfg: loop.RunConfig) -> dict[str, float]:
     straggler = {n: float(draws[:, :n].max(axis=1).mean() / cpu_steps.mean()) for n in (2, 4, 8)}
     return {"step_cpu_mean_s": float(cpu_steps.mean()), "straggler": straggler, "wall_s": wall, "main_cpu_s": cpu,
             "train_s": float(meta["train_seconds"]), "transitions": steps,
-            "steps_per_s": steps / wall, "load1": load, "env_wait_s": CLOCK.env, "gradient_s": CLOCK.grad,
+            "steps_per_s": steps / wall, "load1": load, "env_wait_s": CLOCK.env - CLOCK.grad_in_step,
+            "gradient_s": CLOCK.grad, "gradient_overlapped_s": CLOCK.grad_in_step,
             "procs_s": CLOCK.procs, "vec_steps": CLOCK.vec_steps,
-            "other_s": wall - CLOCK.env - CLOCK.grad - CLOCK.procs}
+            "other_s": wall - CLOCK.env - (CLOCK.grad - CLOCK.grad_in_step) - CLOCK.procs}
 
 
 def _step_loop(env: Any, steps: int, n_actions: int, rng: np.random.Generator) -> float:
@@ -218,28 +252,36 @@ def _gradient_step_s(cfg: loop.RunConfig, updates: int) -> dict[str, float]:
     return report.spread(times)
 
 
-def bench_env(env: str, k: int, repeats: int, root: Path, burn_s: float, step_count: int) -> dict[str, Any]:
+def bench_env(env: str, k: int, repeats: int, root: Path, burn_s: float, step_count: int,
+              arms: tuple[int | str, ...] = ARMS) -> dict[str, Any]:
     cfgs = {}
-    for n in ARMS:
+    for n in arms:
         t = time.perf_counter()
         cfgs[n] = _setup(env, root / f"{env}-e{n}", k, n)
-        print(f"{env}: chunk 1 with n_envs={n} (setup) {time.perf_counter() - t:.1f}s", flush=True)
-    runs: dict[int, list[dict[str, float]]] = {n: [] for n in ARMS}
-    ratios, burns = [], []
+        print(f"{env}: chunk 1 of arm {n} (setup) {time.perf_counter() - t:.1f}s", flush=True)
+    runs: dict[int | str, list[dict[str, float]]] = {n: [] for n in arms}
+    ratios, burns, overlap = [], [], []
     for r in range(repeats):
-        for n in (ARMS if r % 2 == 0 else ARMS[::-1]):
-            runs[n].append(_timed_chunk(cfgs[n]))
+        for n in (arms if r % 2 == 0 else arms[::-1]):
+            runs[n].append(_timed_chunk(cfgs[n], n))
         a, b = runs[1][-1], runs[2][-1]
         ratios.append(b["steps_per_s"] / a["steps_per_s"])
+        if PLAIN in runs:
+            overlap.append(b["steps_per_s"] / runs[PLAIN][-1]["steps_per_s"])
         if burn_s:
             burns.append(report.busy_loop_rate(2, burn_s, "forkserver") / report.busy_loop_rate(1, burn_s, "forkserver"))
         print(f"{env} repeat {r}: n_envs=1 {a['wall_s']:.1f}s ({a['steps_per_s']:.1f}/s), n_envs=2 "
               f"{b['wall_s']:.1f}s ({b['steps_per_s']:.1f}/s), ratio {ratios[-1]:.2f}"
+              + (f"; 2 envs plain order {runs[PLAIN][-1]['wall_s']:.1f}s, overlap/plain {overlap[-1]:.2f}"
+                 if overlap else "")
               + (f", busy-loop 2/1 {burns[-1]:.2f}" if burns else ""), flush=True)
     stepping = _stepping(env, step_count, repeats)
     grad = _gradient_step_s(cfgs[1], 300 if env == "highway" else 1000)
-    return {"k": k, "transitions": {n: runs[n][0]["transitions"] for n in ARMS}, "runs": runs,
-            "ratio": report.spread(ratios), "burn_ratio": report.spread(burns) if burns else None,
+    return {"k": k, "transitions": {n: runs[n][0]["transitions"] for n in arms}, "runs": runs,
+            "ratio": report.spread(ratios), "overlap_ratio": report.spread(overlap) if overlap else None,
+            "plain_ratio": report.spread([runs[PLAIN][i]["steps_per_s"] / runs[1][i]["steps_per_s"]
+                                          for i in range(repeats)]) if overlap else None,
+            "burn_ratio": report.spread(burns) if burns else None,
             "ratio_over_burn": report.spread([r / b for r, b in zip(ratios, burns)]) if burns else None,
             "stepping": stepping, "gradient_step_s": grad,
             "n_envs_default": get_task(env).defaults.get("n_envs", 1)}
@@ -250,8 +292,8 @@ def _breakdown(e: dict[str, Any]) -> dict[str, Any]:
     def per(n: int, key: str) -> float:
         return float(np.median([r[key] / r["transitions"] for r in e["runs"][n]]))
 
-    parts = {n: {key: per(n, key) for key in ("wall_s", "env_wait_s", "gradient_s", "procs_s", "other_s",
-                                              "main_cpu_s")} for n in ARMS}
+    parts = {n: {key: per(n, key) for key in ("wall_s", "env_wait_s", "gradient_s", "gradient_overlapped_s",
+                                              "procs_s", "other_s", "main_cpu_s")} for n in e["runs"]}
     st = e["stepping"]
     local, sub1, sub2 = st["local"]["median"], st["sub1"]["median"], st["sub2"]["median"]
     # free-core model from CPU times (they do not depend on how busy the machine is): with 1 env the chunk
@@ -269,7 +311,11 @@ def _breakdown(e: dict[str, Any]) -> dict[str, Any]:
 
 
 def main() -> None:
-    a, k, repeats = report.chunk_bench_args(__doc__.splitlines()[0], ["highway", "gridworld"])
+    def more(ap: Any) -> None:
+        ap.add_argument("--plain-arm", action="store_true",
+                        help="add an arm of 2 envs in plain SB3's order (gradient steps after the env step)")
+    a, k, repeats = report.chunk_bench_args(__doc__.splitlines()[0], ["highway", "gridworld"], more=more)
+    arms: tuple[int | str, ...] = (*ARMS, PLAIN) if a.plain_arm else ARMS
     configure_torch_threads(1)
     t_start = time.perf_counter()
     machine = report.machine_info()
@@ -278,20 +324,24 @@ def main() -> None:
         for env in a.envs:
             steps = {"smoke": 30, "reduced": 200, "full": 500}[a.budget] if env == "highway" else \
                 {"smoke": 300, "reduced": 2000, "full": 5000}[a.budget]
-            envs[env] = bench_env(env, k, repeats, Path(tmp), 2.0 if env == "highway" else 0.0, steps)
+            envs[env] = bench_env(env, k, repeats, Path(tmp), 2.0 if env == "highway" else 0.0, steps, arms)
             envs[env]["breakdown"] = _breakdown(envs[env])
     ms = lambda s: s * 1e3  # noqa: E731
-    rows, parts, growth, targets = [], [], [], []
+    rows, parts, growth, targets, overlap_rows = [], [], [], [], []
     for env, e in envs.items():
         b = e["breakdown"]
         sps = {n: report.spread([r["steps_per_s"] for r in e["runs"][n]]) for n in ARMS}
         wall = {n: report.spread([r["wall_s"] for r in e["runs"][n]]) for n in ARMS}
         rows.append([env, e["k"], e["transitions"][2], wall[1], wall[2], sps[1], sps[2], e["ratio"], e["burn_ratio"],
                      e["ratio_over_burn"], e["n_envs_default"]])
-        for n in ARMS:
+        for n in arms:
             p = b["parts"][n]
-            parts.append([env, n, ms(p["wall_s"]), ms(p["env_wait_s"]), ms(p["gradient_s"]), ms(p["procs_s"]),
-                          ms(p["other_s"]), ms(p["main_cpu_s"])])
+            parts.append([env, "2 (plain order)" if n == PLAIN else n, ms(p["wall_s"]), ms(p["env_wait_s"]),
+                          ms(p["gradient_s"]), ms(p["gradient_overlapped_s"]), ms(p["procs_s"]), ms(p["other_s"]),
+                          ms(p["main_cpu_s"])])
+        if e.get("overlap_ratio"):
+            overlap_rows.append([env, e["k"], wall[2], report.spread([r["wall_s"] for r in e["runs"][PLAIN]]),
+                                 e["overlap_ratio"], e["ratio"], e["plain_ratio"]])
         growth.append([env, ms(b["env_step_cpu_s"]), ms(b["serial_cpu_s"]), b["straggler"][2], b["straggler"][4],
                        *[b["model"][n] for n in (2, 4, 8)], b["limit"], ms(b["env_step_s"]), ms(b["ipc_s"]),
                        ms(b["lockstep_s"]), e["stepping"]["process_start_s"], e["gradient_step_s"]])
@@ -312,14 +362,18 @@ def main() -> None:
         "gave 2 processes at that moment (2.0 = two free cores); the chunk ratio cannot exceed it by much. "
         "ratio / busy-loop ratio (per repeat) says how much of what the machine offered the chunk used.",
         "In-chunk parts per transition: waiting for the env step = step_async → step_wait of the chunk's VecEnv "
-        "(1 env: the DummyVecEnv SB3 would build; 2 envs: incl. IPC and lock-step); gradient = DQN.train; rest = "
-        "wall − those: SB3's per-step Python (action selection, buffer writes) and checkpoint load, relabel, save.",
+        "(1 env: the DummyVecEnv SB3 would build; 2 envs: incl. IPC and lock-step), minus the gradient steps the "
+        "main process runs meanwhile (2 envs: OverlapDQN runs them between step_async and step_wait); gradient = "
+        "DQN.train (of which during the env step); rest = wall − env wait − gradient steps: SB3's per-step Python "
+        "(action selection, buffer writes) and checkpoint load, relabel, save.",
         "Model for n env processes on n free cores (from CPU times, which do not depend on the machine's load): "
         "s/transition ≈ (env step CPU × (slowest of n steps / mean step) + IPC) / n + main-process CPU per "
         "transition of the 2-env chunk; 1 env = the 1-env chunk's main-process CPU per transition. The "
         "slowest-of-n factor is resampled from the 1-env chunk's own step times (resets make some steps longer); "
         "IPC is this run's (pipe wake-ups cost more on a loaded machine); each env process is assumed to have a "
-        "core.",
+        "core. The model adds the main process's CPU after the env step (plain SB3's order); the product's chunk "
+        "runs its gradient steps during the env step, so with a core for the main process too it is a lower "
+        "bound.",
     ]
     hw = envs.get("highway", {}).get("breakdown")
     if hw:
@@ -343,7 +397,7 @@ def main() -> None:
         "title": "Env processes per chunk: the product's chunk with n_envs = 1 vs 2 (side by side)",
         "budget": a.budget, "machine": machine, "seconds": time.perf_counter() - t_start,
         "command": "python bench/vec_env_chunk.py " + " ".join(sys.argv[1:]),
-        "config": {"k": k, "repeats": repeats, "envs": a.envs, "torch_threads": 1,
+        "config": {"k": k, "repeats": repeats, "envs": a.envs, "torch_threads": 1, "arms": list(arms),
                    "start_method": training.ENV_START_METHOD, "cpus": len(os.sched_getaffinity(0))},
         "envs": envs,
         "tables": [
@@ -353,7 +407,8 @@ def main() -> None:
              "rows": rows},
             {"title": "Where a transition's time goes inside the timed chunks (ms per transition, medians)",
              "columns": ["env", "n_envs", "chunk", "waiting for env step", "gradient steps",
-                         "env processes start/stop", "rest (main process)", "main-process CPU"], "rows": parts},
+                         "of which during the env step", "env processes start/stop", "rest (main process)",
+                         "main-process CPU"], "rows": parts},
             {"title": "What limits it, and how it would grow with n env processes on n free cores (model from "
                       "the measured CPU times; then this run's wall-clock IPC and lock-step)",
              "columns": ["env", "env step CPU ms (in chunk, 1 env)", "main-process CPU ms / transition (2 envs)",
@@ -361,6 +416,9 @@ def main() -> None:
                          "model ×, 8", "limit × (n → ∞)", "env step ms (random actions)", "IPC ms / step",
                          "lock-step ms / vec-step", "env processes start+stop s", "gradient step s (alone)"],
              "rows": growth},
+            *([{"title": "2 envs: gradient steps during the env step (the product) / after it (plain SB3's order)",
+                "columns": ["env", "k", "2 envs s", "2 envs plain order s", "steps/s overlap / plain",
+                            "ratio 2/1", "ratio 2 plain order / 1"], "rows": overlap_rows}] if overlap_rows else []),
         ],
         "targets": targets,
         "notes": notes,

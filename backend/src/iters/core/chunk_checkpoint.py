@@ -42,6 +42,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from iters.core.atomic import atomic_dir
 from iters.core.reward_model import configure_torch_threads
+from iters.core.vec_overlap import OverlapDQN
 
 __all__ = ["DEFAULT_EVERY", "MidChunkCheckpoint", "Resumed", "partial_path", "save_partial", "resume",
            "partial_n_envs", "discard", "discard_stale"]
@@ -126,7 +127,7 @@ def resume(path: str | os.PathLike, env: Any, threads: int = 1) -> Resumed | Non
     if state.get("version") != _STATE_VERSION:
         raise ValueError(f"{path}: state version {state.get('version')} is not {_STATE_VERSION}")
     # force_reset=False keeps _last_obs: the episodes go on where they were (their envs restored below)
-    model = DQN.load(path / "model.zip", env=env, device="cpu", force_reset=False)
+    model = OverlapDQN.load(path / "model.zip", env=env, device="cpu", force_reset=False)
     model.load_replay_buffer(path / "replay_buffer.pkl")
     assert model.env is not None
     for idx, blob in enumerate(state["envs"]):

@@ -11,7 +11,11 @@ each (SubprocVecEnv). Per transition (one step of one sub-env) the learning stay
 
 - gradient steps: SB3 collects ``train_freq`` vec-steps of n transitions per round, so ``gradient_steps``
   is multiplied by n (:func:`dqn_kwargs_for_envs`): still one update per transition (train_freq = 1).
-  The n updates after a vec-step all see its n transitions in the buffer (with 1 env, update t sees ≤ t).
+  They run while the env processes compute the vec-step (``OverlapDQN``, vec_overlap.py: between
+  ``step_async`` and ``step_wait``), so the n updates after vec-step t sample the buffer *without* t's n
+  transitions (stored after step_wait; plain SB3 and 1 env: with them). The policy that picks the actions
+  of t+1 has those updates, as in plain SB3, and the gradient steps and transitions at every rollout start
+  (mid-chunk checkpoints) and chunk end are plain SB3's.
 - counting: SB3's ``num_timesteps`` grows by n per vec-step, so ``learning_starts`` (random warm-up
   actions, first update), ``ChunkEpsilon`` (decays over the first fraction·k *transitions*) and
   ``ProgressCallback`` (reports transitions) count transitions. ε is updated once per vec-step, and SB3's
@@ -61,6 +65,7 @@ from iters.core.envs.generic import dqn_defaults
 from iters.core.reward_model import configure_torch_threads
 from iters.core.shaping import ShapedReward, ShapingReplayBuffer, deferred_shaping, window_l
 from iters.core.spec import TaskSpec
+from iters.core.vec_overlap import OverlapDQN
 
 __all__ = ["DEFAULT_DQN", "dqn_kwargs_for", "ChunkEpsilon", "ProgressCallback", "exploration_fraction",
            "build_model", "use_foreach_optimizer", "train_chunk", "save_checkpoint", "chunk_done",
@@ -281,13 +286,14 @@ def build_model(task: TaskSpec, env: gym.Env | VecEnv, seed: int, dqn_kwargs: di
                 threads: int = 1, relabelling: bool = True) -> DQN:
     """A fresh DQN with the ShapingReplayBuffer (so stored rewards can be relabelled); ``relabelling=False``
     keeps SB3's plain ReplayBuffer (the unshaped arm of the overhead benches). ``env`` may be a VecEnv of
-    n envs (``make_train_env``): the gradient steps are scaled by n (``dqn_kwargs_for_envs``)."""
+    n envs (``make_train_env``): the gradient steps are scaled by n (``dqn_kwargs_for_envs``) and run while
+    the envs step (``OverlapDQN``, vec_overlap.py; with 1 env it is SB3's DQN as is)."""
     configure_torch_threads(threads)
     kw = dqn_kwargs_for_envs(dqn_kwargs_for(task, dqn_kwargs), env.num_envs if isinstance(env, VecEnv) else 1)
     kw.setdefault("exploration_fraction", exploration_fraction(1))
     if relabelling:
         kw.update(replay_buffer_class=ShapingReplayBuffer, replay_buffer_kwargs=_buffer_kwargs(env, task))
-    return use_foreach_optimizer(DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kw))
+    return use_foreach_optimizer(OverlapDQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kw))
 
 
 def train_chunk(model: DQN, k: int, iteration: int, callback: BaseCallback | None = None, done: int = 0) -> DQN:
@@ -358,6 +364,6 @@ def load_checkpoint(path: str | Path, env: gym.Env | VecEnv, threads: int = 1) -
     want, got = checkpoint_n_envs(path), (env.num_envs if isinstance(env, VecEnv) else 1)
     if want != got:
         raise ValueError(f"{path} was trained with {want} env(s); resume it with n_envs={want}, not {got}")
-    model = DQN.load(path / "model.zip", env=env, device="cpu")
+    model = OverlapDQN.load(path / "model.zip", env=env, device="cpu")
     model.load_replay_buffer(path / "replay_buffer.pkl")
     return use_foreach_optimizer(model)
