@@ -173,7 +173,7 @@ IdempotencyKey = Annotated[str, Header(
 
 @router.post("/runs/{run_id}/iterations/{index}/marks", response_model=MarkOut, status_code=201,
              responses=responses(409))
-async def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, reads: ReadSession,
+async def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State,
                    session: DbSession, user: UserDep, response: Response,
                    idempotency_key: IdempotencyKey = None) -> MarkOut:  # type: ignore[assignment]
     """Mark steps start_step..end_step (inclusive, at most l) of one trajectory and explain why.
@@ -182,7 +182,7 @@ async def add_mark(run_id: RunId, index: IterIndex, body: MarkIn, state: State, 
     ``Idempotency-Key``, a repeat of the request answers the mark it made (as it is now), also after
     the submit; the same key with another body is a 422.
     """
-    return await _in_mark_writer(state, _add_mark, run_id, index, body, state, reads, session, user, response,
+    return await _in_mark_writer(state, _add_mark, run_id, index, body, state, session, user, response,
                                  idempotency_key)
 
 
@@ -191,8 +191,8 @@ async def _in_mark_writer(state: AppState, fn: Callable[..., T], *args: Any) -> 
     return await anyio.to_thread.run_sync(partial(fn, *args), limiter=state.mark_writers())
 
 
-def _add_mark(run_id: int, index: int, body: MarkIn, state: AppState, reads: Session, session: Session,
-              user: CurrentUser, response: Response, idempotency_key: str | None) -> MarkOut:
+def _add_mark(run_id: int, index: int, body: MarkIn, state: AppState, session: Session, user: CurrentUser,
+              response: Response, idempotency_key: str | None) -> MarkOut:
     # A rule explanation is checked against what does not change while the run lives (its environment and
     # l, the trajectory's steps) in a read session first, so that the write transaction (SQLite's one
     # writer, the iteration's row lock on PostgreSQL) never waits for the rule's evaluation; it holds
@@ -202,15 +202,15 @@ def _add_mark(run_id: int, index: int, body: MarkIn, state: AppState, reads: Ses
     limit = state.settings.max_marks_per_iteration
     checked: tuple[TrajectoryRef, dict[str, Any]] | None = None
     if body.explanation.kind == "rule":
-        pre = marks_repo.mark_context(reads, run_id, user.id, index, body.trajectory_id, lock=False)
-        if pre is None:
-            owned_iteration(reads, run_id, index, user.id)
-            raise not_found(f"iteration {index} of run {run_id}")  # pragma: no cover - raised above
-        replay = _open_for_a_mark(reads, pre, index, limit, idempotency_key, digest, response)
-        if replay is not None:
-            return replay
-        checked = _checked_mark(state, reads, pre, index, body)
-        reads.rollback()  # the read transaction ends before the write begins
+        with state.read_sessions() as reads:  # ends before the write transaction begins
+            pre = marks_repo.mark_context(reads, run_id, user.id, index, body.trajectory_id, lock=False)
+            if pre is None:
+                owned_iteration(reads, run_id, index, user.id)
+                raise not_found(f"iteration {index} of run {run_id}")  # pragma: no cover - raised above
+            replay = _open_for_a_mark(reads, pre, index, limit, idempotency_key, digest, response)
+            if replay is not None:
+                return replay
+            checked = _checked_mark(state, reads, pre, index, body)
     ctx = marks_repo.mark_context(session, run_id, user.id, index, body.trajectory_id)
     if ctx is None:  # not theirs, or missing (or the run was deleted since the read)
         owned_iteration(session, run_id, index, user.id)
