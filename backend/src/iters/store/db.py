@@ -117,9 +117,17 @@ def make_session_factory(engine: Engine, readonly: bool = False) -> sessionmaker
     """Sessions that keep loaded attributes after commit (handy for returning API responses).
 
     On SQLite a normal session starts with ``BEGIN IMMEDIATE`` (writers queue on the busy timeout
-    instead of failing when a read upgrades to a write); ``readonly=True`` sessions use ``BEGIN``.
+    instead of failing when a read upgrades to a write); ``readonly=True`` sessions use ``BEGIN``. On
+    PostgreSQL ``readonly=True`` sessions run each statement in a transaction of its own (autocommit): under
+    its READ COMMITTED isolation a transaction's statements see different snapshots anyway, and a read
+    saves the BEGIN and ROLLBACK round trips.
     """
-    bind = engine.execution_options(iters_readonly=True) if readonly else engine
+    if not readonly:
+        return sessionmaker(bind=engine, expire_on_commit=False)
+    options: dict[str, Any] = {"iters_readonly": True}
+    if engine.dialect.name == "postgresql":
+        options["isolation_level"] = "AUTOCOMMIT"
+    bind = engine.execution_options(**options)
     return sessionmaker(bind=bind, expire_on_commit=False)
 
 
