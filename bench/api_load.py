@@ -364,6 +364,7 @@ def main() -> int:
         return 0
     args.out = args.out or str(ROOT / "bench" / "results" / "api_load.json")
     res = asyncio.run(main_async(args))
+    res["command"] = " ".join(["python bench/api_load.py", *sys.argv[1:]])
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=2) + "\n")
