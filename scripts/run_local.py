@@ -202,8 +202,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
 
-    # `iters serve` migrates the database before it binds; the worker starts meanwhile (it touches the
-    # database only when a task arrives, and that needs the API, hence the migrated schema).
+    # `iters serve` migrates the database before it binds; the worker starts meanwhile (a task needs the
+    # API, hence the migrated schema; its recovery sweep waits for the tables, iters_worker.recovery).
     serve = iters + ["serve"] + (["--reload"] if args.reload else [])
     sup.start("api", serve, env)
     if not args.no_worker:
