@@ -135,7 +135,7 @@ def drive(client: Any, url: str, env: str, params: dict[str, Any], timeout_s: fl
             client.submit(run_id, i)
             break
         with Poller(url, run_id):  # the worker is idle while the iteration awaits feedback
-            plain_s, plain_cpu_s = plain.next()
+            plain_s, plain_cpu_s, plain_ru = plain.next()
         t0 = time.monotonic()
         client.submit(run_id, i)
         nxt = wait_iteration(client, run_id, i + 1, "steps", timeout_s)
@@ -149,6 +149,8 @@ def drive(client: Any, url: str, env: str, params: dict[str, Any], timeout_s: fl
         rows.append({"iteration": i, "marks": len(marks), "submit_to_training_s": t_training,
                      "iteration_s": t_iteration, "plain_chunk_s": plain_s, "ratio": t_iteration / plain_s,
                      "plain_cpu_s": plain_cpu_s, "cpu_ratio": iteration_cpu(fb_t, tr_t) / plain_cpu_s,
+                     "chunk_cpu_s": {"worker": tr_t.get("train_cpu_s"), "plain": plain_cpu_s},
+                     **{f"chunk_{k}": {"worker": tr_t.get(f"train_{k}"), "plain": v} for k, v in plain_ru.items()},
                      "feedback_s": fb_t.get("feedback_s"),
                      "fit_s": fb_m.get("fit_seconds"), "fit_epochs": fb_m.get("epochs"),
                      "fit_threads": fb_m.get("fit_threads"), "buffer": fb_m.get("buffer_size"),
@@ -174,12 +176,19 @@ class PlainChunks:
         self.model = training.build_model(task, Monitor(task.make_env(**(task.env_kwargs or {}))), seed=0,
                                           relabelling=False)
 
-    def next(self) -> tuple[float, float]:
-        """Seconds of one chunk of k: wall clock and this process's CPU time."""
+    def next(self) -> tuple[float, float, dict[str, float]]:
+        """Seconds of one chunk of k: wall clock, this process's CPU time, and its system CPU seconds, minor
+        page faults and context switches (as the worker records them for its chunk)."""
+        import resource
+
         self.i += 1
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0, c0, ru0 = time.perf_counter(), time.process_time(), resource.getrusage(resource.RUSAGE_SELF)
         self.training.train_chunk(self.model, self.k, self.i)
-        return time.perf_counter() - t0, time.process_time() - c0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        ru = resource.getrusage(resource.RUSAGE_SELF)
+        return wall, cpu, {"sys_s": ru.ru_stime - ru0.ru_stime, "minor_faults": ru.ru_minflt - ru0.ru_minflt,
+                           "voluntary_switches": ru.ru_nvcsw - ru0.ru_nvcsw,
+                           "involuntary_switches": ru.ru_nivcsw - ru0.ru_nivcsw}
 
 
 def iteration_cpu(feedback: dict[str, Any], train: dict[str, Any]) -> float:

@@ -17,6 +17,7 @@ import logging
 import re
 import shutil
 import socket
+import resource
 import threading
 import time
 from contextlib import contextmanager
@@ -79,6 +80,14 @@ def _session(ctx: Context) -> Iterator[Session]:
         yield s
     finally:
         s.close()
+
+
+def _rusage_delta(before: resource.struct_rusage, after: resource.struct_rusage) -> dict[str, float]:
+    """What this process spent between two ``getrusage`` readings beyond wall and CPU time: system CPU
+    seconds, minor page faults and context switches (where a chunk's extra CPU goes)."""
+    return {"sys_s": after.ru_stime - before.ru_stime, "minor_faults": after.ru_minflt - before.ru_minflt,
+            "voluntary_switches": after.ru_nvcsw - before.ru_nvcsw,
+            "involuntary_switches": after.ru_nivcsw - before.ru_nivcsw}
 
 
 class _Heartbeat:
@@ -304,9 +313,10 @@ def train_iteration(ctx: Context, run_id: int, i: int) -> list[NextTask]:
             store_s[0] += time.perf_counter() - t0
             return True
 
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0, c0, ru0 = time.perf_counter(), time.process_time(), resource.getrusage(resource.RUSAGE_SELF)
         ctx.steps.train_chunk(cfg, i, progress)
         t_train, c_train = time.perf_counter() - t0, time.process_time() - c0
+        ru = _rusage_delta(ru0, resource.getrusage(resource.RUSAGE_SELF))
         _check_active(ctx, claim, hb)
         report = _Activity(ctx, claim, hb)
         t0 = time.perf_counter()
@@ -328,6 +338,7 @@ def train_iteration(ctx: Context, run_id: int, i: int) -> list[NextTask]:
                 its.set_trajectory_shaping(s, run_id, i, rank, pen, field="shaping_before", commit=False)
             s.commit()
         timings = {"train_s": t_train - store_s[0], "train_cpu_s": c_train, "progress_writes_s": store_s[0],
+                   **{f"train_{k}": v for k, v in ru.items()},
                    "unroll_s": t_unroll, "evaluate_s": t_eval, "shaping_in_force_s": t_in_force,
                    "store_summary_s": time.perf_counter() - t0}
         auto_marks: list[MarkSpec] | None = None
