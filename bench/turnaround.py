@@ -235,7 +235,15 @@ def pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
+def stop_on_sigterm() -> None:
+    """Let SIGTERM end the bench through its ``finally`` and ``__exit__`` blocks, so that the app it started
+    (in a session of its own, which the signal does not reach) stops with it."""
+    signal.signal(signal.SIGTERM, lambda signum, _frame: sys.exit(128 + signum))
+
+
 def main() -> None:
+    stop_on_sigterm()
+
     def extra(ap: Any) -> None:
         ap.add_argument("--envs", nargs="+", default=["gridworld", "inventory"])
         ap.add_argument("--k", type=int, default=None, help="steps per iteration (default: the env's)")
