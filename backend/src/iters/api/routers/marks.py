@@ -124,26 +124,20 @@ def _trajectory(session: Session, it: Iteration | IterRef, trajectory_id: int) -
 
 def check_rule_holds(session: Session, task: TaskSpec | None, rule_scope: str | None, l: int,  # noqa: E741
                      trajectory_id: int, start: int, end: int, explanation: dict[str, Any],
-                     cache: RuleCheckCache | None = None) -> None:
+                     cache: RuleCheckCache) -> None:
     """A rule explanation must be one the worker can learn from on these steps, in the run's rule scope
     (``rule_scope``: its params' ``rule_scope``, None for the environment's; 422 saying why not). ``cache``
     keeps the rebuilt trajectory and codec for the next mark."""
     if task is None or explanation.get("kind") != "rule":
         return
-    cache = cache or RuleCheckCache(max_trajectories=1)
 
-    def load() -> MarkedSteps | None:
+    def load() -> MarkedSteps | None:  # None: gone since it was checked, or not rebuildable (never changes)
         row = session.execute(select(TrajectoryRow.steps, TrajectoryRow.final)
                               .where(TrajectoryRow.id == trajectory_id)).first()
-        if row is None:  # pragma: no cover - the trajectory was checked just before (deleted since)
-            raise LookupError(trajectory_id)
-        return marked_steps(task, trajectory_id, row[0] or [], row[1] or {})
+        return None if row is None else marked_steps(task, trajectory_id, row[0] or [], row[1] or {})
 
-    try:
-        traj = cache.steps(trajectory_id, load)
-    except LookupError:  # pragma: no cover
-        return
-    if traj is None:  # its features cannot be rebuilt: the worker decides
+    traj = cache.steps(trajectory_id, load)
+    if traj is None:  # the worker decides
         return
     problem = rule_problem(task, cache.codec(task, l), traj, trajectory_id, start, end, explanation["rule"],
                            rule_scope)
