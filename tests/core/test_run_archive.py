@@ -12,7 +12,10 @@ from iters.cli import main  # noqa: E402
 from iters.core import loop  # noqa: E402
 from iters.core.run_archive import latest_checkpoint, pack_run, unpack_run  # noqa: E402
 
-from test_loop import always_mark, tiny_cfg  # noqa: E402
+from iters.core.baselines import baseline_dir, train_baseline  # noqa: E402
+from iters.core.envs import get_task  # noqa: E402
+
+from test_loop import TINY_DQN, always_mark, tiny_cfg  # noqa: E402
 
 TIMINGS = {"train_seconds", "feedback_seconds", "eval_seconds"}
 
@@ -43,7 +46,7 @@ def test_packed_run_resumes_elsewhere_exactly(tmp_path: Path) -> None:
 
 
 def test_archive_errors_name_what_to_fix(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    with pytest.raises(ValueError, match="not a run directory"):
+    with pytest.raises(ValueError, match="neither a run directory"):
         pack_run(tmp_path, tmp_path / "x.tar.xz")
     loop.run_iters(tiny_cfg(tmp_path / "run", n=1, k=100), always_mark, progress=False)
     archive = tmp_path / "run.tar.xz"
@@ -58,3 +61,22 @@ def test_archive_errors_name_what_to_fix(tmp_path: Path, capsys: pytest.CaptureF
     assert main(["run-archive", "unpack", str(archive), str(tmp_path / "new")]) == 0
     assert latest_checkpoint(tmp_path / "new") == 1
 
+
+
+def test_packed_baseline_trains_on_elsewhere_as_in_place(tmp_path: Path) -> None:
+    task = get_task("gridworld")
+    args = dict(env_kwargs=None, seed=0, k=150, dqn_kwargs=dict(TINY_DQN), eval_episodes=2)
+    train_baseline(task, "env", n=2, artifacts=tmp_path / "a", **args)
+    d = baseline_dir(tmp_path / "a", "env", task, {}, 0, 150, 2, dict(TINY_DQN), 2)
+    info = pack_run(d, tmp_path / "m_env.tar.xz")
+    assert info["checkpoint"] == 2
+    with tarfile.open(tmp_path / "m_env.tar.xz") as tar:
+        names = set(tar.getnames())
+    assert names == {"curve.json", "model_2.zip", "checkpoint/model.zip", "checkpoint/replay_buffer.pkl",
+                     "checkpoint/meta.json"}
+
+    moved = tmp_path / "b" / d.relative_to(tmp_path / "a")
+    assert main(["run-archive", "unpack", str(tmp_path / "m_env.tar.xz"), str(moved)]) == 0
+    elsewhere = train_baseline(task, "env", n=3, artifacts=tmp_path / "b", **args)
+    in_place = train_baseline(task, "env", n=3, artifacts=tmp_path / "a", **args)
+    assert elsewhere == in_place and [r["iteration"] for r in elsewhere] == [1, 2, 3]

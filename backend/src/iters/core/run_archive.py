@@ -10,10 +10,16 @@ the process).
 
     iters run-archive pack runs/reproduce/<tag> seed2.tar.xz
     iters run-archive unpack seed2.tar.xz runs/reproduce/<tag>
+
+A baseline's cache directory (``artifacts/baselines/<kind>-<env>-s<seed>-<hash>``, see baselines.py) packs
+the same way: its curve, its checkpoint whole and the policy of its last chunk (what ``b0_policy = m_env``
+loads), without the earlier chunks' policies; unpacked into the same path under another machine's
+``--artifacts``, ``iters reproduce`` trains it on from that chunk.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import sys
 import tarfile
@@ -49,20 +55,43 @@ def _members(wd: Path, keep_ckpt: int | None) -> list[Path]:
     return files
 
 
+def _baseline_chunks(d: Path) -> int:
+    return len(json.loads((d / "curve.json").read_text()))
+
+
+def _baseline_members(d: Path) -> tuple[int | None, list[Path]]:
+    from iters.core.training import checkpoint_complete
+
+    ck = d / "checkpoint"
+    keep = int(json.loads((ck / "meta.json").read_text()).get("iteration", 0)) if checkpoint_complete(ck) else None
+    files = [d / "curve.json"] + ([p for p in sorted(ck.rglob("*")) if p.is_file()] if keep else [])
+    last = d / f"model_{_baseline_chunks(d)}.zip"
+    return keep, files + ([last] if last.is_file() else [])
+
+
 def pack_run(workdir: str | Path, archive: str | Path) -> dict[str, Any]:
-    """Write ``archive`` (.tar.xz) from a stopped run directory; returns what went in."""
+    """Write ``archive`` (.tar.xz) from a stopped run directory or baseline cache directory; returns what
+    went in."""
     from iters.core.loop import run_dir_lock
 
     wd = Path(workdir)
-    if not (wd / "config.json").is_file():
-        raise ValueError(f"{wd} is not a run directory (no config.json)")
-    with run_dir_lock(wd):  # refuses a directory a run is writing to
-        keep = latest_checkpoint(wd)
-        files = _members(wd, keep)
-        archive = Path(archive)
+    archive = Path(archive)
+
+    def write(files: list[Path]) -> None:
         with atomic_path(archive) as tmp, tarfile.open(tmp, "w:xz") as tar:
             for p in files:
                 tar.add(p, arcname=p.relative_to(wd).as_posix(), recursive=False)
+
+    if (wd / "config.json").is_file():
+        with run_dir_lock(wd):  # refuses a directory a run is writing to
+            keep = latest_checkpoint(wd)
+            files = _members(wd, keep)
+            write(files)
+    elif (wd / "curve.json").is_file():
+        keep, files = _baseline_members(wd)
+        write(files)
+    else:
+        raise ValueError(f"{wd} is neither a run directory (no config.json) nor a baseline's (no curve.json)")
     return {"checkpoint": keep, "files": len(files), "bytes_in": sum(p.stat().st_size for p in files),
             "bytes_out": archive.stat().st_size}
 
@@ -74,15 +103,17 @@ def unpack_run(archive: str | Path, workdir: str | Path) -> dict[str, Any]:
         raise FileExistsError(f"{wd} is not empty: unpack into a new directory (nothing there was changed)")
     with tarfile.open(archive, "r:xz") as tar:
         names = tar.getnames()
-        if "config.json" not in names:
-            raise ValueError(f"{archive} is not a run archive (no config.json)")
+        if "config.json" not in names and "curve.json" not in names:
+            raise ValueError(f"{archive} is not a run or baseline archive (no config.json or curve.json)")
         wd.mkdir(parents=True, exist_ok=True)
         tar.extractall(wd, filter="data")
+    if "config.json" not in names:
+        return {"checkpoint": _baseline_members(wd)[0], "files": len(names)}
     return {"checkpoint": latest_checkpoint(wd), "files": len(names)}
 
 
 def register(subparsers: Any) -> None:
-    p = subparsers.add_parser("run-archive", help="pack a stopped run directory to resume it elsewhere, or unpack one",
+    p = subparsers.add_parser("run-archive", help="pack a stopped run (or baseline) directory to resume it elsewhere, or unpack one",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="action", required=True)
     pk = sub.add_parser("pack", help="run directory -> .tar.xz (latest checkpoint whole, older models dropped)")
