@@ -177,18 +177,16 @@ class PlainChunks:
                                           relabelling=False)
 
     def next(self) -> tuple[float, float, dict[str, float]]:
-        """Seconds of one chunk of k: wall clock, this process's CPU time, and its system CPU seconds, minor
-        page faults and context switches (as the worker records them for its chunk)."""
-        import resource
+        """Seconds of one chunk of k: wall clock, this process's CPU time, and what
+        :func:`~iters.core.process_stats.process_stats` records (as the worker records it for its chunk)."""
+        from iters.core.process_stats import process_stats
 
         self.i += 1
-        t0, c0, ru0 = time.perf_counter(), time.process_time(), resource.getrusage(resource.RUSAGE_SELF)
-        self.training.train_chunk(self.model, self.k, self.i)
-        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-        ru = resource.getrusage(resource.RUSAGE_SELF)
-        return wall, cpu, {"sys_s": ru.ru_stime - ru0.ru_stime, "minor_faults": ru.ru_minflt - ru0.ru_minflt,
-                           "voluntary_switches": ru.ru_nvcsw - ru0.ru_nvcsw,
-                           "involuntary_switches": ru.ru_nivcsw - ru0.ru_nivcsw}
+        with process_stats() as ru:
+            t0, c0 = time.perf_counter(), time.process_time()
+            self.training.train_chunk(self.model, self.k, self.i)
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        return wall, cpu, ru
 
 
 def iteration_cpu(feedback: dict[str, Any], train: dict[str, Any]) -> float:

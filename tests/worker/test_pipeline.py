@@ -38,7 +38,7 @@ def test_manual_run_two_iterations(any_store, settings):
         it = its.get_iteration(s, run_id, 1)
         assert it.status == "awaiting_feedback" and it.progress == 1.0 and it.steps_done == 300
         assert it.metrics["env_return"] == -9.0 and "baselines" in it.metrics
-        assert set(it.timings["train"]) >= {"train_s", "unroll_s", "evaluate_s", "store_summary_s"}
+        assert set(it.timings["train"]) >= {"train_s", "unroll_s", "evaluate_s", "store_summary_s", "train_sys_s", "train_gc_s", "train_gc_full_passes"}
         assert s.get(Run, run_id).status == "awaiting_feedback"
         rows = its.trajectories_of(s, it.id)
         assert len(rows) == 3

@@ -17,7 +17,6 @@ import logging
 import re
 import shutil
 import socket
-import resource
 import threading
 import time
 from contextlib import contextmanager
@@ -29,6 +28,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from iters.core.augment import MarkRejected
 from iters.core.marks import marks_on
+from iters.core.process_stats import process_stats
 from iters.core.spec import MarkSpec, Trajectory
 from iters.core.trajectory_record import trajectory_from_record
 from iters.store import baselines as baselines_repo
@@ -80,14 +80,6 @@ def _session(ctx: Context) -> Iterator[Session]:
         yield s
     finally:
         s.close()
-
-
-def _rusage_delta(before: resource.struct_rusage, after: resource.struct_rusage) -> dict[str, float]:
-    """What this process spent between two ``getrusage`` readings beyond wall and CPU time: system CPU
-    seconds, minor page faults and context switches (where a chunk's extra CPU goes)."""
-    return {"sys_s": after.ru_stime - before.ru_stime, "minor_faults": after.ru_minflt - before.ru_minflt,
-            "voluntary_switches": after.ru_nvcsw - before.ru_nvcsw,
-            "involuntary_switches": after.ru_nivcsw - before.ru_nivcsw}
 
 
 class _Heartbeat:
@@ -313,10 +305,10 @@ def train_iteration(ctx: Context, run_id: int, i: int) -> list[NextTask]:
             store_s[0] += time.perf_counter() - t0
             return True
 
-        t0, c0, ru0 = time.perf_counter(), time.process_time(), resource.getrusage(resource.RUSAGE_SELF)
-        ctx.steps.train_chunk(cfg, i, progress)
-        t_train, c_train = time.perf_counter() - t0, time.process_time() - c0
-        ru = _rusage_delta(ru0, resource.getrusage(resource.RUSAGE_SELF))
+        with process_stats() as ru:
+            t0, c0 = time.perf_counter(), time.process_time()
+            ctx.steps.train_chunk(cfg, i, progress)
+            t_train, c_train = time.perf_counter() - t0, time.process_time() - c0
         _check_active(ctx, claim, hb)
         report = _Activity(ctx, claim, hb)
         t0 = time.perf_counter()
