@@ -255,8 +255,9 @@ def run(budget: str = "reduced", out: str | Path = report.RESULTS_DIR) -> dict[s
             "The gradient step is timed on synthetic transitions in SB3's plain ReplayBuffer; ITERS uses "
             "ShapingReplayBuffer (same sampling plus the stored windows), so the real chunk is slightly slower; "
             "shaping (shaping_overhead) is not included here.",
-            "With SubprocVecEnv, SB3 does not overlap env steps with gradient steps, so 2 envs only shorten the "
-            "env part of the chunk.",
+            "This bench's chunk model is plain SB3's order (gradient steps after each vec-step, the env processes "
+            "idle meanwhile); the product's chunks run them while the env processes step (core/vec_overlap.py), "
+            "measured by bench/vec_env_chunk.py.",
         ],
     }
     if learn_per_step:
