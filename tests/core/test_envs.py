@@ -99,6 +99,14 @@ def test_register_task_plugin():
         register_task(spec)
 
 
+def test_generic_env_kwargs_schema_reaches_the_spec_and_names_real_kwargs():
+    spec = task_from_gym("cartpole_schema", "CartPole-v1", env_kwargs={"sutton_barto_reward": False},
+                         env_kwargs_schema={"sutton_barto_reward": {"type": "boolean"}})
+    assert spec.env_kwargs_schema == {"sutton_barto_reward": {"type": "boolean"}}
+    with pytest.raises(ValueError, match="env_kwargs_schema names max_episode_steps"):
+        task_from_gym("cartpole_bad", "CartPole-v1", env_kwargs_schema={"max_episode_steps": {"minimum": 1}})
+
+
 def test_generic_rejects_continuous_actions():
     with pytest.raises(ValueError, match="Discrete action space"):
         task_from_gym("pend", "Pendulum-v1")

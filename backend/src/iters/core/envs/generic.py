@@ -99,6 +99,7 @@ def task_from_gym(
     action_names: tuple[str, ...] | None = None,
     defaults: dict[str, Any] | None = None,
     env_kwargs: dict[str, Any] | None = None,
+    env_kwargs_schema: dict[str, dict[str, Any]] | None = None,
     features: Sequence[FeatureSpec | tuple[Any, ...]] | None = None,
     metrics: Callable[[Trajectory], dict[str, float]] | None = None,
     primary_metric: str | None = None,
@@ -113,9 +114,14 @@ def task_from_gym(
     within. Without it features are ``f0..f{d-1}`` with the space bounds, infinite or
     larger-than-``unbounded_range`` bounds clipped to ``±unbounded_range``. There is no R_true; ``metrics``
     (default: return and length) and an optional scripted ``simulated_user`` come from the caller; the UI
-    shows the features as a table.
+    shows the features as a table. ``env_kwargs_schema`` gives the JSON Schema bounds the env checks for
+    each of its keyword arguments (``TaskSpec.env_kwargs_schema``; keys of ``env_kwargs`` only).
     """
     env_kwargs = dict(env_kwargs or {})
+    unknown = sorted(set(env_kwargs_schema or {}) - set(env_kwargs))
+    if unknown:
+        raise ValueError(f"{env_id}: env_kwargs_schema names {', '.join(unknown)}, which env_kwargs does not "
+                         "have (a run can set only the keyword arguments env_kwargs gives a default)")
     probe = gym.make(env_id, **env_kwargs)
     try:
         obs_space, act_space = probe.observation_space, probe.action_space
@@ -174,5 +180,6 @@ def task_from_gym(
         simulated_user_description=simulated_user_description,
         user_variants=dict(user_variants or {}),
         env_kwargs=env_kwargs,
+        env_kwargs_schema=dict(env_kwargs_schema or {}),
         renderer="table",
     )
