@@ -141,3 +141,15 @@ def test_denormals_bench_counts_the_optimizer_state_and_times_both_arms(tmp_path
     assert 0 <= d["denormal_share"] < 1 and d["optimizer_step"] > 0
     (row,) = d["tables"][0]["rows"]
     assert row[1] > 0 and row[2] > 0 and row[3] == pytest.approx(row[1] / row[2])
+
+
+def test_highway_fast_paths_bench_times_both_arms(tmp_path: Path) -> None:
+    import subprocess
+
+    subprocess.run([sys.executable, str(BENCH / "highway_fast_paths.py"), "--budget", "smoke", "--out", str(tmp_path)],
+                   check=True, timeout=600)
+    d = _strict(tmp_path / "highway_fast_paths.json")
+    _check(d, "highway_fast_paths")
+    env_row, chunk_row = d["tables"][0]["rows"]
+    for row in (env_row, chunk_row):
+        assert row[1]["median"] > 0 and row[2]["median"] > 0 and row[3]["median"] > 0

@@ -54,11 +54,14 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 class HighwayTask(gym.Wrapper, gym.utils.RecordConstructorArgs):
-    """Adds ``r_true`` and a JSON ``frame`` (read from ``env.unwrapped.road``, no rendering) to highway-env."""
+    """Adds ``r_true`` and a JSON ``frame`` (read from ``env.unwrapped.road``, no rendering) to highway-env;
+    ``fast_paths``: each episode steps with :mod:`highway_fast`'s exact numpy versions of highway-env's two
+    hot spots (the same observations, rewards and traffic bit for bit, about a third less time per step)."""
 
-    def __init__(self, env: gym.Env):
-        gym.utils.RecordConstructorArgs.__init__(self)
+    def __init__(self, env: gym.Env, fast_paths: bool = True):
+        gym.utils.RecordConstructorArgs.__init__(self, fast_paths=fast_paths)
         gym.Wrapper.__init__(self, env)
+        self.fast_paths = fast_paths
         shape = env.observation_space.shape
         # highway-env declares ±inf, but normalises and clips to [-1, 1]
         self.observation_space = gym.spaces.Box(-1.0, 1.0, shape=shape, dtype=np.float32)
@@ -91,6 +94,10 @@ class HighwayTask(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, **kwargs: Any):
         obs, info = self.env.reset(**kwargs)
+        if self.fast_paths:
+            from iters.core.envs import highway_fast
+
+            highway_fast.install(self.env.unwrapped)  # the reset built a new road and observation
         self._ys = [float(obs[0, 2])]
         return obs, {**info, "frame": self._frame(), "state": state_of(obs)}
 
@@ -108,12 +115,13 @@ class HighwayTask(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return obs, float(r_env), term, trunc, info
 
 
-def make_env(config: dict[str, Any] | None = None, **kwargs: Any) -> HighwayTask:
-    """Build the wrapped highway env; ``config`` entries override :data:`BASE_CONFIG` (deep-merged)."""
+def make_env(config: dict[str, Any] | None = None, fast_paths: bool = True, **kwargs: Any) -> HighwayTask:
+    """Build the wrapped highway env; ``config`` entries override :data:`BASE_CONFIG` (deep-merged);
+    ``fast_paths=False`` steps with highway-env's own code only (see :class:`HighwayTask`)."""
     import highway_env  # noqa: F401  (registers highway-fast-v0)
 
     cfg = _merge(BASE_CONFIG, config or {})
-    return HighwayTask(gym.make(ENV_ID, config=cfg, **kwargs))
+    return HighwayTask(gym.make(ENV_ID, config=cfg, **kwargs), fast_paths=fast_paths)
 
 
 def state_of(obs: Any) -> np.ndarray:
