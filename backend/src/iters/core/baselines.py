@@ -3,14 +3,17 @@
 Each is trained like ITERS (n chunks of k steps, the same per-chunk ε schedule) so that the curves
 line up iteration by iteration, and evaluated after every chunk. Results are cached under
 ``artifacts/baselines/<kind>-<env>-s<seed>-<hash>/`` keyed by (env name, env kwargs, seed, k, DQN kwargs,
-eval episodes); asking for more chunks than cached trains on from the last chunk checkpoint.
+eval episodes); asking for more chunks than cached trains on from the last chunk checkpoint. One process
+at a time trains a cache directory (``.lock``); another one asking for it waits and then reads its curve.
 """
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable, Literal, SupportsFloat
+from typing import Any, Callable, Iterator, Literal, SupportsFloat
 
 import gymnasium as gym
 from stable_baselines3.common.monitor import Monitor
@@ -54,6 +57,23 @@ def _write_json(path: Path, obj: Any) -> None:
     atomic_write(path, json.dumps(obj, indent=1, default=float))
 
 
+@contextmanager
+def training_lock(d: Path, wait: bool = True) -> Iterator[None]:
+    """Exclusive ``flock`` on ``d/.lock`` while a baseline trains (released when the process ends, even by a
+    crash). ``wait``: block until the holder is done (the ITERS job that needs M_env for B⁽⁰⁾ and M_env's
+    own job of one ``iters reproduce --jobs 2`` ask for the same directory); else raise RuntimeError."""
+    d.mkdir(parents=True, exist_ok=True)
+    with open(d / ".lock", "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RuntimeError(f"baseline directory {d} is in use by another process") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def train_baseline(task: TaskSpec, kind: BaselineKind, env_kwargs: dict[str, Any] | None, seed: int, k: int, n: int,
                    artifacts: str | Path, dqn_kwargs: dict[str, Any] | None = None, eval_episodes: int = 100,
                    progress: Callable[[int, int], Any] | None = None) -> list[dict[str, Any]]:
@@ -62,7 +82,13 @@ def train_baseline(task: TaskSpec, kind: BaselineKind, env_kwargs: dict[str, Any
         raise ValueError(f"task {task.name!r} has no R_true, so M_true cannot be trained")
     env_kwargs = {**(task.env_kwargs or {}), **(task.defaults.get("env_kwargs") or {}), **(env_kwargs or {})}
     d = baseline_dir(artifacts, kind, task, env_kwargs, seed, k, n, dqn_kwargs, eval_episodes)
-    d.mkdir(parents=True, exist_ok=True)
+    with training_lock(d):
+        return _train_locked(task, kind, env_kwargs, seed, k, n, d, dqn_kwargs, eval_episodes, progress)
+
+
+def _train_locked(task: TaskSpec, kind: BaselineKind, env_kwargs: dict[str, Any], seed: int, k: int, n: int, d: Path,
+                  dqn_kwargs: dict[str, Any] | None, eval_episodes: int,
+                  progress: Callable[[int, int], Any] | None) -> list[dict[str, Any]]:
     curve_path = d / "curve.json"
     curve: list[dict[str, Any]] = json.loads(curve_path.read_text()) if curve_path.exists() else []
     if len(curve) >= n:

@@ -88,8 +88,11 @@ def pack_run(workdir: str | Path, archive: str | Path) -> dict[str, Any]:
             files = _members(wd, keep)
             write(files)
     elif (wd / "curve.json").is_file():
-        keep, files = _baseline_members(wd)
-        write(files)
+        from iters.core.baselines import training_lock
+
+        with training_lock(wd, wait=False):  # refuses a baseline being trained
+            keep, files = _baseline_members(wd)
+            write(files)
     else:
         raise ValueError(f"{wd} is neither a run directory (no config.json) nor a baseline's (no curve.json)")
     return {"checkpoint": keep, "files": len(files), "bytes_in": sum(p.stat().st_size for p in files),
