@@ -1,7 +1,9 @@
-"""Atomic writes: a temporary file (or directory) beside the target, moved over it with ``os.replace``."""
+"""Atomic writes: a temporary file (or directory) beside the target, moved over it with ``os.replace``; and the
+exclusive directory lock the run and baseline directories share."""
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import shutil
 import tempfile
@@ -48,3 +50,19 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def dir_lock(d: Path, what: str, wait: bool = False) -> Iterator[None]:
+    """Exclusive ``flock`` on ``d/.lock`` (released when the process ends, even by a crash); ``wait``: block
+    until the holder is done, else raise RuntimeError naming ``what`` is in use."""
+    d.mkdir(parents=True, exist_ok=True)
+    with open(d / ".lock", "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RuntimeError(f"{what} {d} is in use by another process") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)

@@ -8,7 +8,6 @@ at a time trains a cache directory (``.lock``); another one asking for it waits 
 """
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import json
 from contextlib import contextmanager
@@ -18,7 +17,7 @@ from typing import Any, Callable, Iterator, Literal, SupportsFloat
 import gymnasium as gym
 from stable_baselines3.common.monitor import Monitor
 
-from iters.core.atomic import atomic_write
+from iters.core.atomic import atomic_write, dir_lock
 from iters.core.evaluation import evaluate_policy
 from iters.core.spec import TaskSpec
 from iters.core.training import (ProgressCallback, build_model, checkpoint_complete, dqn_kwargs_for,
@@ -59,19 +58,11 @@ def _write_json(path: Path, obj: Any) -> None:
 
 @contextmanager
 def training_lock(d: Path, wait: bool = True) -> Iterator[None]:
-    """Exclusive ``flock`` on ``d/.lock`` while a baseline trains (released when the process ends, even by a
-    crash). ``wait``: block until the holder is done (the ITERS job that needs M_env for B⁽⁰⁾ and M_env's
-    own job of one ``iters reproduce --jobs 2`` ask for the same directory); else raise RuntimeError."""
-    d.mkdir(parents=True, exist_ok=True)
-    with open(d / ".lock", "a+") as f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise RuntimeError(f"baseline directory {d} is in use by another process") from None
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
+    """Exclusive lock on ``d`` while a baseline trains (``atomic.dir_lock``). ``wait``: block until the holder
+    is done (the ITERS job that needs M_env for B⁽⁰⁾ and M_env's own job of one ``iters reproduce --jobs 2``
+    ask for the same directory); else raise RuntimeError."""
+    with dir_lock(d, "baseline directory", wait=wait):
+        yield
 
 
 def train_baseline(task: TaskSpec, kind: BaselineKind, env_kwargs: dict[str, Any] | None, seed: int, k: int, n: int,

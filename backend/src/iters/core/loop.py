@@ -21,7 +21,6 @@ With ``relabel`` on, the stored rewards of the reloaded replay buffer are recomp
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import logging
 import pickle
@@ -33,7 +32,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import CallbackList
 
 from iters.core.artifacts import reward_model_manifest
-from iters.core.atomic import atomic_write
+from iters.core.atomic import atomic_write, dir_lock
 from iters.core.augment import augment_marks
 from iters.core.buffer import FeedbackBuffer
 from iters.core.encoding import WindowCodec
@@ -353,17 +352,9 @@ def run_iters(cfg: RunConfig, user: Callable[[Sequence[Trajectory], int], list[M
 
 @contextlib.contextmanager
 def run_dir_lock(wd: Path) -> Iterator[None]:
-    """Exclusive, non-blocking ``flock`` on ``wd/.lock`` (released when the process ends, even by a crash)."""
-    wd.mkdir(parents=True, exist_ok=True)
-    with open(wd / ".lock", "a+") as f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise RuntimeError(f"run directory {wd} is in use by another process") from None
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
+    """Exclusive, non-blocking lock on the run directory (``atomic.dir_lock``)."""
+    with dir_lock(wd, "run directory"):
+        yield
 
 
 def _run_iters(cfg: RunConfig, user: Callable[[Sequence[Trajectory], int], list[MarkSpec]], progress: bool,
