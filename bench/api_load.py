@@ -301,6 +301,19 @@ TARGETS = (("get_trajectories/closed", "p99_ms", "≤", 100.0), ("get_trajectori
            ("post_marks/closed", "p99_ms", "≤", 100.0))
 
 
+def command_line(argv: list[str]) -> str:
+    """The command that reproduces a result: the arguments without ``--out`` and ``--note``."""
+    kept, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a in ("--out", "--note"):
+            skip = True
+        elif not a.startswith(("--out=", "--note=")):
+            kept.append(a)
+    return " ".join(["python bench/api_load.py", *kept])
+
+
 def compare(runs: dict[int, dict[str, Any]], args: argparse.Namespace, seconds: float) -> dict[str, Any]:
     """The runs with 1, 2 ... API processes side by side, in bench/report.py's format."""
     rows, targets = [], []
@@ -318,12 +331,13 @@ def compare(runs: dict[int, dict[str, Any]], args: argparse.Namespace, seconds: 
     first = next(iter(runs.values()))
     notes = [f"{CLIENTS} keep-alive clients on loopback; {first['database']}; each count on a fresh database seeded "
              "alike; the load generator runs on the same machine as the server."]
+    notes += list(getattr(args, "note", None) or [])
     if args.quick:
         notes.append("--quick: a short smoke of the bench (closed loop, 1.5 s per phase) on a busy machine; not a "
                      "measurement (targets not judged).")
     return {"title": "API processes side by side: GET trajectories and POST marks, 50 clients",
             "budget": "smoke" if args.quick else "full", "seconds": seconds,
-            "command": "python bench/api_load.py " + " ".join(sys.argv[1:]),
+            "command": command_line(sys.argv[1:]),
             "config": {"processes": list(runs), "seconds_per_phase": args.seconds, "rate": args.rate,
                        "clients": CLIENTS, "quick": bool(args.quick)},
             "runs": {str(n): r for n, r in runs.items()},
@@ -343,6 +357,7 @@ def main() -> int:
                     help="API process counts to run side by side (writes api_load_processes.json)")
     ap.add_argument("--quick", action="store_true", help="short smoke: closed loop only, 1.5 s per phase")
     ap.add_argument("--db-url", default=None, help="database (default: a fresh SQLite file per run)")
+    ap.add_argument("--note", action="append", default=[], help="a note for the result (e.g. the machine's state)")
     ap.add_argument("--out", default=None, help="result file (default bench/results/api_load.json, "
                     "or api_load_processes.json with --processes)")
     args = ap.parse_args()
@@ -364,7 +379,7 @@ def main() -> int:
         return 0
     args.out = args.out or str(ROOT / "bench" / "results" / "api_load.json")
     res = asyncio.run(main_async(args))
-    res["command"] = " ".join(["python bench/api_load.py", *sys.argv[1:]])
+    res["command"] = command_line(sys.argv[1:])
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=2) + "\n")

@@ -156,7 +156,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-migrate", action="store_true", help="skip the schema upgrade")
     p.add_argument("--reload", action="store_true", help="restart on code changes (development)")
     p.add_argument("--workers", type=int, default=None,
-                   help="API processes (default: ITERS_API_WORKERS, else 1 with SQLite, one per CPU up to 4 otherwise)")
+                   help="API processes (default: ITERS_API_WORKERS, else one per CPU up to 4; 1 for in-memory SQLite)")
     p.add_argument("--log-level", default="info")
     p.set_defaults(func=cmd_serve)
 

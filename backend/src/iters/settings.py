@@ -33,10 +33,9 @@ class Settings(BaseSettings):
     stale_after_s: float = 30.0
     host: str = "127.0.0.1"
     port: int = 8000
-    # API processes of `iters serve` (uvicorn workers); None: one per CPU this process may use, at most 4,
-    # with PostgreSQL, and one with SQLite (writers of several processes wait on SQLite's busy timeout,
-    # which sleeps: POST marks p99 1.1 s with 1 process and 3.6 s with 2 in the --quick smoke of
-    # bench/results/api_load_processes.json, on a busy machine). Every process
+    # API processes of `iters serve` (uvicorn workers); None: one per CPU this process may use, at most 4
+    # (SQLite's writers of all processes queue on one lock file, iters.store.db.WriterLock; 1 for an
+    # in-memory database; bench/results/api_load_processes.json compares 1 and 2). Every process
     # reads the same database: caches are keyed on what the database says (summary versions, updated_at),
     # tokens are confirmed per request, event streams poll the database.
     api_workers: int | None = Field(default=None, ge=1, le=64)
@@ -75,11 +74,13 @@ class Settings(BaseSettings):
 
 
 def api_processes(settings: Settings) -> int:
-    """How many API processes ``iters serve`` starts: ``api_workers``, else 1 with SQLite and the CPUs this
-    process may use (at most 4) with another database."""
+    """How many API processes ``iters serve`` starts: ``api_workers``, else the CPUs this process may use
+    (at most 4); 1 for an in-memory SQLite database, which processes cannot share."""
     if settings.api_workers is not None:
         return settings.api_workers
-    if settings.database_url.startswith("sqlite"):
+    from iters.store.db import sqlite_path
+
+    if settings.database_url.startswith("sqlite") and sqlite_path(settings.database_url) is None:
         return 1
     try:
         cpus = len(os.sched_getaffinity(0))

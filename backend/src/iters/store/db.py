@@ -1,8 +1,11 @@
-"""Engine and session factory: SQLite (WAL, foreign keys, busy timeout) or PostgreSQL by URL."""
+"""Engine and session factory: SQLite (WAL, foreign keys, one writer queue per file) or PostgreSQL by URL."""
 from __future__ import annotations
 
+import fcntl
+import os
 import sqlite3
 import threading
+import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -12,7 +15,8 @@ from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.orm import Session, sessionmaker
 
 
-def _sqlite_path(url: str) -> Path | None:
+def sqlite_path(url: str) -> Path | None:
+    """The database file of a SQLite URL (None for an in-memory database or another database)."""
     for prefix in ("sqlite:///", "sqlite+pysqlite:///"):
         if url.startswith(prefix):
             rest = url.removeprefix(prefix).split("?", 1)[0]
@@ -20,15 +24,98 @@ def _sqlite_path(url: str) -> Path | None:
     return None
 
 
-class _LockedSQLiteConnection(sqlite3.Connection):
-    """A sqlite3 connection that releases its engine's in-process writer lock after COMMIT/ROLLBACK.
+class WriterLock:
+    """One SQLite database's writer queue: a thread lock for this process and an ``flock`` on
+    ``<db>-writer.lock`` between processes (API processes, workers and their pool children).
 
-    SQLite allows one writer; threads of one process that race for it would sleep in SQLite's busy
-    handler (1, 2, 5 ... 100 ms steps). Queuing them on a Python lock instead wakes the next writer
-    as soon as the previous one commits. Other processes still meet the busy timeout.
+    SQLite allows one writer. Writers that race for it sleep in SQLite's busy handler (1, 2, 5 ... 100 ms
+    steps), so under load a writer can sleep for hundreds of milliseconds while others keep committing.
+    Queued on these locks instead, the next writer wakes as soon as the previous one commits. The lock
+    file is opened once per process (a forked child opens its own: an inherited descriptor would share
+    the parent's lock). ``path=None`` (an in-memory database): the thread lock only.
     """
 
-    writer_lock: Any = None  # threading.Lock shared by the engine's connections
+    def __init__(self, path: Path | None) -> None:
+        self.path = path
+        self.thread_lock = threading.Lock()
+        self._fd: int | None = None
+
+    def acquire(self, timeout: float) -> bool:
+        """Take the lock; False if the thread lock was not free within ``timeout`` (the caller then
+        relies on SQLite's own busy timeout, e.g. a thread that nests two write sessions)."""
+        if not self.thread_lock.acquire(timeout=timeout):
+            return False
+        if self.path is not None:
+            try:
+                if self._fd is None:
+                    self._fd = os.open(self.lock_file, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+                fcntl.flock(self._fd, fcntl.LOCK_EX)
+            except OSError:  # e.g. a read-only directory: SQLite's busy timeout still orders the writers
+                self._close_fd()
+        return True
+
+    def release(self) -> None:
+        if self._fd is not None:
+            try:
+                fcntl.flock(self._fd, fcntl.LOCK_UN)
+            except OSError:
+                self._close_fd()
+        self.thread_lock.release()
+
+    def locked(self) -> bool:
+        """Whether a thread of this process holds the lock."""
+        return self.thread_lock.locked()
+
+    @property
+    def lock_file(self) -> str:
+        return f"{self.path}-writer.lock"
+
+    def _close_fd(self) -> None:
+        if self._fd is not None:
+            try:
+                os.close(self._fd)
+            except OSError:
+                pass
+            self._fd = None
+
+
+_writer_locks: dict[str, WriterLock] = {}
+_writer_locks_guard = threading.Lock()
+_every_writer_lock: weakref.WeakSet[WriterLock] = weakref.WeakSet()
+
+
+def writer_lock_for(path: Path | None) -> WriterLock:
+    """The process's writer lock of a database file (one per file, shared by every engine on it)."""
+    if path is None:
+        lock = WriterLock(None)
+        _every_writer_lock.add(lock)
+        return lock
+    key = str(path.resolve())
+    with _writer_locks_guard:
+        lock = _writer_locks.get(key)
+        if lock is None:
+            lock = _writer_locks[key] = WriterLock(Path(key))
+            _every_writer_lock.add(lock)
+        return lock
+
+
+def _reset_writer_locks_in_child() -> None:
+    # A forked child keeps the parent's engines but none of its threads: every lock starts free, and the
+    # child opens its own lock file descriptor (closing the inherited copy leaves the parent's lock alone).
+    global _writer_locks_guard
+    _writer_locks_guard = threading.Lock()
+    for lock in list(_every_writer_lock):
+        lock.thread_lock = threading.Lock()
+        lock._close_fd()
+
+
+os.register_at_fork(after_in_child=_reset_writer_locks_in_child)
+
+
+class _LockedSQLiteConnection(sqlite3.Connection):
+    """A sqlite3 connection that releases its database's :class:`WriterLock` after COMMIT/ROLLBACK."""
+
+    writer_lock: WriterLock | None = None  # shared by the engine's connections
     holds_lock: bool = False
 
     def _release(self) -> None:
@@ -59,14 +146,15 @@ def make_engine(url: str, **kwargs: Any) -> Engine:
     """Create an engine for ``url``.
 
     SQLite: creates the parent directory, turns on WAL, ``foreign_keys`` and a 30 s busy timeout on
-    every connection (several processes share the file). PostgreSQL: ``pool_pre_ping``.
+    every connection, and queues write transactions on the file's :class:`WriterLock` (several processes
+    share the file). PostgreSQL: ``pool_pre_ping``.
     """
     if url.startswith("sqlite"):
-        path = _sqlite_path(url)
+        path = sqlite_path(url)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-        # A plain Lock (not RLock): a session may be closed in another thread than it began in.
-        writer_lock = threading.Lock()
+        # A plain Lock inside (not RLock): a session may be closed in another thread than it began in.
+        writer_lock = writer_lock_for(path)
         factory = type("LockedSQLiteConnection", (_LockedSQLiteConnection,), {"writer_lock": writer_lock})
         connect_args = {"check_same_thread": False, "timeout": 30, "factory": factory}
         connect_args.update(kwargs.pop("connect_args", {}))
@@ -116,8 +204,8 @@ def make_engine(url: str, **kwargs: Any) -> Engine:
 def make_session_factory(engine: Engine, readonly: bool = False) -> sessionmaker[Session]:
     """Sessions that keep loaded attributes after commit (handy for returning API responses).
 
-    On SQLite a normal session starts with ``BEGIN IMMEDIATE`` (writers queue on the busy timeout
-    instead of failing when a read upgrades to a write); ``readonly=True`` sessions use ``BEGIN``. On
+    On SQLite a normal session starts with ``BEGIN IMMEDIATE`` after taking the file's :class:`WriterLock`
+    (writers queue instead of failing when a read upgrades to a write); ``readonly=True`` sessions use ``BEGIN``. On
     PostgreSQL ``readonly=True`` sessions run each statement in a transaction of its own (autocommit): under
     its READ COMMITTED isolation a transaction's statements see different snapshots anyway, and a read
     saves the BEGIN and ROLLBACK round trips.
