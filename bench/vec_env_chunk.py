@@ -27,6 +27,11 @@ transition with 2 envs.
     python bench/vec_env_chunk.py --budget reduced          # k = 2,000, 3 repeats, Highway + GridWorld
     python bench/vec_env_chunk.py --k 1500 --repeats 3 --envs highway
     python bench/vec_env_chunk.py --k 1500 --repeats 4 --envs highway --plain-arm   # overlap on / off too
+    python bench/vec_env_chunk.py --k 1200 --repeats 3 --envs highway --more-envs 4  # and 4 env processes
+
+``--more-envs N ...`` adds arms of N env processes (interleaved with the others), e.g. more processes than
+the machine has cores: while one env process of a vec-step is still stepping, the others' cores are free,
+and with more processes than cores that time goes to another env's step instead of waiting.
 """
 from __future__ import annotations
 
@@ -261,11 +266,15 @@ def bench_env(env: str, k: int, repeats: int, root: Path, burn_s: float, step_co
         print(f"{env}: chunk 1 of arm {n} (setup) {time.perf_counter() - t:.1f}s", flush=True)
     runs: dict[int | str, list[dict[str, float]]] = {n: [] for n in arms}
     ratios, burns, overlap = [], [], []
+    more = [n for n in arms if n not in ARMS and n != PLAIN]
+    more_ratios: dict[int | str, list[float]] = {n: [] for n in more}
     for r in range(repeats):
         for n in (arms if r % 2 == 0 else arms[::-1]):
             runs[n].append(_timed_chunk(cfgs[n], n))
         a, b = runs[1][-1], runs[2][-1]
         ratios.append(b["steps_per_s"] / a["steps_per_s"])
+        for n in more:
+            more_ratios[n].append(runs[n][-1]["steps_per_s"] / a["steps_per_s"])
         if PLAIN in runs:
             overlap.append(b["steps_per_s"] / runs[PLAIN][-1]["steps_per_s"])
         if burn_s:
@@ -278,13 +287,26 @@ def bench_env(env: str, k: int, repeats: int, root: Path, burn_s: float, step_co
     stepping = _stepping(env, step_count, repeats)
     grad = _gradient_step_s(cfgs[1], 300 if env == "highway" else 1000)
     return {"k": k, "transitions": {n: runs[n][0]["transitions"] for n in arms}, "runs": runs,
-            "ratio": report.spread(ratios), "overlap_ratio": report.spread(overlap) if overlap else None,
+            "ratio": report.spread(ratios), "more_ratios": {str(n): report.spread(v) for n, v in more_ratios.items()},
+            "overlap_ratio": report.spread(overlap) if overlap else None,
             "plain_ratio": report.spread([runs[PLAIN][i]["steps_per_s"] / runs[1][i]["steps_per_s"]
                                           for i in range(repeats)]) if overlap else None,
             "burn_ratio": report.spread(burns) if burns else None,
             "ratio_over_burn": report.spread([r / b for r, b in zip(ratios, burns)]) if burns else None,
             "stepping": stepping, "gradient_step_s": grad,
             "n_envs_default": get_task(env).defaults.get("n_envs", 1)}
+
+
+def default_targets(e: dict[str, Any], repeats: int) -> list[dict[str, Any]]:
+    """The chunk at the task's default number of env processes / 1 env, if an arm of ``--more-envs`` ran it."""
+    n = e["n_envs_default"]
+    got = e.get("more_ratios", {}).get(str(n))
+    if got is None:
+        return []
+    return [{"item": f"Highway chunk at the default n_envs ({n} env processes on this machine) / 1 (steps/s)",
+             "target": "≥ 1.6", "measured": got, "met": bool(got["median"] >= 1.6),
+             "note": f"what a run gets by default; k = {e['k']}, {repeats} repeats interleaved with the 1- and "
+                     "2-process arms"}]
 
 
 def _breakdown(e: dict[str, Any]) -> dict[str, Any]:
@@ -314,8 +336,11 @@ def main() -> None:
     def more(ap: Any) -> None:
         ap.add_argument("--plain-arm", action="store_true",
                         help="add an arm of 2 envs in plain SB3's order (gradient steps after the env step)")
+        ap.add_argument("--more-envs", type=int, nargs="+", default=[],
+                        help="add arms of this many env processes (e.g. 4: more than the cores)")
     a, k, repeats = report.chunk_bench_args(__doc__.splitlines()[0], ["highway", "gridworld"], more=more)
-    arms: tuple[int | str, ...] = (*ARMS, PLAIN) if a.plain_arm else ARMS
+    extra = tuple(n for n in dict.fromkeys(a.more_envs) if n not in ARMS)
+    arms: tuple[int | str, ...] = (*ARMS, *extra, *((PLAIN,) if a.plain_arm else ()))
     configure_torch_threads(1)
     t_start = time.perf_counter()
     machine = report.machine_info()
@@ -327,7 +352,7 @@ def main() -> None:
             envs[env] = bench_env(env, k, repeats, Path(tmp), 2.0 if env == "highway" else 0.0, steps, arms)
             envs[env]["breakdown"] = _breakdown(envs[env])
     ms = lambda s: s * 1e3  # noqa: E731
-    rows, parts, growth, targets, overlap_rows = [], [], [], [], []
+    rows, parts, growth, targets, overlap_rows, more_rows = [], [], [], [], [], []
     for env, e in envs.items():
         b = e["breakdown"]
         sps = {n: report.spread([r["steps_per_s"] for r in e["runs"][n]]) for n in ARMS}
@@ -339,6 +364,10 @@ def main() -> None:
             parts.append([env, "2 (plain order)" if n == PLAIN else n, ms(p["wall_s"]), ms(p["env_wait_s"]),
                           ms(p["gradient_s"]), ms(p["gradient_overlapped_s"]), ms(p["procs_s"]), ms(p["other_s"]),
                           ms(p["main_cpu_s"])])
+        for n in extra:
+            more_rows.append([env, n, e["transitions"][n], report.spread([r["wall_s"] for r in e["runs"][n]]),
+                              report.spread([r["steps_per_s"] for r in e["runs"][n]]), e["more_ratios"][str(n)],
+                              e["ratio"]])
         if e.get("overlap_ratio"):
             overlap_rows.append([env, e["k"], wall[2], report.spread([r["wall_s"] for r in e["runs"][PLAIN]]),
                                  e["overlap_ratio"], e["ratio"], e["plain_ratio"]])
@@ -352,6 +381,7 @@ def main() -> None:
                                     f"({e['transitions'][2]} with 2 envs), {repeats} interleaved repeats; busy-loop "
                                     f"control 2/1 {report._cell(e['burn_ratio'])}; free-core model "
                                     f"{b['model'][2]:.2f}×"})
+            targets += default_targets(e, repeats)
     notes = [
         "Each arm is the product's chunk (loop.train_chunk, chunk 2 of a run: load checkpoint 1, relabel the buffer "
         "with R_s, train k transitions with R_s in every env, save checkpoint 2), including the start and stop of "
@@ -388,6 +418,13 @@ def main() -> None:
             f"work, mostly gradient steps, remains; each doubling adds less). Measured here: "
             f"{envs['highway']['ratio']['median']:.2f}× "
             f"while the busy-loop control gave 2 processes {burn['median'] if burn else float('nan'):.2f}× of one.")
+    for n in extra:
+        if "highway" in envs:
+            e = envs["highway"]
+            notes.append(f"Highway with {n} env processes on {len(os.sched_getaffinity(0))} cores: "
+                         f"{e['more_ratios'][str(n)]['median']:.2f}× the steps/s of 1 env (2 processes: "
+                         f"{e['ratio']['median']:.2f}× in the same run). Transitions differ with the number of "
+                         "env processes (a run keeps its first chunk's).")
     if "gridworld" in envs:
         gb, ge = envs["gridworld"]["breakdown"], envs["gridworld"]
         notes.append(f"GridWorld (default 1 env): env step {ms(gb['env_step_s']) * 1e3:.0f} µs against a pipe round "
@@ -419,6 +456,9 @@ def main() -> None:
             *([{"title": "2 envs: gradient steps during the env step (the product) / after it (plain SB3's order)",
                 "columns": ["env", "k", "2 envs s", "2 envs plain order s", "steps/s overlap / plain",
                             "ratio 2/1", "ratio 2 plain order / 1"], "rows": overlap_rows}] if overlap_rows else []),
+            *([{"title": "More env processes (--more-envs), interleaved with the arms above",
+                "columns": ["env", "env processes", "k", "chunk s", "steps/s", "ratio n/1", "ratio 2/1 (same run)"],
+                "rows": more_rows}] if more_rows else []),
         ],
         "targets": targets,
         "notes": notes,

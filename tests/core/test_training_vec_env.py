@@ -71,8 +71,9 @@ def test_kwargs_keep_one_update_per_transition_and_k_rounds_up() -> None:
     with pytest.raises(ValueError, match="n_envs"):
         loop.RunConfig(env="gridworld", workdir="/tmp/x", n_envs=0)
     assert loop.RunConfig(env="gridworld", workdir="/tmp/x").resolved().n_envs == 1
-    assert loop.RunConfig(env="highway", workdir="/tmp/x").resolved().n_envs == \
-        min(4, len(os.sched_getaffinity(0)))
+    from iters.core.envs.highway import default_env_processes
+
+    assert loop.RunConfig(env="highway", workdir="/tmp/x").resolved().n_envs == default_env_processes()
     assert loop.RunConfig(env="highway", workdir="/tmp/x", n_envs=3).resolved().n_envs == 3
 
 
@@ -297,8 +298,20 @@ def test_reproduce_n_envs_is_a_run_parameter_with_its_own_run_directory() -> Non
     assert two["cfg"]["n_envs"] == 2 and meta2["n_envs"] == 2
     assert two["cfg"]["workdir"] == plain["cfg"]["workdir"] + "-e2"
     (hw,), _ = plan("--env", "highway")
-    n = min(4, len(os.sched_getaffinity(0)))
+    from iters.core.envs.highway import default_env_processes
+
+    n = default_env_processes()
     assert hw["cfg"]["n_envs"] == n and hw["cfg"]["workdir"].endswith("" if n == 1 else f"-e{n}")
     assert plan("--env", "highway", "--n-envs", "1")[0][0]["cfg"]["n_envs"] == 1
     with pytest.raises(SystemExit):
         plan("--env", "gridworld", "--n-envs", "0")
+
+
+def test_highway_steps_twice_as_many_env_processes_as_cpus_at_most_four(monkeypatch) -> None:
+    import os
+
+    from iters.core.envs.highway import default_env_processes
+
+    for cpus, expected in ((1, 1), (2, 4), (3, 4), (8, 4)):
+        monkeypatch.setattr(os, "sched_getaffinity", lambda _pid, n=cpus: set(range(n)))
+        assert default_env_processes() == expected

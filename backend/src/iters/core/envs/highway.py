@@ -165,13 +165,17 @@ def highway_metrics(traj: Trajectory) -> dict[str, float]:
 
 
 def default_env_processes(cap: int = 4) -> int:
-    """Env processes per chunk by default: the CPUs this process may use, at most ``cap`` (a chunk's
-    gradient steps stay serial in the main process, so more env processes pay off less and less)."""
+    """Env processes per chunk by default: twice the CPUs this process may use, at most ``cap``; 1 on one CPU.
+
+    A vec-step waits for its slowest env process, and the main process runs its gradient steps meanwhile, so
+    with one process per core a core idles whenever its env has finished first; twice as many processes fill
+    those gaps (2 cores: 4 processes 1.53× one env, 2 processes 1.40× in the same run, bench/results/vec_env_chunk.json).
+    Past ``cap`` the serial gradient steps dominate."""
     try:
         cpus = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
         cpus = os.cpu_count() or 1
-    return max(1, min(int(cap), cpus))
+    return 1 if cpus <= 1 else max(1, min(int(cap), 2 * cpus))
 
 
 def build_task() -> TaskSpec:
@@ -200,7 +204,7 @@ def build_task() -> TaskSpec:
             "k": 10000, "n": 50, "m": 10, "l": 5, "p": 10000, "lmbda": 2.0,
             "lambdas": [0.5, 1.0, 2.0], "gamma": 0.8, "noise_std": 0.001,
             "b0_episodes": 1000, "b0_policy": "m_env", "dqn": dqn_defaults(0.8), "env_kwargs": {},
-            # highway-env's step dominates a chunk (bench/vec_env_chunk.py): step it on several cores
+            # highway-env's step dominates a chunk (bench/vec_env_chunk.py): step it in several processes
             "n_envs": default_env_processes(),
         },
         explanation_kinds=("feature", "action", "rule"),
