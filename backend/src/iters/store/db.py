@@ -33,6 +33,10 @@ class WriterLock:
     Queued on these locks instead, the next writer wakes as soon as the previous one commits. The lock
     file is opened once per process (a forked child opens its own: an inherited descriptor would share
     the parent's lock). ``path=None`` (an in-memory database): the thread lock only.
+
+    The wait for the file lock is not bounded (``flock`` has no timeout; polling it with ``LOCK_NB``
+    and short sleeps gave POST marks a longer tail with 2 API processes): a writer waits as long as the transactions
+    before it last, and a process that dies releases its lock with its descriptor.
     """
 
     def __init__(self, path: Path | None) -> None:
