@@ -6,7 +6,6 @@ deployment sets ``ITERS_DEPLOYMENT=compose``, which refuses to start without its
 """
 from __future__ import annotations
 
-import os
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal
@@ -82,11 +81,9 @@ def api_processes(settings: Settings) -> int:
 
     if settings.database_url.startswith("sqlite") and sqlite_path(settings.database_url) is None:
         return 1
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cpus = os.cpu_count() or 1
-    return max(1, min(4, cpus))
+    from iters.core.cpus import usable_cpus
+
+    return min(4, usable_cpus())
 
 
 @lru_cache

@@ -19,6 +19,7 @@ from threadpoolctl import threadpool_limits
 from torch import nn
 
 from .atomic import atomic_path
+from .cpus import usable_cpus
 
 __all__ = ["RewardModel", "RefitPlan", "FIT_MODES", "configure_torch_threads", "refit_threads", "new_reward_model",
            "buffer_arrays"]
@@ -113,7 +114,7 @@ def refit_threads(requested: int | None = None) -> int:
     """
     if requested is not None:
         return max(1, int(requested))
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    cpus = usable_cpus()
     idle = _idle_cpus()
     if idle is None:
         idle = cpus - os.getloadavg()[0]

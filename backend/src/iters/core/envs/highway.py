@@ -11,12 +11,12 @@ step at which the ego lane changed ≥ 3 times in the last 5 steps (a change = |
 from __future__ import annotations
 
 import copy
-import os
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from iters.core.cpus import usable_cpus
 from iters.core.envs.generic import dqn_defaults
 from iters.core.metrics import LANE_CHANGE_THRESHOLD, lane_change_flags, window_counts
 from iters.core.spec import FeatureSpec, TaskSpec, Trajectory
@@ -171,10 +171,7 @@ def default_env_processes(cap: int = 4) -> int:
     with one process per core a core idles whenever its env has finished first; twice as many processes fill
     those gaps (2 cores: 4 processes 1.53× one env, 2 processes 1.40× in the same run,
     bench/results/vec_env_chunk.json). Past ``cap`` the serial gradient steps dominate."""
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cpus = os.cpu_count() or 1
+    cpus = usable_cpus()
     return 1 if cpus <= 1 else max(1, min(int(cap), 2 * cpus))
 
 
