@@ -153,3 +153,28 @@ def test_highway_fast_paths_bench_times_both_arms(tmp_path: Path) -> None:
     env_row, chunk_row = d["tables"][0]["rows"]
     for row in (env_row, chunk_row):
         assert row[1]["median"] > 0 and row[2]["median"] > 0 and row[3]["median"] > 0
+
+
+@pytest.mark.redis
+def test_fault_recovery_bench_injects_every_fault(tmp_path: Path) -> None:
+    """bench/fault_recovery.py --budget smoke (the tests' timings, fake core): each fault is injected on a
+    real API and worker, recovered from, and its run ends done with no mark lost and no phase done twice."""
+    import os
+    import shutil
+    import subprocess
+
+    pg_bin = Path(os.environ.get("ITERS_TEST_PG_BIN", "/usr/lib/postgresql/15/bin"))
+    if shutil.which("redis-server") is None or not (pg_bin / "initdb").is_file():
+        pytest.skip("needs redis-server and PostgreSQL's programs (ITERS_TEST_PG_BIN)")
+    subprocess.run([sys.executable, str(BENCH / "fault_recovery.py"), "--budget", "smoke", "--out",
+                    str(tmp_path)], check=True, timeout=600)
+    d = _strict(tmp_path / "fault_recovery.json")
+    _check(d, "fault_recovery")
+    faults = d["faults"]
+    assert set(faults) == {"worker_kill", "pool_child_kill", "redis", "postgres"}
+    for name, r in faults.items():
+        assert "error" not in r, (name, r)
+        assert 0 < r["recovery_s"] < 60 and r["run_status"] == "done", (name, r)
+        assert r["marks_lost"] == 0 and r["phases_done_twice"] == 0, (name, r)
+    assert faults["postgres"]["api_status_while_down"] == 503
+    assert all(t["met"] is None for t in d["targets"])  # a smoke judges nothing

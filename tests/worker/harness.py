@@ -13,17 +13,29 @@ ROOT = Path(__file__).resolve().parents[2]
 VENV_BIN = Path(sys.executable).parent
 
 
-def worker_env(db_url: str, broker_url: str, artifacts: Path, **extra: Any) -> dict[str, str]:
+# Shortened recovery timings of the tests (the product's defaults: iters_worker.config, iters.settings).
+TEST_TIMINGS = {
+    "ITERS_HEARTBEAT_S": "0.5",
+    "ITERS_STALE_AFTER_S": "4",
+    "ITERS_REQUEUE_AFTER_S": "10",
+    "ITERS_RECOVERY_INTERVAL_S": "2",
+    "ITERS_PROGRESS_INTERVAL_S": "0.2",
+}
+
+
+def worker_env(db_url: str, broker_url: str, artifacts: Path, test_timings: bool = True,
+               **extra: Any) -> dict[str, str]:
+    """A worker's environment: the store, the broker, the artifacts, :data:`TEST_TIMINGS` (unless
+    ``test_timings`` is false: the product's defaults, whatever this process's environment sets) and
+    ``extra``; ``tests/worker`` is importable (``fakes:FakeSteps``)."""
     env = dict(os.environ)
+    for key in TEST_TIMINGS:
+        env.pop(key, None)
     env.update({
         "ITERS_DATABASE_URL": db_url,
         "ITERS_BROKER_URL": broker_url,
         "ITERS_ARTIFACTS_DIR": str(artifacts),
-        "ITERS_HEARTBEAT_S": "0.5",
-        "ITERS_STALE_AFTER_S": "4",
-        "ITERS_REQUEUE_AFTER_S": "10",
-        "ITERS_RECOVERY_INTERVAL_S": "2",
-        "ITERS_PROGRESS_INTERVAL_S": "0.2",
+        **(TEST_TIMINGS if test_timings else {}),
         "OMP_NUM_THREADS": "1",
         "PYTHONPATH": os.pathsep.join([str(ROOT / "tests" / "worker"), env.get("PYTHONPATH", "")]),
     })
@@ -43,6 +55,12 @@ class Worker:
                "--without-gossip", "--without-mingle", "--without-heartbeat"]
         self.proc = subprocess.Popen(cmd, env=env, cwd=ROOT, stdout=self._log, stderr=subprocess.STDOUT,
                                      start_new_session=True)
+
+    def pool_children(self) -> list[int]:
+        """The pids of the worker's pool processes (``--pool=prefork``; none with ``solo``)."""
+        out = subprocess.run(["ps", "--ppid", str(self.proc.pid), "-o", "pid="], capture_output=True,
+                             text=True).stdout
+        return [int(p) for p in out.split()]
 
     def kill(self) -> None:
         """SIGKILL the whole process group (the worker and any pool child): no cleanup at all."""
@@ -76,6 +94,27 @@ def wait_until(pred: Callable[[], Any], timeout: float, what: str, poll: float =
         time.sleep(poll)
     logs = "\n".join(f"--- {w.name}\n{w.log()[-3000:]}" for w in workers or [])
     raise AssertionError(f"timed out after {timeout}s waiting for {what}\n{logs}")
+
+
+def progressed_since(factory: Any, run_id: int, index: int, since: Any) -> bool:
+    """Whether iteration ``index`` of the run reported training progress at or after ``since`` (an aware
+    datetime; the worker's activity record) or is past training (not failed); False while the store is
+    unreachable."""
+    from datetime import datetime
+
+    from iters.store import iterations as its
+
+    try:
+        with factory() as s:
+            it = its.get_iteration(s, run_id, index)
+    except Exception:
+        return False
+    if it is None or it.status == "failed":
+        return False
+    if it.status != "training":
+        return True
+    act = (it.timings or {}).get("activity") or {}
+    return act.get("phase") == "training" and bool(act.get("at")) and datetime.fromisoformat(act["at"]) >= since
 
 
 class ApiServer:
@@ -160,3 +199,107 @@ class RedisServer:
             self.proc.kill()
             self.proc.wait(timeout=10)
         self.proc = None
+
+
+PG_BIN = Path(os.environ.get("ITERS_TEST_PG_BIN", "/usr/lib/postgresql/15/bin"))
+
+
+def _unavailable(reason: str) -> None:
+    """Skip the test (under pytest), else raise: a bench cannot run without the server."""
+    if "pytest" in sys.modules:
+        import pytest
+
+        pytest.skip(reason)
+    raise RuntimeError(reason)
+
+
+class PostgresServer:
+    """A private PostgreSQL cluster (``initdb`` in a temporary directory, trust auth, a free loopback port
+    and a socket in that directory) with one migrated database, ``url``; a test may stop it and start it
+    again on the same port to take the store away from the API and the workers. As root, the server's
+    programs run as the ``postgres`` user (PostgreSQL refuses root)."""
+
+    def __init__(self, log_dir: Path, dbname: str = "iters") -> None:
+        import pwd
+        import shutil
+        import socket
+        import tempfile
+
+        for prog in ("initdb", "pg_ctl", "postgres"):
+            if not (PG_BIN / prog).is_file():
+                _unavailable(f"PostgreSQL's {prog} is not in {PG_BIN} (set ITERS_TEST_PG_BIN)")
+        self._as: list[str] = []
+        self.dir = Path(tempfile.mkdtemp(prefix="iters-pg-"))
+        if os.geteuid() == 0:
+            try:
+                user = pwd.getpwnam("postgres")
+            except KeyError:
+                shutil.rmtree(self.dir)
+                _unavailable("running as root without a postgres user to run PostgreSQL as")
+            runuser = shutil.which("runuser")
+            if runuser is None:
+                shutil.rmtree(self.dir)
+                _unavailable("running as root without runuser to run PostgreSQL as postgres")
+            os.chown(self.dir, user.pw_uid, user.pw_gid)
+            self._as = [runuser, "-u", "postgres", "--"]
+        self.data = self.dir / "data"
+        self.log_path = log_dir / f"postgres-{self.dir.name}.log"
+        self._server_log = self.dir / "server.log"  # written by the server's user; copied on close
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            self.port = sock.getsockname()[1]
+        self.url = f"postgresql+psycopg://postgres@127.0.0.1:{self.port}/{dbname}"
+        self._pg("initdb", "-D", str(self.data), "-A", "trust", "-U", "postgres", "-E", "UTF8", "--no-sync",
+                 "--no-instructions")
+        self.start()
+        self.create_database(dbname)
+
+    def _pg(self, prog: str, *args: str, timeout: float = 120) -> None:
+        p = subprocess.run([*self._as, str(PG_BIN / prog), *args], capture_output=True, text=True,
+                           timeout=timeout, cwd=self.dir)
+        if p.returncode != 0:
+            raise RuntimeError(f"{prog} {' '.join(args)} exited with {p.returncode}:\n{p.stdout}\n{p.stderr}")
+
+    def start(self) -> None:
+        """Start the server (waits until it accepts connections)."""
+        options = (f"-p {self.port} -k {self.dir} -c listen_addresses=127.0.0.1 -c fsync=off "
+                   "-c max_connections=200")
+        self._pg("pg_ctl", "-D", str(self.data), "-l", str(self._server_log), "-o", options, "-w", "-t", "60",
+                 "start")
+
+    def stop(self, mode: str = "immediate") -> None:
+        """Stop the server: ``immediate`` (default) ends every connection at once without a checkpoint,
+        as a crash would; ``fast`` shuts down cleanly."""
+        self._pg("pg_ctl", "-D", str(self.data), "-m", mode, "-w", "-t", "60", "stop")
+
+    def running(self) -> bool:
+        return subprocess.run([*self._as, str(PG_BIN / "pg_ctl"), "-D", str(self.data), "status"],
+                              capture_output=True).returncode == 0
+
+    def create_database(self, name: str) -> str:
+        """Create database ``name`` and run the store's migrations on it; its URL."""
+        from sqlalchemy import create_engine, text
+
+        from iters.store.migrate import upgrade_db
+
+        admin = create_engine(self.url.rsplit("/", 1)[0] + "/postgres", isolation_level="AUTOCOMMIT")
+        try:
+            with admin.connect() as c:
+                c.execute(text(f'CREATE DATABASE "{name}"'))
+        finally:
+            admin.dispose()
+        url = self.url.rsplit("/", 1)[0] + f"/{name}"
+        upgrade_db(url)
+        return url
+
+    def close(self) -> None:
+        """Stop the server if it runs and remove its directory (its log is kept in ``log_path``)."""
+        import shutil
+
+        try:
+            if self.data.exists() and self.running():
+                self.stop("fast")
+        finally:
+            if self._server_log.exists():
+                shutil.copyfile(self._server_log, self.log_path)
+            shutil.rmtree(self.dir, ignore_errors=True)

@@ -1,20 +1,26 @@
 """Fault injection with real Celery workers (fake core, tiny k; the real core for a chunk resumed from its
-mid-chunk checkpoint): a worker SIGKILLed mid-chunk and mid-shaping, the broker
-killed at the end of a phase, and a mark the core cannot use. Checks: no lost marks, no phase done twice,
-the run goes on within seconds, a person's input never fails a run."""
+mid-chunk checkpoint): a worker SIGKILLed mid-chunk and mid-shaping, a prefork pool child SIGKILLed
+mid-chunk, the broker killed at the end of a phase, PostgreSQL stopped mid-chunk and started again, and a
+mark the core cannot use. Checks: no lost marks, no phase done twice, the run goes on within seconds, a
+person's input never fails a run."""
 from __future__ import annotations
 
+import os
+import signal
 import time
 from pathlib import Path
 
+import httpx
 import pytest
 
 from iters.client.rest import ItersClient
 from iters.store import iterations as its
 from iters.store.marks import add_mark
-from iters.store.models import Mark, Run
+from iters.store.db import make_engine, make_session_factory
+from iters.store.models import Mark, Run, utcnow
 
-from .harness import ApiServer, RedisServer, Worker, wait_until, worker_env
+from .harness import (ApiServer, PostgresServer, RedisServer, Worker, progressed_since, wait_until,
+                      worker_env)
 
 pytestmark = pytest.mark.redis
 RECOVERY_TARGET_S = 60.0
@@ -95,6 +101,112 @@ def test_workers_killed_mid_chunk_then_mid_shaping(pg_store, tmp_path: Path):
             c_.stop()
         api.stop()
         redis.stop()
+
+
+def _marks_then_chunk_2(c: ItersClient, factory, rid: int, workers: list[Worker]) -> list[int]:
+    """Iteration 1 awaits feedback; three marks are posted and submitted; chunk 2 reports progress.
+    Returns the marks' ids."""
+    c.wait_for(rid, ["awaiting_feedback"], timeout_s=60, poll_s=0.1)
+    trajs = c.trajectories(rid, 1)
+    posted = [c.add_mark(rid, 1, trajs[r]["id"], 0, 3, {"kind": "action"})["id"] for r in range(3)]
+    c.submit(rid, 1)
+    wait_until(lambda: (it := _iteration(factory, rid, 2)) is not None and it.steps_done > 0, 60,
+               "chunk 2 to start", poll=0.05, workers=workers)
+    return posted
+
+
+def _finish_and_check(c: ItersClient, factory, rid: int, posted: list[int], calls: Path,
+                      workers: list[Worker]) -> None:
+    """Chunk 2 awaits feedback, is submitted, the run ends done: every mark of iteration 1 applied once,
+    each phase finished once."""
+    c.wait_for(rid, ["awaiting_feedback"], after=1, timeout_s=60, poll_s=0.1)
+    c.submit(rid, 2)
+    wait_until(lambda: c.run(rid)["status"] in ("done", "failed"), 60, "the run to finish", workers=workers)
+    with factory() as s:
+        assert s.get(Run, rid).status == "done", s.get(Run, rid).error
+        it1 = its.get_iteration(s, rid, 1)
+        assert it1.metrics["feedback"]["marks"] == 3
+        assert [m.id for m in its.marks_for_iteration(s, rid, 1)] == posted
+        assert {s.get(Mark, m).status for m in posted} == {"applied"}
+    assert sorted(_calls(calls)) == [("feedback", 1), ("feedback", 2), ("train", 1), ("train", 2)]
+
+
+def test_a_pool_child_killed_mid_chunk(store, tmp_path: Path):
+    """A prefork worker's pool child is SIGKILLed while it trains chunk 2: the worker forks a new child,
+    and the chunk is taken over (the dead child's claim goes stale, the sweep re-enqueues it) and trains
+    again within the recovery target; only the killed attempt is counted twice."""
+    db_url, factory = store
+    art, calls = tmp_path / "artifacts", tmp_path / "calls.log"
+    redis = RedisServer(tmp_path)
+    api = ApiServer(db_url, redis.url, art)
+    w = Worker(worker_env(db_url, redis.url, art, ITERS_STEPS="fakes:FakeSteps", FAKE_CALL_LOG=calls,
+                          FAKE_TRAIN_S=6), "prefork", tmp_path, pool="prefork")
+    try:
+        with ItersClient(api.url) as c:
+            rid = c.create_run("gridworld", k=3000, n=2, m=3, l=5, p=50, lmbda=0.1, seed=0)["id"]
+            posted = _marks_then_chunk_2(c, factory, rid, [w])
+            holder = _iteration(factory, rid, 2).claimed_by
+            child = int(holder.rsplit(":", 1)[1])
+            assert child != w.proc.pid and child in w.pool_children()
+            os.kill(child, signal.SIGKILL)
+            t_kill, since = time.monotonic(), utcnow()
+            wait_until(lambda: [p for p in w.pool_children() if p != child], 30, "a new pool child", workers=[w])
+            wait_until(lambda: progressed_since(factory, rid, 2, since)
+                       and _iteration(factory, rid, 2).claimed_by not in (None, holder),
+                       RECOVERY_TARGET_S, "chunk 2 to train again after the pool child died", poll=0.1,
+                       workers=[w])
+            recovered_s = time.monotonic() - t_kill
+            _finish_and_check(c, factory, rid, posted, calls, [w])
+        with factory() as s:
+            trains = [x["worker"] for x in its.get_iteration(s, rid, 2).claims if x["phase"] == "train"]
+            assert len(trains) == 2 and trains[0] == holder and trains[1] != holder
+        assert recovered_s < RECOVERY_TARGET_S
+        print(f"\nchunk 2 trained again {recovered_s:.1f}s after its pool child was killed")
+    finally:
+        w.stop()
+        api.stop()
+        redis.stop()
+
+
+def test_postgres_stopped_mid_chunk_then_started(tmp_path: Path):
+    """PostgreSQL stops as in a crash while chunk 2 trains and stays down for several heartbeats (the
+    worker's progress writes, heartbeats and sweeps fail; the API answers 503 on a read); once it is back
+    the chunk trains again within the recovery target, the marks posted before are applied once, no phase
+    is done twice and the run ends done."""
+    pg = PostgresServer(tmp_path)
+    engine = make_engine(pg.url)
+    factory = make_session_factory(engine)
+    art, calls = tmp_path / "artifacts", tmp_path / "calls.log"
+    redis = RedisServer(tmp_path)
+    api = ApiServer(pg.url, redis.url, art)
+    w = Worker(worker_env(pg.url, redis.url, art, ITERS_STEPS="fakes:FakeSteps", FAKE_CALL_LOG=calls,
+                          FAKE_TRAIN_S=6), "w", tmp_path)
+    try:
+        with ItersClient(api.url) as c:
+            rid = c.create_run("gridworld", k=3000, n=2, m=3, l=5, p=50, lmbda=0.1, seed=0)["id"]
+            posted = _marks_then_chunk_2(c, factory, rid, [w])
+            pg.stop()
+            t_down = time.monotonic()
+            r = httpx.get(f"{api.url}/api/v1/runs/{rid}", timeout=30)
+            assert r.status_code == 503 and r.json()["code"] == "db_unavailable", r.text
+            time.sleep(max(0.0, 6.0 - (time.monotonic() - t_down)))  # > 10 heartbeats, > stale_after_s
+            pg.start()
+            t_up, since = time.monotonic(), utcnow()
+            wait_until(lambda: progressed_since(factory, rid, 2, since), RECOVERY_TARGET_S,
+                       "chunk 2 to train again after PostgreSQL came back", poll=0.1, workers=[w])
+            recovered_s = time.monotonic() - t_up
+            assert c.run(rid)["status"] in ("running", "awaiting_feedback")
+            _finish_and_check(c, factory, rid, posted, calls, [w])
+        with factory() as s:
+            assert len([x for x in its.get_iteration(s, rid, 2).claims if x["phase"] == "train"]) == 2
+        assert recovered_s < RECOVERY_TARGET_S
+        print(f"\nchunk 2 trained again {recovered_s:.1f}s after PostgreSQL came back")
+    finally:
+        w.stop()
+        api.stop()
+        redis.stop()
+        engine.dispose()
+        pg.close()
 
 
 def test_broker_down_at_the_end_of_a_phase(store, tmp_path: Path):
