@@ -109,8 +109,7 @@ def refit_threads(requested: int | None = None) -> int:
 
     The fit's result does not depend on the thread count (tests/core/test_reward_model.py), only its
     speed: two threads are faster on an idle second core but much slower than one when they spin against a
-    busy one (an outlier of that kind is noted in bench/results/turnaround.json), hence the check right
-    before the fit rather than the lagging 1-minute load.
+    busy one, hence the check right before the fit rather than the lagging 1-minute load.
     """
     if requested is not None:
         return max(1, int(requested))

@@ -169,7 +169,7 @@ def default_env_processes(cap: int = 4) -> int:
 
     A vec-step waits for its slowest env process, and the main process runs its gradient steps meanwhile, so
     with one process per core a core idles whenever its env has finished first; twice as many processes fill
-    those gaps (2 cores: 4 processes 1.53× one env, 2 processes 1.40× in the same run,
+    those gaps (2 cores: 4 processes 1.40× one env, 2 processes 1.15× in the same run,
     bench/results/vec_env_chunk.json). Past ``cap`` the serial gradient steps dominate."""
     cpus = usable_cpus()
     return 1 if cpus <= 1 else max(1, min(int(cap), 2 * cpus))
