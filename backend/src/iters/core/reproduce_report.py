@@ -31,7 +31,7 @@ START, END = "<!-- reproduction:start -->", "<!-- reproduction:end -->"
 ENVS = ("gridworld", "inventory", "highway")
 LAMBDA = {"gridworld": 0.1, "inventory": 0.5, "highway": 2.0}  # the paper's λ per environment
 # The run per environment that the README's table shows: the product's defaults where they reproduce.
-HEADLINE = {"gridworld": "repro-gridworld-paperk-n6-rsincremental",
+HEADLINE = {"gridworld": "repro-gridworld-paper-defaults",
             "inventory": "repro-inventory-paper-rsincremental",
             "highway": "repro-highway-k5000-n12"}
 METRIC_LABEL = {"goal": "goal rate", "frequent_orders": "frequent-order days",
