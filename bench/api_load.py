@@ -301,17 +301,11 @@ TARGETS = (("get_trajectories/closed", "p99_ms", "≤", 100.0), ("get_trajectori
            ("post_marks/closed", "p99_ms", "≤", 100.0))
 
 
-def command_line(argv: list[str]) -> str:
-    """The command that reproduces a result: the arguments without ``--out`` and ``--note``."""
-    kept, skip = [], False
-    for a in argv:
-        if skip:
-            skip = False
-        elif a in ("--out", "--note"):
-            skip = True
-        elif not a.startswith(("--out=", "--note=")):
-            kept.append(a)
-    return " ".join(["python bench/api_load.py", *kept])
+def _command() -> str:
+    sys.path.insert(0, str(ROOT / "bench"))
+    import report
+
+    return report.bench_command("bench/api_load.py")
 
 
 def compare(runs: dict[int, dict[str, Any]], args: argparse.Namespace, seconds: float) -> dict[str, Any]:
@@ -337,7 +331,7 @@ def compare(runs: dict[int, dict[str, Any]], args: argparse.Namespace, seconds: 
                      "measurement (targets not judged).")
     return {"title": "API processes side by side: GET trajectories and POST marks, 50 clients",
             "budget": "smoke" if args.quick else "full", "seconds": seconds,
-            "command": command_line(sys.argv[1:]),
+            "command": _command(),
             "config": {"processes": list(runs), "seconds_per_phase": args.seconds, "rate": args.rate,
                        "clients": CLIENTS, "quick": bool(args.quick)},
             "runs": {str(n): r for n, r in runs.items()},
@@ -379,7 +373,7 @@ def main() -> int:
         return 0
     args.out = args.out or str(ROOT / "bench" / "results" / "api_load.json")
     res = asyncio.run(main_async(args))
-    res["command"] = command_line(sys.argv[1:])
+    res["command"] = _command()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=2) + "\n")

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from report import bench_args, machine_info, write_result  # noqa: E402
+from report import bench_args, bench_command, machine_info, write_result  # noqa: E402
 
 NAME = "denormals"
 FLT_MIN = float(np.finfo(np.float32).tiny)  # the smallest normal float32
@@ -94,7 +94,7 @@ def main() -> None:
     write_result(NAME, {
         "title": "Denormal floats in the optimizer state: chunks with flush-to-zero off vs on (side by side)",
         "budget": a.budget, "seconds": time.perf_counter() - t_all, "machine": start_machine,
-        "command": "python bench/denormals.py " + " ".join(sys.argv[1:]),
+        "command": bench_command("bench/denormals.py"),
         "config": {"env": a.env, "warm": warm, "k": k, "repeats": repeats, "torch_threads": torch.get_num_threads()},
         "denormal_share": share, "optimizer_step": step, "ratios": ratios,
         "tables": [{"title": f"{a.env}: chunks of {k:,} steps from one checkpoint after {warm:,} steps "

@@ -44,7 +44,7 @@ BENCH_DIR = Path(__file__).resolve().parent
 ROOT = BENCH_DIR.parent
 sys.path.insert(0, str(BENCH_DIR))
 sys.path.insert(0, str(ROOT / "tests" / "worker"))
-from report import bench_args, machine_info, write_result  # noqa: E402
+from report import bench_args, bench_command, machine_info, write_result  # noqa: E402
 from harness import (TEST_TIMINGS, ApiServer, PostgresServer, RedisServer, Worker, progressed_since,  # noqa: E402
                      wait_until, worker_env)
 
@@ -410,7 +410,7 @@ def main() -> None:
     write_result(NAME, {
         "title": "Recovery after a single fault (worker, pool child, Redis, PostgreSQL)",
         "budget": a.budget, "seconds": time.perf_counter() - t_all, "machine": start_machine,
-        "command": " ".join(["python bench/fault_recovery.py", *sys.argv[1:]]),
+        "command": bench_command("bench/fault_recovery.py"),
         "config": {"faults": faults, "timings": timings, "fake_core": {"k": FAKE_K, **fake},
                    "postgres_down_s": pg_down_s, "target_s": TARGET_S, "redo_target_steps": REDO_TARGET},
         "faults": results,

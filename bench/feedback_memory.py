@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from report import bench_args, machine_info, write_result  # noqa: E402
+from report import bench_args, bench_command, machine_info, write_result  # noqa: E402
 
 NAME = "feedback_memory"
 
@@ -106,7 +106,7 @@ def main() -> None:
                for r in rows]
     write_result(NAME, {"title": "Peak memory of one feedback phase at a large B (loop.apply_feedback)",
                         "budget": a.budget, "seconds": time.perf_counter() - t_all, "machine": start,
-                        "command": "python bench/feedback_memory.py " + " ".join(sys.argv[1:]),
+                        "command": bench_command("bench/feedback_memory.py"),
                         "config": {"windows": windows, "env": "gridworld", "p": 10000},
                         "tables": [{"title": f"one GridWorld mark on a B⁽⁰⁾ of {windows:,} random windows",
                                     "columns": cols, "rows": table}],

@@ -286,7 +286,7 @@ def _result(per: dict[str, Any], b: dict[str, Any], budget: str, machine: dict[s
         notes.append(f"Overrides of the {budget} budget: {overrides}.")
     res = {"title": "Human effort: marks until the agent matches M_true" + (f" ({tag} run)" if tag else ""),
            "budget": budget,
-           "machine": machine, "config": b, "command": "python bench/human_effort.py " + " ".join(sys.argv[1:]) if __name__ == "__main__"
+           "machine": machine, "config": b, "command": report.bench_command("bench/human_effort.py") if __name__ == "__main__"
            else f"python bench/human_effort.py --budget {budget}",
            "envs": per, "tables": tables, "targets": targets, "notes": notes,
            "plots": _plot(out, per, name) if budget != "smoke" else [], "seconds": time.perf_counter() - t_start}

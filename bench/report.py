@@ -170,6 +170,20 @@ def chunk_bench_args(description: str, envs: Sequence[str], argv: Sequence[str] 
     return a, k, repeats
 
 
+def bench_command(script: str, argv: Sequence[str] | None = None) -> str:
+    """The command that reproduces a result: ``python <script>`` with this process's arguments (or ``argv``)
+    except ``--out`` and ``--note`` (where the file went and what was said of it, not how it was measured)."""
+    kept, skip = [], False
+    for a in sys.argv[1:] if argv is None else argv:
+        if skip:
+            skip = False
+        elif a in ("--out", "--note"):
+            skip = True
+        elif not a.startswith(("--out=", "--note=")):
+            kept.append(a)
+    return " ".join([f"python {script}", *kept])
+
+
 def write_result(name: str, payload: dict[str, Any], out: str | Path | None = None) -> Path:
     """Write ``<out>/<name>.json`` atomically (adds name and machine if missing).
 

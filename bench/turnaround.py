@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from report import bench_args, machine_info, write_result  # noqa: E402
+from report import bench_args, bench_command, machine_info, write_result  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 NAME = "turnaround"
@@ -307,7 +307,7 @@ def main() -> None:
     write_result(NAME, {
         "title": "Feedback turnaround through the REST API of a running app (make run's configuration)",
         "budget": a.budget, "seconds": time.perf_counter() - t_all, "machine": start_machine,
-        "command": "python bench/turnaround.py " + " ".join(sys.argv[1:]),
+        "command": bench_command("bench/turnaround.py"),
         "config": {"envs": a.envs, "k": a.k, "n": a.n or n_default, "app": "scripts/run_local.py --temp "
                    "(SQLite, embedded broker, 1 API process, 1 worker)", "poll_s": POLL_S},
         "envs": results, "tables": tables, "targets": targets,

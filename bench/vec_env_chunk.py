@@ -433,7 +433,7 @@ def main() -> None:
     res = {
         "title": "Env processes per chunk: the product's chunk with n_envs = 1 vs 2 (side by side)",
         "budget": a.budget, "machine": machine, "seconds": time.perf_counter() - t_start,
-        "command": "python bench/vec_env_chunk.py " + " ".join(sys.argv[1:]),
+        "command": report.bench_command("bench/vec_env_chunk.py"),
         "config": {"k": k, "repeats": repeats, "envs": a.envs, "torch_threads": 1, "arms": list(arms),
                    "start_method": training.ENV_START_METHOD, "cpus": len(os.sched_getaffinity(0))},
         "envs": envs,

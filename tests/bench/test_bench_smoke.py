@@ -69,6 +69,14 @@ def test_turnaround_bench_drives_a_real_app(tmp_path: Path) -> None:
     assert "k = 300 (default 10,000)" in d["targets"][0]["item"]
 
 
+def test_a_recorded_command_leaves_out_where_the_result_went() -> None:
+    from report import bench_command
+
+    argv = ["--budget", "reduced", "--out", "/tmp/x", "--k", "1200", "--note=said", "--out=/tmp/y", "--note", "n"]
+    assert bench_command("bench/vec_env_chunk.py", argv) == "python bench/vec_env_chunk.py --budget reduced --k 1200"
+    assert bench_command("bench/turnaround.py", []) == "python bench/turnaround.py"
+
+
 def test_report_keeps_hand_written_sections(tmp_path: Path) -> None:
     report = importlib.import_module("report")
     res = tmp_path / "results"
