@@ -45,8 +45,8 @@ ROOT = BENCH_DIR.parent
 sys.path.insert(0, str(BENCH_DIR))
 sys.path.insert(0, str(ROOT / "tests" / "worker"))
 from report import bench_args, bench_command, machine_info, write_result  # noqa: E402
-from harness import (TEST_TIMINGS, ApiServer, PostgresServer, RedisServer, Worker, progressed_since,  # noqa: E402
-                     wait_until, worker_env)
+from harness import (TEST_TIMINGS, ApiServer, PostgresServer, RedisServer, Worker, fake_calls,  # noqa: E402
+                     progressed_since, wait_until, worker_env)
 
 NAME = "fault_recovery"
 TARGET_S = 60.0
@@ -128,12 +128,6 @@ def _chunk_2_trains(st: Stack, rid: int, workers: list[Worker]) -> str:
     return str(it.claimed_by)
 
 
-def _calls(path: Path) -> list[tuple[str, int]]:
-    if not path.exists():
-        return []
-    return [(w, int(i)) for w, i, _ in (line.split() for line in path.read_text().splitlines())]
-
-
 def _finish(st: Stack, c: Any, rid: int, posted: list[int], n: int, first: int = 2) -> dict[str, Any]:
     """Submit iterations ``first`` to n without marks until the run ends; marks lost, phases done twice and
     how the run ended."""
@@ -156,7 +150,7 @@ def _finish(st: Stack, c: Any, rid: int, posted: list[int], n: int, first: int =
         out["marks_lost"] = len(posted) - min(applied, counted)
         out["marks_counted"] = counted
     if st.fake:
-        out["phases_done_twice"] = sum(v - 1 for v in Counter(_calls(st.calls)).values() if v > 1)
+        out["phases_done_twice"] = sum(v - 1 for v in Counter(fake_calls(st.calls)).values() if v > 1)
     return out
 
 

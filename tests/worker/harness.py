@@ -96,6 +96,13 @@ def wait_until(pred: Callable[[], Any], timeout: float, what: str, poll: float =
     raise AssertionError(f"timed out after {timeout}s waiting for {what}\n{logs}")
 
 
+def fake_calls(path: Path) -> list[tuple[str, int]]:
+    """The (phase, iteration) pairs the fake core's call log (FAKE_CALL_LOG) holds, in order."""
+    if not path.exists():
+        return []
+    return [(w, int(i)) for w, i, _ in (line.split() for line in path.read_text().splitlines())]
+
+
 def progressed_since(factory: Any, run_id: int, index: int, since: Any) -> bool:
     """Whether iteration ``index`` of the run reported training progress at or after ``since`` (an aware
     datetime; the worker's activity record) or is past training (not failed); False while the store is

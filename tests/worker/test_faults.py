@@ -19,17 +19,11 @@ from iters.store.marks import add_mark
 from iters.store.db import make_engine, make_session_factory
 from iters.store.models import Mark, Run, utcnow
 
-from .harness import (ApiServer, PostgresServer, RedisServer, Worker, progressed_since, wait_until,
+from .harness import (ApiServer, PostgresServer, RedisServer, Worker, fake_calls, progressed_since, wait_until,
                       worker_env)
 
 pytestmark = pytest.mark.redis
 RECOVERY_TARGET_S = 60.0
-
-
-def _calls(path: Path) -> list[tuple[str, int]]:
-    if not path.exists():
-        return []
-    return [(w, int(i)) for w, i, _ in (line.split() for line in path.read_text().splitlines())]
 
 
 def _iteration(factory, run_id: int, index: int):
@@ -69,7 +63,7 @@ def test_workers_killed_mid_chunk_then_mid_shaping(pg_store, tmp_path: Path):
             c_ = Worker(worker_env(db_url, redis.url, art, **base), "c-rescuer", tmp_path)
             time.sleep(3)
             assert _iteration(factory, rid, 1).claimed_by.endswith(f":{b.proc.pid}")
-            assert ("feedback", 1) not in _calls(calls)
+            assert ("feedback", 1) not in fake_calls(calls)
             b.kill()
             t_kill = time.monotonic()
             wait_until(lambda: (it := _iteration(factory, rid, 2)) is not None and it.steps_done > 0,
@@ -89,7 +83,7 @@ def test_workers_killed_mid_chunk_then_mid_shaping(pg_store, tmp_path: Path):
             it2 = its.get_iteration(s, rid, 2)
             assert len([x for x in it2.claims if x["phase"] == "train"]) == 1
         # no double training: each chunk and the feedback finished exactly once
-        assert sorted(_calls(calls)) == [("feedback", 1), ("train", 1), ("train", 2)]
+        assert sorted(fake_calls(calls)) == [("feedback", 1), ("train", 1), ("train", 2)]
         assert chunk_recovered_s < RECOVERY_TARGET_S and feedback_recovered_s < RECOVERY_TARGET_S
         print(f"\nchunk 1 done {chunk_recovered_s:.1f}s after the first SIGKILL, "
               f"chunk 2 progressed {feedback_recovered_s:.1f}s after the second")
@@ -128,7 +122,7 @@ def _finish_and_check(c: ItersClient, factory, rid: int, posted: list[int], call
         assert it1.metrics["feedback"]["marks"] == 3
         assert [m.id for m in its.marks_for_iteration(s, rid, 1)] == posted
         assert {s.get(Mark, m).status for m in posted} == {"applied"}
-    assert sorted(_calls(calls)) == [("feedback", 1), ("feedback", 2), ("train", 1), ("train", 2)]
+    assert sorted(fake_calls(calls)) == [("feedback", 1), ("feedback", 2), ("train", 1), ("train", 2)]
 
 
 def test_a_pool_child_killed_mid_chunk(store, tmp_path: Path):
@@ -237,7 +231,7 @@ def test_broker_down_at_the_end_of_a_phase(store, tmp_path: Path):
         wait_until(lambda: _iteration(factory, rid, 2).status == "done", 30, "the run to finish", workers=[w])
         with factory() as s:
             assert s.get(Run, rid).status == "done"
-        assert sorted(_calls(calls)) == [("feedback", 1), ("feedback", 2), ("train", 1), ("train", 2)]
+        assert sorted(fake_calls(calls)) == [("feedback", 1), ("feedback", 2), ("train", 1), ("train", 2)]
         assert recovered_s < RECOVERY_TARGET_S
         print(f"\nchunk 2 progressed {recovered_s:.1f}s after Redis came back")
     finally:
