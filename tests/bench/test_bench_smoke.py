@@ -163,6 +163,18 @@ def test_highway_fast_paths_bench_times_both_arms(tmp_path: Path) -> None:
         assert row[1]["median"] > 0 and row[2]["median"] > 0 and row[3]["median"] > 0
 
 
+
+def test_unroll_processes_bench_times_both_arms(tmp_path: Path) -> None:
+    import subprocess
+
+    subprocess.run([sys.executable, str(BENCH / "unroll_processes.py"), "--budget", "smoke", "--out", str(tmp_path)],
+                   check=True, timeout=600)
+    d = _strict(tmp_path / "unroll_processes.json")
+    _check(d, "unroll_processes")
+    one, two = d["tables"][0]["rows"]
+    assert (one[0], two[0]) == (1, 2) and one[2] == two[2] > 0  # the same episodes in both arms
+    assert one[1]["median"] > 0 and two[1]["median"] > 0 and two[4]["median"] > 0
+
 @pytest.mark.redis
 def test_fault_recovery_bench_injects_every_fault(tmp_path: Path) -> None:
     """bench/fault_recovery.py --budget smoke (the tests' timings, fake core): each fault is injected on a

@@ -33,9 +33,9 @@ def evaluate_trajectories(task: TaskSpec, trajs: Sequence[Trajectory]) -> dict[s
 
 def evaluate_policy(task: TaskSpec, env_kwargs: dict[str, Any] | None, model: Any, episodes: int,
                     seed: int, deterministic: bool = True,
-                    progress: Callable[[int, int], Any] | None = None) -> dict[str, float]:
-    """Unroll ``episodes`` episodes (fixed seeds from ``seed``) of the model and average them
-    (``progress(done, episodes)`` after each)."""
+                    progress: Callable[[int, int], Any] | None = None, processes: int = 1) -> dict[str, float]:
+    """Unroll ``episodes`` episodes (fixed seeds from ``seed``) of the model in ``processes`` env processes
+    and average them (``progress(done, episodes)`` after each)."""
     trajs = unroll(task, env_kwargs, policy_act(model, deterministic), episodes, EVAL_SEED_OFFSET + seed,
-                   record_frames=True, progress=progress)
+                   record_frames=True, progress=progress, processes=processes)
     return evaluate_trajectories(task, trajs)

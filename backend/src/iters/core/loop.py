@@ -35,6 +35,7 @@ from iters.core.artifacts import reward_model_manifest
 from iters.core.atomic import atomic_write, dir_lock
 from iters.core.augment import augment_marks
 from iters.core.buffer import FeedbackBuffer
+from iters.core.cpus import usable_cpus
 from iters.core.encoding import WindowCodec
 from iters.core.marks import Mark, marks_on
 from iters.core.envs.registry import get_task
@@ -123,6 +124,12 @@ def _seed(c: RunConfig, i: int, salt: int) -> int:
     return int(c.seed) * 1_000_003 + i * 1009 + salt
 
 
+def unroll_processes(c: RunConfig) -> int:
+    """Env processes of a run's unrolls (B⁽⁰⁾, summary, evaluation): as many as its chunks step in, at most
+    one per usable CPU (the policy runs in this process). The trajectories do not depend on it."""
+    return max(1, min(int(c.n_envs or 1), usable_cpus()))
+
+
 # --------------------------------------------------------------------------- steps
 #: ``progress(phase, done, total)``: what a step is doing (a phase of ``iters.core.activity.PHASES``) and
 #: how far it is
@@ -149,7 +156,7 @@ def init_run(cfg: RunConfig, progress: PhaseFn | None = None) -> dict[str, Any]:
     else:
         act = random_act(task.n_actions, _seed(c, 0, 1))
     trajs = unroll(task, c.env_kwargs, act, c.b0_episodes, _seed(c, 0, 2), codec, record_frames=False,
-                   progress=_phase(progress, "b0"))
+                   progress=_phase(progress, "b0"), processes=unroll_processes(c))
     rng = np.random.default_rng(_seed(c, 0, 3))
     lengths = None if c.b0_windows == "all" else [c.l]
     windows = np.concatenate([codec.trajectory_windows(t, rng, lengths) for t in trajs]) if trajs else \
@@ -250,7 +257,7 @@ def summarize(cfg: RunConfig, i: int, progress: PhaseFn | None = None) -> list[T
     model = _load_model(c, wd, i)
     trajs = summarize_policy(task, c.env_kwargs, model, c.m, c.summary_episodes, _seed(c, i, 5), codec,
                              _reward_model_before(wd, i), c.lmbda, deterministic=c.deterministic_summary,
-                             progress=_phase(progress, "summary"))
+                             progress=_phase(progress, "summary"), processes=unroll_processes(c))
     atomic_write(path, pickle.dumps(trajs))
     return trajs
 
@@ -264,7 +271,8 @@ def evaluate(cfg: RunConfig, i: int, progress: PhaseFn | None = None) -> dict[st
         return json.loads(path.read_text())
     t0 = time.perf_counter()
     res = {"iteration": i, **evaluate_policy(task, c.env_kwargs, _load_model(c, wd, i), c.eval_episodes, c.seed,
-                                             progress=_phase(progress, "evaluating"))}
+                                             progress=_phase(progress, "evaluating"),
+                                             processes=unroll_processes(c))}
     res["eval_seconds"] = time.perf_counter() - t0
     _write_json(path, res)
     run_tensorboard.log_evaluation(wd, i, res)

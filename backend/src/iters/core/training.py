@@ -161,8 +161,8 @@ ENV_START_METHOD = "forkserver"
 _preload_set = False
 
 
-def _preload_forkserver(task: TaskSpec, env_kwargs: dict[str, Any] | None) -> None:
-    """Before this process's forkserver first starts: preload this module and the env's top-level package
+def preload_forkserver(task: TaskSpec, env_kwargs: dict[str, Any] | None) -> None:
+    """Before this process's forkserver first starts: preload this module, the unroll (summary.py) and the env's top-level package
     (found from one env built here; the main process builds the same envs for evaluation anyway)."""
     global _preload_set
     if _preload_set:
@@ -170,7 +170,7 @@ def _preload_forkserver(task: TaskSpec, env_kwargs: dict[str, Any] | None) -> No
     probe = task.make_env(**{**(task.env_kwargs or {}), **(env_kwargs or {})})
     package = type(getattr(probe, "unwrapped", probe)).__module__.split(".")[0]
     probe.close()
-    multiprocessing.set_forkserver_preload(sorted({__name__, package}))
+    multiprocessing.set_forkserver_preload(sorted({__name__, "iters.core.summary", package}))
     _preload_set = True
 
 
@@ -214,7 +214,7 @@ def make_train_env(task: TaskSpec, env_kwargs: dict[str, Any] | None, codec: Any
 
     The env processes start by ``ENV_START_METHOD``, which re-imports the caller's main script in each of
     them: a script that trains with n_envs > 1 needs the ``if __name__ == "__main__":`` guard (as with any
-    non-fork multiprocessing). The first call sets the process's forkserver preload (``_preload_forkserver``).
+    non-fork multiprocessing). The first call sets the process's forkserver preload (``preload_forkserver``).
     """
     n_envs = int(n_envs)
     if n_envs < 1:
@@ -223,7 +223,7 @@ def make_train_env(task: TaskSpec, env_kwargs: dict[str, Any] | None, codec: Any
         return make_shaped_env(task, env_kwargs, codec, reward_model, lmbda, seed)
     fns = [_SubEnvFactory(task, env_kwargs, window_l(codec), reward_model, lmbda, seed, i) for i in range(n_envs)]
     if ENV_START_METHOD == "forkserver":
-        _preload_forkserver(task, env_kwargs)
+        preload_forkserver(task, env_kwargs)
     with as_process_parent():  # a Celery pool child is daemonic (env_processes.py)
         return SubprocVecEnv(fns, start_method=ENV_START_METHOD)  # type: ignore[arg-type]
 
