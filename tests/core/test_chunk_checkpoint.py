@@ -54,7 +54,7 @@ def _same(a: tuple, b: tuple) -> bool:
         np.array_equal(oa, ob) and np.array_equal(ra, rb)
 
 
-@pytest.mark.parametrize("env, n_envs", [("gridworld", 1), ("gridworld", 2), ("inventory", 1)])
+@pytest.mark.parametrize("env, n_envs", [("gridworld", 1), ("gridworld", 2), ("inventory", 1), ("highway", 2)])
 def test_a_chunk_stopped_mid_way_resumes_and_ends_as_if_never_stopped(tmp_path: Path, env: str, n_envs: int) -> None:
     straight, stopped = tmp_path / "straight", tmp_path / "stopped"
     for wd in (straight, stopped):

@@ -84,7 +84,7 @@ def test_other_observations_keep_highway_envs_own_code() -> None:
     try:
         env.reset(seed=0)
         obs_type = env.unwrapped.observation_type
-        assert not isinstance(obs_type.__dict__.get("observe"), MethodType)  # the class's observe
+        assert "observe" not in obs_type.__dict__  # the class's observe
         assert isinstance(env.unwrapped.road.neighbour_vehicles.__self__, highway_fast.NeighbourIndex)
         env.step(1)
     finally:

@@ -11,6 +11,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -315,3 +316,33 @@ def test_highway_steps_twice_as_many_env_processes_as_cpus_at_most_four(monkeypa
     for cpus, expected in ((1, 1), (2, 4), (3, 4), (8, 4)):
         monkeypatch.setattr(os, "sched_getaffinity", lambda _pid, n=cpus: set(range(n)))
         assert default_env_processes() == expected
+
+
+def _explode() -> None:
+    raise RuntimeError("cannot be rebuilt here")
+
+
+class _Unloadable:
+    """Pickles in the env process; unpickling it in this process raises."""
+
+    def __reduce__(self):
+        return _explode, ()
+
+
+def _env_with_a_large_unloadable_attr() -> gym.Env:
+    env = gym.make("CartPole-v1")
+    env.unwrapped.bulk = np.zeros(1 << 18)  # 2 MB: more than a pipe holds, so the sender blocks
+    env.unwrapped.unloadable = _Unloadable()
+    return env
+
+
+def test_a_chunk_env_closes_after_an_answer_fails_to_load() -> None:
+    """When an env process's answer cannot be loaded here, the others are blocked sending theirs; closing
+    the env after that error stops them instead of waiting for them forever (SB3's close would)."""
+    env = SubprocVecEnv([_env_with_a_large_unloadable_attr] * 3, start_method="fork")
+    with pytest.raises(RuntimeError, match="cannot be rebuilt"):
+        env.get_attr("__dict__")
+    t = time.perf_counter()
+    training.close_train_env(env, failed=True)
+    assert env.closed and all(not p.is_alive() for p in env.processes)
+    assert time.perf_counter() - t < 30

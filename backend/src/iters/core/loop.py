@@ -191,6 +191,7 @@ def train_chunk(cfg: RunConfig, i: int, progress_cb: ProgressFn | None = None,
     n_envs = chunk_checkpoint.partial_n_envs(partial) or (
         c.n_envs if i == 1 else training.checkpoint_n_envs(_ckpt(wd, i - 1)))
     env = training.make_train_env(task, c.env_kwargs, codec, rs, c.lmbda, seed=_seed(c, i, 4), n_envs=n_envs)
+    failed = True
     try:
         model, done, relabelled = _chunk_model(c, task, env, wd, i, rs)
         run_tensorboard.attach_sb3_logger(model, wd)
@@ -202,8 +203,9 @@ def train_chunk(cfg: RunConfig, i: int, progress_cb: ProgressFn | None = None,
             cbs.append(training.ProgressCallback(lambda d, _t: progress_cb(done + d, k), k - done, progress_every))
         training.train_chunk(model, k, i, CallbackList(cbs), done=done)
         run_tensorboard.close_sb3_logger(model)
+        failed = False
     finally:
-        env.close()
+        training.close_train_env(env, failed)
     meta = {"iteration": i, "start_steps": start_steps, "relabelled": relabelled, "resumed_at": done,
             "shaped": rs is not None, "train_seconds": time.perf_counter() - t0,
             "exploration_fraction": training.exploration_fraction(i), "env_processes": training.env_processes(env)}

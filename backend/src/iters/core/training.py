@@ -228,6 +228,25 @@ def make_train_env(task: TaskSpec, env_kwargs: dict[str, Any] | None, codec: Any
         return SubprocVecEnv(fns, start_method=ENV_START_METHOD)  # type: ignore[arg-type]
 
 
+def close_train_env(env: gym.Env | VecEnv, failed: bool = False) -> None:
+    """Close a chunk's env. After an error (``failed``) its env processes are stopped rather than asked to
+    close: one may be blocked sending an answer that will never be read (an exception while another
+    process's answer was unpickled), and SB3's ``close`` would then wait for it forever."""
+    if not (failed and isinstance(env, SubprocVecEnv)) or env.closed:
+        env.close()
+        return
+    for proc in env.processes:
+        proc.terminate()
+    for proc in env.processes:
+        proc.join(timeout=5)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+    for remote in env.remotes:
+        remote.close()
+    env.closed = True
+
+
 def env_processes(env: gym.Env | VecEnv) -> int:
     """How many processes of their own step the chunk's envs (0: they step in this process)."""
     return int(env.num_envs) if isinstance(env, SubprocVecEnv) else 0

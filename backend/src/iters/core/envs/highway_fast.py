@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["NeighbourIndex", "fast_observe", "install"]
+__all__ = ["FastObserve", "NeighbourIndex", "fast_observe", "install"]
 
 _KINEMATIC = ("presence", "x", "y", "vx", "vy")
 
@@ -42,6 +42,18 @@ class NeighbourIndex:
         self._original = MethodType(Road.neighbour_vehicles, road)
         road.step = self._step
         road.neighbour_vehicles = self.neighbour_vehicles
+
+    def __getstate__(self) -> dict[str, Any]:
+        # A pickled env (a mid-chunk checkpoint of an env process) keeps the index installed, but not its
+        # per-frame caches (keyed by ``id()``, which unpickling changes) nor the road's own methods: pickle
+        # would look those up by name on the road, where they are this index's now.
+        return {"road": self.road, "frame": self.frame}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.road, self.frame, self.key = state["road"], state["frame"], None
+        self.lanes, self.vehicles, self.index, self.pos = {}, [], {}, np.empty((0, 2))
+        self._road_step = MethodType(type(self.road).step, self.road)
+        self._original = MethodType(type(self.road).neighbour_vehicles, self.road)
 
     def _step(self, dt: float) -> None:
         self.frame += 1  # positions move only here
@@ -146,6 +158,17 @@ def fast_observe(obs_type: Any) -> np.ndarray:
     return obs.astype(obs_type.space().dtype)
 
 
+class FastObserve:
+    """``fast_observe`` bound to one observation object; unlike a bound method (pickled as a lookup of
+    ``observe`` by name) it pickles with the env."""
+
+    def __init__(self, obs_type: Any) -> None:
+        self.obs_type = obs_type
+
+    def __call__(self) -> np.ndarray:
+        return fast_observe(self.obs_type)
+
+
 def install(env: Any) -> None:
     """Put the fast paths on ``env`` (a highway-env env, unwrapped) for its current episode: call after
     every ``reset``, which builds a new road and observation object."""
@@ -154,4 +177,4 @@ def install(env: Any) -> None:
         NeighbourIndex(road)
     obs_type = getattr(env, "observation_type", None)
     if obs_type is not None and _covered(obs_type):
-        obs_type.observe = MethodType(fast_observe, obs_type)
+        obs_type.observe = FastObserve(obs_type)
