@@ -21,6 +21,17 @@ def _strict(path: Path) -> dict:
     return d
 
 
+def _standalone_smoke(name: str, tmp_path: Path) -> dict:
+    """Run ``bench/<name>.py --budget smoke`` in its own process; its checked result."""
+    import subprocess
+
+    subprocess.run([sys.executable, str(BENCH / f"{name}.py"), "--budget", "smoke", "--out", str(tmp_path)],
+                   check=True, timeout=600)
+    d = _strict(tmp_path / f"{name}.json")
+    _check(d, name)
+    return d
+
+
 def _check(d: dict, name: str) -> None:
     assert d["name"] == name
     assert d["budget"] == "smoke"
@@ -140,40 +151,25 @@ def test_results_page_is_up_to_date() -> None:
 
 
 def test_denormals_bench_counts_the_optimizer_state_and_times_both_arms(tmp_path: Path) -> None:
-    import subprocess
-
-    subprocess.run([sys.executable, str(BENCH / "denormals.py"), "--budget", "smoke", "--out", str(tmp_path)],
-                   check=True, timeout=600)
-    d = _strict(tmp_path / "denormals.json")
-    _check(d, "denormals")
+    d = _standalone_smoke("denormals", tmp_path)
     assert 0 <= d["denormal_share"] < 1 and d["optimizer_step"] > 0
     (row,) = d["tables"][0]["rows"]
     assert row[1] > 0 and row[2] > 0 and row[3] == pytest.approx(row[1] / row[2])
 
 
 def test_highway_fast_paths_bench_times_both_arms(tmp_path: Path) -> None:
-    import subprocess
-
-    subprocess.run([sys.executable, str(BENCH / "highway_fast_paths.py"), "--budget", "smoke", "--out", str(tmp_path)],
-                   check=True, timeout=600)
-    d = _strict(tmp_path / "highway_fast_paths.json")
-    _check(d, "highway_fast_paths")
+    d = _standalone_smoke("highway_fast_paths", tmp_path)
     env_row, chunk_row = d["tables"][0]["rows"]
     for row in (env_row, chunk_row):
         assert row[1]["median"] > 0 and row[2]["median"] > 0 and row[3]["median"] > 0
 
 
-
 def test_unroll_processes_bench_times_both_arms(tmp_path: Path) -> None:
-    import subprocess
-
-    subprocess.run([sys.executable, str(BENCH / "unroll_processes.py"), "--budget", "smoke", "--out", str(tmp_path)],
-                   check=True, timeout=600)
-    d = _strict(tmp_path / "unroll_processes.json")
-    _check(d, "unroll_processes")
+    d = _standalone_smoke("unroll_processes", tmp_path)
     one, two = d["tables"][0]["rows"]
     assert (one[0], two[0]) == (1, 2) and one[2] == two[2] > 0  # the same episodes in both arms
     assert one[1]["median"] > 0 and two[1]["median"] > 0 and two[4]["median"] > 0
+
 
 @pytest.mark.redis
 def test_fault_recovery_bench_injects_every_fault(tmp_path: Path) -> None:

@@ -19,9 +19,9 @@ import multiprocessing.forkserver as mp_forkserver
 import multiprocessing.process as mp_process
 import os
 from contextlib import contextmanager
-from typing import Iterator
+from typing import Any, Iterable, Iterator
 
-__all__ = ["as_process_parent", "is_daemonic"]
+__all__ = ["as_process_parent", "is_daemonic", "join_or_kill"]
 
 _stand_ins: dict[int, mp_process.BaseProcess] = {}
 
@@ -81,3 +81,15 @@ def as_process_parent() -> Iterator[None]:
         yield
     finally:
         mp_process._current_process = current
+
+
+def join_or_kill(procs: Iterable[Any], pipes: Iterable[Any], timeout: float) -> None:
+    """Wait up to ``timeout`` seconds for each of ``procs`` to exit, kill those still running, then close
+    ``pipes`` (this process's ends of their connections)."""
+    for proc in procs:
+        proc.join(timeout=timeout)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+    for pipe in pipes:
+        pipe.close()

@@ -60,7 +60,7 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
-from iters.core.env_processes import as_process_parent
+from iters.core.env_processes import as_process_parent, join_or_kill
 from iters.core.envs.generic import dqn_defaults
 from iters.core.reward_model import configure_torch_threads
 from iters.core.shaping import ShapedReward, ShapingReplayBuffer, deferred_shaping, window_l
@@ -237,13 +237,7 @@ def close_train_env(env: gym.Env | VecEnv, failed: bool = False) -> None:
         return
     for proc in env.processes:
         proc.terminate()
-    for proc in env.processes:
-        proc.join(timeout=5)
-        if proc.is_alive():
-            proc.kill()
-            proc.join()
-    for remote in env.remotes:
-        remote.close()
+    join_or_kill(env.processes, env.remotes, timeout=5)
     env.closed = True
 
 

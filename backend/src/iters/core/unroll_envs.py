@@ -18,6 +18,8 @@ import multiprocessing
 from multiprocessing.connection import Connection
 from typing import Any, Callable, Protocol, Sequence
 
+from iters.core.env_processes import as_process_parent, join_or_kill
+
 __all__ = ["INFO_KEYS", "EnvSlots", "LocalSlots", "ProcessSlots", "make_slots"]
 
 #: the info keys an unrolled Trajectory records (summary.py)
@@ -94,8 +96,6 @@ class ProcessSlots:
     """The slots spread over ``processes`` env processes (slot i in process i mod P)."""
 
     def __init__(self, factories: Sequence[Callable[[], Any]], processes: int, start_method: str) -> None:
-        from iters.core.env_processes import as_process_parent
-
         self.n = max(1, min(int(processes), len(factories)))
         ctx = multiprocessing.get_context(start_method)
         self.conns: list[Connection] = []
@@ -132,13 +132,7 @@ class ProcessSlots:
                 conn.send(("close", []))
             except (BrokenPipeError, EOFError, OSError):
                 pass
-        for proc in self.procs:
-            proc.join(timeout=10)
-            if proc.is_alive():
-                proc.kill()
-                proc.join()
-        for conn in self.conns:
-            conn.close()
+        join_or_kill(self.procs, self.conns, timeout=10)
 
 
 def make_slots(factories: Sequence[Callable[[], Any]], processes: int = 1,
