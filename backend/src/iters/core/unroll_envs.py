@@ -73,11 +73,8 @@ class LocalSlots:
 
 def _serve(conn: Connection, factories: dict[int, Callable[[], Any]]) -> None:
     """An env process: build its slots, then answer ("reset" | "step", [(slot, value), ...]) until "close"."""
-    slots = LocalSlots([])
-    index = {}
-    for slot, factory in factories.items():
-        index[slot] = len(slots.envs)
-        slots.envs.append(factory())
+    slots = LocalSlots(list(factories.values()))
+    index = {slot: j for j, slot in enumerate(factories)}
     try:
         while True:
             cmd, requests = conn.recv()
