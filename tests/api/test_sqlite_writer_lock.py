@@ -82,6 +82,52 @@ def test_a_forked_child_starts_with_its_own_free_lock(tmp_path: Path) -> None:
     engine.dispose()
 
 
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="fork")
+def test_a_fork_waits_for_another_threads_write_transaction(tmp_path: Path) -> None:
+    """A Celery worker forks a pool child while its recovery thread writes: the fork waits for that
+    transaction to commit, so the child (whose SQLite would otherwise inherit "the write lock is held" with
+    no connection to release it) can write. Without the wait the child's write fails "database is locked"."""
+    import sqlite3
+    import threading
+    import time
+
+    db = tmp_path / "x.db"
+    engine = make_engine(f"sqlite:///{db}")
+    with engine.begin() as c:
+        c.execute(text("CREATE TABLE t (v INTEGER)"))
+    writing, hold_s = threading.Event(), 0.5
+
+    def write_slowly() -> None:
+        with make_session_factory(engine)() as s:
+            s.execute(text("INSERT INTO t VALUES (1)"))
+            writing.set()
+            time.sleep(hold_s)
+            s.commit()
+
+    writer = threading.Thread(target=write_slowly)
+    writer.start()
+    writing.wait(10)
+    t0 = time.monotonic()
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover - the child reports by its exit code
+        con = sqlite3.connect(db, timeout=2, isolation_level=None)
+        try:
+            con.execute("BEGIN IMMEDIATE")
+            con.execute("INSERT INTO t VALUES (2)")
+            con.execute("COMMIT")
+        except sqlite3.OperationalError:
+            os._exit(1)
+        os._exit(0)
+    waited = time.monotonic() - t0
+    _, status = os.waitpid(pid, 0)
+    writer.join()
+    assert os.waitstatus_to_exitcode(status) == 0, "the child could not write"
+    assert waited >= hold_s * 0.5
+    with engine.connect() as c:
+        assert sorted(v for (v,) in c.execute(text("SELECT v FROM t"))) == [1, 2]
+    engine.dispose()
+
+
 def test_iters_serve_starts_one_api_process_per_cpu_on_a_sqlite_file_and_one_in_memory(monkeypatch) -> None:
     from iters.settings import Settings, api_processes
 

@@ -42,6 +42,7 @@ class WriterLock:
     def __init__(self, path: Path | None) -> None:
         self.path = path
         self.thread_lock = threading.Lock()
+        self.owner: int | None = None  # the thread that holds it (for the fork guard)
         self._fd: int | None = None
 
     def acquire(self, timeout: float) -> bool:
@@ -49,6 +50,7 @@ class WriterLock:
         relies on SQLite's own busy timeout, e.g. a thread that nests two write sessions)."""
         if not self.thread_lock.acquire(timeout=timeout):
             return False
+        self.owner = threading.get_ident()
         if self.path is not None:
             try:
                 if self._fd is None:
@@ -64,6 +66,7 @@ class WriterLock:
                 fcntl.flock(self._fd, fcntl.LOCK_UN)
             except OSError:
                 self._close_fd()
+        self.owner = None
         self.thread_lock.release()
 
     def locked(self) -> bool:
@@ -103,17 +106,41 @@ def writer_lock_for(path: Path | None) -> WriterLock:
         return lock
 
 
+FORK_WAIT_S = 10.0
+_held_for_fork: list[WriterLock] = []
+
+
+def _hold_writer_locks_for_fork() -> None:
+    # SQLite keeps the bookkeeping of its file locks in the process's memory: a child forked while another
+    # thread is inside a write transaction inherits "this process holds the write lock" with no connection
+    # left to release it, and every write the child makes fails with "database is locked"
+    # (https://www.sqlite.org/howtocorrupt.html, 2.6). So a fork waits for those transactions to end: a
+    # Celery worker forks a new pool child while its recovery thread may be writing.
+    me = threading.get_ident()
+    for lock in list(_every_writer_lock):
+        if lock.owner != me and lock.thread_lock.acquire(timeout=FORK_WAIT_S):
+            _held_for_fork.append(lock)
+
+
+def _release_writer_locks_after_fork() -> None:
+    while _held_for_fork:
+        _held_for_fork.pop().thread_lock.release()
+
+
 def _reset_writer_locks_in_child() -> None:
     # A forked child keeps the parent's engines but none of its threads: every lock starts free, and the
     # child opens its own lock file descriptor (closing the inherited copy leaves the parent's lock alone).
     global _writer_locks_guard
     _writer_locks_guard = threading.Lock()
+    _held_for_fork.clear()
     for lock in list(_every_writer_lock):
         lock.thread_lock = threading.Lock()
+        lock.owner = None
         lock._close_fd()
 
 
-os.register_at_fork(after_in_child=_reset_writer_locks_in_child)
+os.register_at_fork(before=_hold_writer_locks_for_fork, after_in_parent=_release_writer_locks_after_fork,
+                    after_in_child=_reset_writer_locks_in_child)
 
 
 class _LockedSQLiteConnection(sqlite3.Connection):
