@@ -63,6 +63,46 @@ def test_archive_errors_name_what_to_fix(tmp_path: Path, capsys: pytest.CaptureF
 
 
 
+def test_a_run_packed_without_its_feedback_buffer_rebuilds_it_and_resumes_exactly(tmp_path: Path) -> None:
+    """``--without-buffer``: only B⁽⁰⁾ goes in; unpack replays B from the cached summaries with the run's
+    simulated user, checks it against the digest packed, and the run goes on as the one that never stopped."""
+    from iters.core.buffer import FeedbackBuffer
+    from iters.core.encoding import WindowCodec
+
+    whole = loop.run_iters(tiny_cfg(tmp_path / "whole", n=3), progress=False)  # the config's simulated user
+    loop.run_iters(tiny_cfg(tmp_path / "part", n=2), progress=False)
+    assert [r["feedback"] for r in whole[:2]] == [1, 1]  # it marked: the buffer grew past B⁽⁰⁾
+    codec = WindowCodec(get_task("gridworld"), tiny_cfg(tmp_path).resolved().l)
+    packed = FeedbackBuffer.load(tmp_path / "part/feedback/iter_2/buffer.npz", codec).digest()
+
+    assert main(["run-archive", "pack", "--without-buffer", str(tmp_path / "part"), str(tmp_path / "p.tar.xz")]) == 0
+    with tarfile.open(tmp_path / "p.tar.xz") as tar:
+        names = set(tar.getnames())
+    assert "feedback/iter_0/buffer.npz" in names and "rebuild.json" in names
+    assert not {"feedback/iter_1/buffer.npz", "feedback/iter_2/buffer.npz"} & names
+    assert {"feedback/iter_1/result.json", "feedback/iter_2/rs.pt", "summary/iter_2.pkl"} <= names
+
+    assert unpack_run(tmp_path / "p.tar.xz", tmp_path / "moved")["checkpoint"] == 2
+    assert FeedbackBuffer.load(tmp_path / "moved/feedback/iter_2/buffer.npz", codec).digest() == packed
+    assert not (tmp_path / "moved/rebuild.json").exists()
+    resumed = loop.run_iters(tiny_cfg(tmp_path / "moved", n=3), progress=False)
+    assert _results(resumed) == _results(whole)
+
+
+def test_a_buffer_that_cannot_be_replayed_fails_the_unpack_with_its_reason(tmp_path: Path) -> None:
+    """A run marked by another user than its configured one: the replayed marks differ, and unpack says so."""
+    from iters.core.explanations import ActionExplanation
+    from iters.core.spec import MarkSpec
+
+    def two_marks(trajs, l):
+        return [MarkSpec(0, 0, 3, ActionExplanation()), MarkSpec(1, 0, 2, ActionExplanation())]
+
+    loop.run_iters(tiny_cfg(tmp_path / "run", n=2), two_marks, progress=False)
+    pack_run(tmp_path / "run", tmp_path / "r.tar.xz", without_buffer=True)
+    with pytest.raises(RuntimeError, match="could not be rebuilt: iteration 1: .*was not marked by"):
+        unpack_run(tmp_path / "r.tar.xz", tmp_path / "moved")
+
+
 def test_packed_baseline_trains_on_elsewhere_as_in_place(tmp_path: Path) -> None:
     task = get_task("gridworld")
     args = dict(env_kwargs=None, seed=0, k=150, dqn_kwargs=dict(TINY_DQN), eval_episodes=2)

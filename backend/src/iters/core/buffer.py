@@ -16,6 +16,7 @@ iteration's marks gets +1 once; then each mark's augmented windows are appended 
 """
 from __future__ import annotations
 
+import hashlib
 import os
 from dataclasses import dataclass
 from typing import Sequence
@@ -152,6 +153,13 @@ class FeedbackBuffer:
                 "size": self._n}
 
     # --- persistence ---
+    def digest(self) -> str:
+        """SHA-256 of the windows and counts (what two buffers must share to be the same B and M)."""
+        h = hashlib.sha256()
+        h.update(np.ascontiguousarray(self.windows).data)
+        h.update(np.ascontiguousarray(self.counts).data)
+        return h.hexdigest()
+
     def save(self, path: str | os.PathLike) -> None:
         """Write ``windows``, ``counts`` and the layout to an .npz atomically."""
         with atomic_path(path) as tmp, open(tmp, "wb") as f:  # a file object: np.savez adds no suffix

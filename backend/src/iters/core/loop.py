@@ -294,10 +294,9 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark], progress: Phas
                            f"{'call init_run first' if prev == 0 else 'apply the feedback of iteration %d first' % prev}")
     t0 = time.perf_counter()
     buf = FeedbackBuffer.load(_fb(wd, prev) / "buffer.npz", codec)
-    rng = np.random.default_rng(_seed(c, i, 6))
     if progress is not None:
         progress("augmenting", 0, len(marks))
-    aug = augment_marks(marks, codec, c.p, rng, c.noise_std, c.rule_scope)  # MarkRejected: a mark's index
+    aug = _augment(c, codec, i, marks)  # MarkRejected: a mark's index
     t_aug = time.perf_counter()
     stats = buf.add_iteration(aug) if aug else {"matched": 0, "new": 0, "mark_counts": [], "matched_per_mark": [],
                                                  "size": len(buf)}
@@ -336,6 +335,43 @@ def apply_feedback(cfg: RunConfig, i: int, marks: Sequence[Mark], progress: Phas
     if c.prune and i >= 3:  # the next feedback reads buffer i; B⁽⁰⁾ is kept
         (_fb(wd, i - 2) / "buffer.npz").unlink(missing_ok=True)
     return res
+
+
+def _augment(c: RunConfig, codec: WindowCodec, i: int, marks: Sequence[Mark]) -> list[Any]:
+    """Iteration i's marks, each augmented p times with the iteration's own generator."""
+    return augment_marks(marks, codec, c.p, np.random.default_rng(_seed(c, i, 6)), c.noise_std, c.rule_scope)
+
+
+def rebuild_feedback_buffer(cfg: RunConfig, upto: int) -> FeedbackBuffer:
+    """B after the feedback of iteration ``upto`` of a headless run, replayed from B⁽⁰⁾: each iteration's
+    marks again from its cached summary and the run's simulated user (as :func:`run_iters` made them),
+    augmented with the iteration's generator and added by Algorithm 1, as :func:`apply_feedback` did.
+
+    For a run directory whose later feedback buffers were left out of its archive (``iters run-archive
+    pack --without-buffer``): they are a function of B⁽⁰⁾ and the marks. Raises RuntimeError where the
+    replay cannot be checked against the run's own records (a summary missing, a mark or buffer count that
+    differs from the iteration's feedback result)."""
+    c, task, codec, wd = _cfg(cfg)
+    user = task.user(c.simulated_user)
+    buf = FeedbackBuffer.load(_fb(wd, 0) / "buffer.npz", codec)
+    for i in range(1, upto + 1):
+        result, summary = _fb(wd, i) / "result.json", RunDir(wd).summary(i)
+        if not result.exists() or not summary.exists():
+            raise RuntimeError(f"iteration {i} of {wd} has no {'feedback result' if not result.exists() else 'summary'}: "
+                               "its marks cannot be replayed")
+        res = json.loads(result.read_text())
+        trajs = pickle.loads(summary.read_bytes())
+        marks = marks_on(trajs, user(trajs, c.l))
+        if len(marks) != int(res.get("marks", 0)):
+            raise RuntimeError(f"iteration {i}: the simulated user marks {len(marks)} windows now, the run "
+                               f"recorded {res.get('marks')}: this run was not marked by {c.simulated_user!r}")
+        aug = _augment(c, codec, i, marks)
+        if aug:
+            buf.add_iteration(aug)
+        if len(buf) != int(res["buffer_size"]):
+            raise RuntimeError(f"iteration {i}: the replayed buffer has {len(buf)} windows, the run recorded "
+                               f"{res['buffer_size']}")
+    return buf
 
 
 # --------------------------------------------------------------------------- headless loop
