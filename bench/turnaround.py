@@ -11,10 +11,14 @@ waits for ``awaiting_feedback``, fetches the trajectories, posts the user's mark
 * **whole iteration**: from that submit until iteration i+1 awaits feedback (feedback + chunk +
   summary + evaluation + store), and each phase's share, from the iteration's recorded timings.
 
-While an iteration awaits feedback (the worker idle), the bench process times one chunk of a plain
-``DQN.learn(k)`` of the same environment (same DQN settings, no shaping, no ITERS; one model continued
-chunk after chunk), so each whole iteration has a plain chunk beside it, run under the same load: a
-second process polls the API meanwhile as the bench does while the worker trains (:class:`Poller`).
+Each whole iteration has a chunk of a plain ``DQN.learn(k)`` of the same environment beside it (same DQN
+settings, no shaping, no ITERS; one model continued chunk after chunk, in a process of its own). With
+``--plain concurrent`` (the default) the plain chunk starts when the worker's chunk reports its first
+steps and runs on the other core at the same time, so both see the same speed of the shared host, which
+drifts by up to 2.5× within an hour; the worker's chunk then has a busy second core beside it where a
+user's would have an idle one (GridWorld and Inventory step one env, so the chunk uses one core). With
+``--plain before`` the plain chunk runs while the iteration awaits feedback (the worker idle) and a
+second process polls the API as the bench does while the worker trains (:class:`Poller`).
 
     python bench/turnaround.py                                  # GridWorld + Inventory at their defaults
     python bench/turnaround.py --envs highway --k 1000 --n 4    # Highway, k and n lowered (labelled)
@@ -108,9 +112,10 @@ def wait_iteration(client: Any, run_id: int, i: int, until: str, timeout_s: floa
         time.sleep(POLL_S)
 
 
-def drive(client: Any, url: str, env: str, params: dict[str, Any], timeout_s: float) -> dict[str, Any]:
+def drive(client: Any, url: str, env: str, params: dict[str, Any], timeout_s: float,
+          plain_mode: str = "concurrent") -> dict[str, Any]:
     """One run played by the env's simulated user over REST; per-submit timings, each with a plain chunk
-    timed just before the submit."""
+    timed beside the worker's (``plain_mode`` ``concurrent``) or just before the submit (``before``)."""
     from iters.core.trajectory_record import trajectory_from_record
     from iters.core.envs.registry import get_task
     from iters.core.explanations import explanation_to_dict
@@ -120,7 +125,7 @@ def drive(client: Any, url: str, env: str, params: dict[str, Any], timeout_s: fl
     names = [f["name"] for f in client.env(env)["features"]]
     user = get_task(env).user("default")
     rows = []
-    plain = PlainChunks(env, int(run["k"]))
+    plain = PlainProcess(env, int(run["k"]))
     t_start = time.monotonic()
     it = wait_iteration(client, run_id, 1, "awaiting_feedback", timeout_s)
     first_review_s = time.monotonic() - t_start
@@ -134,14 +139,20 @@ def drive(client: Any, url: str, env: str, params: dict[str, Any], timeout_s: fl
         if i == n:
             client.submit(run_id, i)
             break
-        with Poller(url, run_id):  # the worker is idle while the iteration awaits feedback
-            plain_s, plain_cpu_s, plain_ru = plain.next()
+        if plain_mode == "before":
+            with Poller(url, run_id):  # the worker is idle while the iteration awaits feedback
+                plain.start()
+                plain_s, plain_cpu_s, plain_ru = plain.result()
         t0 = time.monotonic()
         client.submit(run_id, i)
         nxt = wait_iteration(client, run_id, i + 1, "steps", timeout_s)
         t_training = time.monotonic() - t0
+        if plain_mode == "concurrent":
+            plain.start()
         nxt = wait_iteration(client, run_id, i + 1, "awaiting_feedback", timeout_s)
         t_iteration = time.monotonic() - t0
+        if plain_mode == "concurrent":
+            plain_s, plain_cpu_s, plain_ru = plain.result()
         done = client.iteration(run_id, i)
         fb_t = (done.get("timings") or {}).get("feedback", {})
         tr_t = (nxt.get("timings") or {}).get("train", {})
@@ -158,8 +169,47 @@ def drive(client: Any, url: str, env: str, params: dict[str, Any], timeout_s: fl
                      "evaluate_s": tr_t.get("evaluate_s"),
                      "rs_marked": fb_m.get("rs_marked_mean"), "rs_unmarked": fb_m.get("rs_unmarked_mean")})
         print(env, rows[-1], flush=True)
+    plain.close()
     return {"run_id": run_id, "params": {k: run[k] for k in ("k", "n", "m", "l", "p", "lmbda")},
             "first_review_s": first_review_s, "rows": rows}
+
+
+def _plain_server(env: str, k: int, conn: Any) -> None:
+    """:class:`PlainProcess`'s process: one plain chunk per request, its timings sent back."""
+    chunks = PlainChunks(env, k)
+    conn.send("ready")
+    while conn.recv() == "chunk":
+        conn.send(chunks.next())
+
+
+class PlainProcess:
+    """:class:`PlainChunks` in a process of its own: ``start()`` begins a chunk, ``result()`` waits for its
+    timings, so the bench can time a plain chunk while it polls the app."""
+
+    def __init__(self, env: str, k: int) -> None:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_plain_server, args=(env, k, child), daemon=True)
+        self.proc.start()
+        if self.conn.recv() != "ready":
+            raise RuntimeError("the plain-chunk process did not start")
+
+    def start(self) -> None:
+        self.conn.send("chunk")
+
+    def result(self) -> tuple[float, float, dict[str, float]]:
+        return self.conn.recv()
+
+    def close(self) -> None:
+        try:
+            self.conn.send("stop")
+        except OSError:
+            pass
+        self.proc.join(timeout=30)
+        if self.proc.is_alive():
+            self.proc.kill()
 
 
 class PlainChunks:
@@ -247,6 +297,8 @@ def main() -> None:
         ap.add_argument("--k", type=int, default=None, help="steps per iteration (default: the env's)")
         ap.add_argument("--n", type=int, default=None, help="iterations (default by budget)")
         ap.add_argument("--timeout", type=float, default=3600.0)
+        ap.add_argument("--plain", choices=("concurrent", "before"), default="concurrent",
+                        help="when the plain chunk runs: beside the worker's chunk, or before the submit")
     a = bench_args(__doc__.splitlines()[0], extra=extra)
     n_default = {"smoke": 2, "reduced": 6, "full": 12}[a.budget]
     start_machine = machine_info()
@@ -263,7 +315,7 @@ def main() -> None:
                 params = {"n": a.n or n_default}
                 if a.k:
                     params["k"] = a.k
-                results[env] = drive(client, app.url, env, params, a.timeout)
+                results[env] = drive(client, app.url, env, params, a.timeout, a.plain)
 
     tables, targets = [], []
     for env, res in results.items():
@@ -309,16 +361,19 @@ def main() -> None:
         "budget": a.budget, "seconds": time.perf_counter() - t_all, "machine": start_machine,
         "command": bench_command("bench/turnaround.py"),
         "config": {"envs": a.envs, "k": a.k, "n": a.n or n_default, "app": "scripts/run_local.py --temp "
-                   "(SQLite, embedded broker, 1 API process, 1 worker)", "poll_s": POLL_S},
+                   "(SQLite, embedded broker, 1 API process, 1 worker)", "poll_s": POLL_S, "plain": a.plain},
         "envs": results, "tables": tables, "targets": targets,
         "notes": ["Marks come from each environment's default simulated user, posted over REST; an iteration "
                   "without marks skips the R_s refit.",
-                  "Each plain chunk is SB3 DQN.learn(k) with the env's DQN settings, in the bench process while the "
-                  "iteration before it awaited feedback (the worker idle), while another process polled the API "
-                  "every 50 ms as the bench does while the worker trains, so both arms see the same load.",
+                  ("Each plain chunk is SB3 DQN.learn(k) with the env's DQN settings, in a process of its own, started "
+                   "when the worker's chunk reported its first steps and run beside it on the other core (both arms "
+                   "see the same host speed; the worker's chunk has a busy second core beside it)."
+                   if a.plain == "concurrent" else
+                   "Each plain chunk is SB3 DQN.learn(k) with the env's DQN settings, in a process of its own, while "
+                   "the iteration before it awaited feedback (the worker idle), while another process polled the API "
+                   "every 50 ms as the bench does while the worker trains."),
                   "CPU whole / plain: the worker's CPU seconds of the iteration (feedback and chunk CPU time, summary "
-                  "and evaluation wall clock) over the plain chunk's CPU seconds; wall-clock drift of a shared "
-                  "VM between the two arms (which run one after the other) does not enter it."],
+                  "and evaluation wall clock) over the plain chunk's CPU seconds."],
     }, a.out)
 
 

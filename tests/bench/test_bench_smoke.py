@@ -78,6 +78,7 @@ def test_turnaround_bench_drives_a_real_app(tmp_path: Path) -> None:
     assert row["plain_cpu_s"] > 0 and row["cpu_ratio"] > 0  # the worker's recorded CPU seconds reached the bench
     assert "in CPU time" in d["targets"][1]["note"]
     assert "k = 300 (default 10,000)" in d["targets"][0]["item"]
+    assert d["config"]["plain"] == "concurrent"  # the plain chunk ran beside the worker's
 
 
 def test_a_recorded_command_leaves_out_where_the_result_went() -> None:
