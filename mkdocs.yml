@@ -88,5 +88,6 @@ nav:
       - studies/rs-input-scaling.md
       - studies/relabel.md
       - studies/adam-foreach.md
+      - studies/highway-marks.md
   - Architecture: ARCHITECTURE.md
   - Contributing: contributing.md
