@@ -17,7 +17,7 @@ and "0" on the real B⁽⁰⁾ windows, which all look like traffic. This study 
   satisfy the rule is left out of that arm (counted). (A rule on ``delta(y)`` holds on few of the user's
   windows: ``delta`` at a window's first step looks before the window, so the last of its changes is missed.)
 
-    python bench/studies/highway_rs_marked_windows.py --run runs/reproduce/highway-l2-s0-k10000-n50-ev30-e4 --upto 10
+    python bench/studies/highway_rs_marked_windows.py --run runs/reproduce/highway-l2-s0-k10000-n50-ev30-e4 --upto 12
 
 Writes ``bench/results/highway_rs_marked_windows.json``.
 """
