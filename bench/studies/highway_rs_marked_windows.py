@@ -10,8 +10,11 @@ and "0" on the real B⁽⁰⁾ windows, which all look like traffic. This study 
   augmented copies, on unmarked B⁽⁰⁾ windows, and the shaping term λ·Σ_L R_s per step along the iteration's
   summary trajectories inside and outside the marked windows (what the agent is actually told);
 - the same marks replayed from B⁽⁰⁾ (the run's own marks: the agent is not retrained), R_s refit after each
-  iteration with the run's settings, the same figures, in two arms: ``context``, augmentation that keeps
-  ``y`` and takes every other element from a real B⁽⁰⁾ window of the same length; ``rule: actions``, each mark
+  iteration with the run's settings, the same figures, in three arms (each with its own random stream):
+  ``context``, augmentation that keeps ``y`` and takes every other element from a real B⁽⁰⁾ window of the
+  same length; ``context Δy``, the same real windows with the mark's lane *changes* (its per-step Δy) applied
+  from each window's own first ``y``, so the copies differ from real driving only by the changes;
+  ``rule: actions``, each mark
   explained by ``COUNT(action == lane_left OR action == lane_right) >= 3`` (the product's rule augmentation
   and Algorithm 1, which also counts every stored window that satisfies the rule). A mark whose steps do not
   satisfy the rule is left out of that arm (counted). (A rule on ``delta(y)`` holds on few of the user's
@@ -50,7 +53,7 @@ from iters.core.simulated_users import HIGHWAY_MIN_CHANGES, HIGHWAY_WINDOW, HIGH
 UNMARKED_ROWS = 2048
 AUGMENTED_ROWS = 256
 RULES = {"rule: actions": "COUNT(action == lane_left OR action == lane_right) >= 3"}
-ARMS = ("run", "context", *RULES)
+ARMS = ("run", "context", "context Δy", *RULES)
 FIGURES = {"rs_marked": "R_s marked", "rs_augmented": "R_s augmented", "rs_unmarked_b0": "R_s unmarked B⁽⁰⁾",
            "shaping_in_marked_steps": "λΣR_s per marked step", "shaping_other_steps": "λΣR_s per other step",
            "shaping_marked_minus_other": "marked − other step"}
@@ -68,6 +71,22 @@ def context_augment(aug: AugmentedMark, codec: Any, b0: np.ndarray, rng: np.rand
     noisy = mask & codec.continuous
     if noise_std > 0 and noisy.any():
         out[:, noisy] += rng.normal(0.0, noise_std, size=(p, int(noisy.sum()))).astype(np.float32)
+    return AugmentedMark(windows=out, explanation=aug.explanation, key_window=key)
+
+
+def context_dy_augment(aug: AugmentedMark, codec: Any, b0: np.ndarray, rng: np.random.Generator,
+                       noise_std: float) -> AugmentedMark:
+    """The mark's p copies as real B⁽⁰⁾ windows of its length whose ego ``y`` makes the mark's lane *changes*
+    (its per-step Δy) from the window's own first ``y``, clipped to the road: the lanes are the context's."""
+    key, p = aug.key_window, len(aug.windows)
+    L = int(round(float(key[-1])))
+    pool = b0[np.flatnonzero(np.rint(b0[:, -1]) == L)]
+    out = pool[rng.integers(0, len(pool), size=p)].copy()
+    y_cols = np.arange(L + 1) * codec.d + HIGHWAY_Y_INDEX
+    y = out[:, y_cols[:1]] + (key[y_cols] - key[y_cols[0]])[None, :]
+    if noise_std > 0:
+        y += rng.normal(0.0, noise_std, size=y.shape).astype(np.float32)
+    out[:, y_cols] = np.clip(y, codec.lows[HIGHWAY_Y_INDEX], codec.highs[HIGHWAY_Y_INDEX])
     return AugmentedMark(windows=out, explanation=aug.explanation, key_window=key)
 
 
@@ -120,7 +139,7 @@ def main(argv: list[str] | None = None) -> None:
     for arm in RULES:
         bufs[arm].rule_scope = c.rule_scope
     models: dict[str, RewardModel | None] = {arm: None for arm in ARMS[1:]}
-    rng = np.random.default_rng(20261225)
+    rngs = {arm: np.random.default_rng([20261225, j]) for j, arm in enumerate(ARMS)}  # arms independent
     rows: list[list[Any]] = []
     per_iteration: list[dict[str, Any]] = []
     last = max((i for i in range(1, c.n + 1) if (wd / f"feedback/iter_{i}/result.json").exists()), default=0)
@@ -140,18 +159,19 @@ def main(argv: list[str] | None = None) -> None:
         entry["run"] = figures(RewardModel.load(wd / f"feedback/iter_{i}/rs.pt"), task, c, aug, marks, trajs, unmarked)
         entry["run"]["recorded_rs_marked_mean"] = recorded.get("rs_marked_mean")
         for arm in ARMS[1:]:
-            if arm == "context":
-                arm_marks, arm_aug = marks, [context_augment(x, codec, b0_windows, rng, c.noise_std) for x in aug]
+            if arm in ("context", "context Δy"):
+                fn = context_augment if arm == "context" else context_dy_augment
+                arm_marks, arm_aug = marks, [fn(x, codec, b0_windows, rngs[arm], c.noise_std) for x in aug]
             else:
                 arm_marks = []
                 for m in marks:
                     try:
-                        augment_marks([(m[0], m[1], m[2], RuleExplanation(rule=RULES[arm]))], codec, 1, rng,
+                        augment_marks([(m[0], m[1], m[2], RuleExplanation(rule=RULES[arm]))], codec, 1, rngs[arm],
                                       c.noise_std, c.rule_scope)
                         arm_marks.append((m[0], m[1], m[2], RuleExplanation(rule=RULES[arm])))
                     except MarkRejected:
                         pass
-                arm_aug = augment_marks(arm_marks, codec, c.p, rng, c.noise_std, c.rule_scope) if arm_marks else []
+                arm_aug = augment_marks(arm_marks, codec, c.p, rngs[arm], c.noise_std, c.rule_scope) if arm_marks else []
             entry[arm] = {"marks_used": len(arm_marks)}
             if not arm_aug:
                 continue
@@ -182,7 +202,8 @@ def main(argv: list[str] | None = None) -> None:
         "per_iteration": per_iteration,
         "notes": ["run: the run's own R_s after the iteration's refit (its rs_marked equals the run's recorded "
                   "rs_marked_mean). context: augmentation keeps y and the length and takes every other element "
-                  "from a random real B⁽⁰⁾ window of the same length. rule arms: the marks explained by "
+                  "from a random real B⁽⁰⁾ window of the same length. context Δy: as context, but the copy's ego y is its "
+                  "own first y plus the marked window's per-step changes (clipped to the road). rule arms: the marks explained by "
                   + "; ".join(f"{k}: {v}" for k, v in RULES.items()) + " (rule_scope " + c.rule_scope + "). The "
                   "marks are the run's own, so the agent is not retrained: this measures what R_s learns, not the "
                   "policy it would give.",
