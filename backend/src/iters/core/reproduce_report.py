@@ -33,7 +33,7 @@ LAMBDA = {"gridworld": 0.1, "inventory": 0.5, "highway": 2.0}  # the paper's λ 
 # The run per environment that the README's table shows: the product's defaults where they reproduce.
 HEADLINE = {"gridworld": "repro-gridworld-paper-defaults",
             "inventory": "repro-inventory-paper-rsincremental",
-            "highway": "repro-highway-k5000-n12"}
+            "highway": "repro-highway-paper"}
 METRIC_LABEL = {"goal": "goal rate", "frequent_orders": "frequent-order days",
                 "lane_changes_per_window": "lane changes per window"}
 # Flags of a recorded command that only say how it was recorded (results written from finished runs,
