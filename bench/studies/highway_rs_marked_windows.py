@@ -59,18 +59,23 @@ FIGURES = {"rs_marked": "R_s marked", "rs_augmented": "R_s augmented", "rs_unmar
            "shaping_marked_minus_other": "marked − other step"}
 
 
+def _real_windows(aug: AugmentedMark, b0: np.ndarray, rng: np.random.Generator) -> tuple[int, np.ndarray]:
+    """The mark's length L and p random real B⁽⁰⁾ windows of that length (copies, to be overwritten)."""
+    L = int(round(float(aug.key_window[-1])))
+    pool = b0[np.flatnonzero(np.rint(b0[:, -1]) == L)]
+    return L, pool[rng.integers(0, len(pool), size=len(aug.windows))].copy()
+
+
 def context_augment(aug: AugmentedMark, codec: Any, b0: np.ndarray, rng: np.random.Generator,
                     noise_std: float) -> AugmentedMark:
     """The mark's p copies with its important elements (y, the length) on real B⁽⁰⁾ windows of its length."""
-    key, p = aug.key_window, len(aug.windows)
-    L = int(round(float(key[-1])))
-    pool = b0[np.flatnonzero(np.rint(b0[:, -1]) == L)]
-    out = pool[rng.integers(0, len(pool), size=p)].copy()
+    key = aug.key_window
+    L, out = _real_windows(aug, b0, rng)
     mask = codec.important_mask(aug.explanation, L)
     out[:, mask] = key[mask]
     noisy = mask & codec.continuous
     if noise_std > 0 and noisy.any():
-        out[:, noisy] += rng.normal(0.0, noise_std, size=(p, int(noisy.sum()))).astype(np.float32)
+        out[:, noisy] += rng.normal(0.0, noise_std, size=(len(out), int(noisy.sum()))).astype(np.float32)
     return AugmentedMark(windows=out, explanation=aug.explanation, key_window=key)
 
 
@@ -78,10 +83,8 @@ def context_dy_augment(aug: AugmentedMark, codec: Any, b0: np.ndarray, rng: np.r
                        noise_std: float) -> AugmentedMark:
     """The mark's p copies as real B⁽⁰⁾ windows of its length whose ego ``y`` makes the mark's lane *changes*
     (its per-step Δy) from the window's own first ``y``, clipped to the road: the lanes are the context's."""
-    key, p = aug.key_window, len(aug.windows)
-    L = int(round(float(key[-1])))
-    pool = b0[np.flatnonzero(np.rint(b0[:, -1]) == L)]
-    out = pool[rng.integers(0, len(pool), size=p)].copy()
+    key = aug.key_window
+    L, out = _real_windows(aug, b0, rng)
     y_cols = np.arange(L + 1) * codec.d + HIGHWAY_Y_INDEX
     y = out[:, y_cols[:1]] + (key[y_cols] - key[y_cols[0]])[None, :]
     if noise_std > 0:
